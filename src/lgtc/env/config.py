@@ -1,0 +1,252 @@
+"""Frozen, validated configuration of the resource-allocation task (SPEC §1-3).
+
+Every default of ``../shared/SPEC.md`` is a field here; derived sizes are properties.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+INSTANTANEOUS = 0
+PERSISTENT = 1
+
+
+def _require(cond: bool, name: str, accepted: str, value: object) -> None:
+    if not cond:
+        raise ValueError(f"{name}={value!r} is invalid: accepted values are {accepted}")
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Gains of the reward terms of SPEC §2 (paper §III.A). Every term is logged separately."""
+
+    g_global: float = 1.0
+    """Gain of rw_g: team-wide demand reduction sum_{l,m}(de(t-1) - de(t))."""
+    g_sync: float = 0.02
+    """rw_s: bonus per step when every consumer with outstanding demand has a releasing agent."""
+    g_collision: float = 20.0
+    """rw_ij gain: -g (eps^2 - |p_i - p_j|^2) for each neighbour closer than eps."""
+    g_release: float = 1.0
+    """rw_im: gain times the instantaneous quantity the agent released this step."""
+    g_complete: float = 0.5
+    """rw_rc: bonus to each contributor when an instantaneous demand becomes fully satisfied."""
+    g_persist: float = 0.02
+    """rw_is: fixed bonus per step while the agent satisfies a persistent demand."""
+    g_assign: float = 1.0
+    """rw_id gain on the squared-distance progress towards the assigned consumer (outside R)."""
+    g_assign_inside: float = 0.02
+    """rw_id: gamma_id > 0, paid per step while inside the assigned consumer's area."""
+    g_boundary: float = 1.0
+    """rw_b: penalty gain on the distance the commanded motion pushed past the arena boundary."""
+
+    def __post_init__(self) -> None:
+        for name in self.__dataclass_fields__:
+            v = getattr(self, name)
+            _require(
+                isinstance(v, (int, float)) and math.isfinite(v) and v >= 0,
+                f"RewardConfig.{name}",
+                "a finite number >= 0",
+                v,
+            )
+        _require(
+            self.g_assign_inside > 0,
+            "RewardConfig.g_assign_inside",
+            "> 0 (gamma_id)",
+            self.g_assign_inside,
+        )
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The batched multi-resource allocation task (SPEC §1). Defaults are SPEC's."""
+
+    n_agents: int = 10
+    """N, number of agents (N >= M)."""
+    n_consumers: int = 4
+    """M, number of consumers."""
+    n_kinds: int = 4
+    """K, number of resource kinds."""
+    dim: int = 2
+    """n, dimension of the arena Q = [-1, 1]^n (2 or 3)."""
+    dt: float = 0.05
+    """Integration step in seconds (20 Hz)."""
+    v_max: float = 1.0
+    """Maximum speed |u|_2 in units per second."""
+    max_steps: int = 200
+    """T, episode length in steps; its end is a truncation, not a termination."""
+    strict_actions: bool = True
+    """If True an action with |u| > v_max raises; if False it is scaled radially to v_max."""
+    modes: tuple[int, ...] | None = None
+    """Depletion mode per kind (0 instantaneous, 1 persistent); None: first K//2 instantaneous."""
+    consumer_radius: float = 0.15
+    """R_m, interaction radius of every consumer (lower end when randomized)."""
+    consumer_radius_max: float | None = None
+    """If set, R_m is drawn uniformly in [consumer_radius, consumer_radius_max] at reset."""
+    kinds_per_consumer: int = 2
+    """r_c, number of distinct kinds each consumer demands."""
+    kinds_per_agent: int = 1
+    """r_a, number of distinct kinds each agent carries."""
+    demand_range: tuple[float, float] = (0.5, 1.0)
+    """Uniform range of each non-zero demand quantity."""
+    supply_range: tuple[float, float] = (0.3, 1.0)
+    """Uniform range of each non-zero supply, before scaling to keep supply <= demand per kind."""
+    comm_radius: float = 1.0
+    """C, communication radius."""
+    collision_eps: float = 0.1
+    """eps < R: distance under which a pair is penalized and counted as a collision."""
+    min_consumer_separation: float = 0.3
+    """Consumers are placed at least this far apart at reset (rejection sampling, best effort)."""
+    discharging: bool = False
+    """Discharging variant: persistent supplies decay while delivered; empty agents are disabled."""
+    discharge_rate: float = 0.0
+    """Decay of a delivering persistent supply per second (discharging variant only)."""
+    drain_events: tuple[tuple[int, int], ...] = ()
+    """Scripted drains (step, agent): at that step the agent's persistent supplies drop to 0."""
+    assign_solver: str = "exact"
+    """Assignment solver for rw_id: 'exact' (fast, proven optimal) or 'scip' (PySCIPOpt reference)."""
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    """Gains of the reward terms."""
+
+    def __post_init__(self) -> None:
+        ints = {
+            "n_agents": (1, "an integer >= 1"),
+            "n_consumers": (1, "an integer >= 1"),
+            "n_kinds": (1, "an integer >= 1"),
+            "max_steps": (1, "an integer >= 1"),
+            "kinds_per_consumer": (1, "an integer >= 1"),
+            "kinds_per_agent": (1, "an integer >= 1"),
+        }
+        for name, (lo, acc) in ints.items():
+            v = getattr(self, name)
+            _require(isinstance(v, int) and not isinstance(v, bool) and v >= lo, name, acc, v)
+        _require(self.dim in (2, 3), "dim", "2 or 3", self.dim)
+        _require(
+            self.n_agents >= self.n_consumers,
+            "n_agents",
+            f">= n_consumers={self.n_consumers} (N >= M, else Eq. QP is infeasible)",
+            self.n_agents,
+        )
+        _require(
+            self.kinds_per_consumer <= self.n_kinds,
+            "kinds_per_consumer",
+            f"an integer in [1, n_kinds={self.n_kinds}]",
+            self.kinds_per_consumer,
+        )
+        _require(
+            self.kinds_per_agent <= self.n_kinds,
+            "kinds_per_agent",
+            f"an integer in [1, n_kinds={self.n_kinds}]",
+            self.kinds_per_agent,
+        )
+        demanded = min(self.n_kinds, self.n_consumers * self.kinds_per_consumer)
+        _require(
+            self.n_agents * self.kinds_per_agent >= demanded,
+            "n_agents",
+            f">= {math.ceil(demanded / self.kinds_per_agent)} so that every demanded kind "
+            "can be carried by some agent",
+            self.n_agents,
+        )
+        pos = {
+            "dt": self.dt,
+            "v_max": self.v_max,
+            "consumer_radius": self.consumer_radius,
+            "comm_radius": self.comm_radius,
+            "collision_eps": self.collision_eps,
+        }
+        for name, v in pos.items():
+            _require(_finite(v) and v > 0, name, "a finite number > 0", v)
+        _require(
+            self.collision_eps < self.consumer_radius,
+            "collision_eps",
+            f"a number < consumer_radius={self.consumer_radius} (eps < R)",
+            self.collision_eps,
+        )
+        if self.consumer_radius_max is not None:
+            _require(
+                _finite(self.consumer_radius_max)
+                and self.consumer_radius_max >= self.consumer_radius,
+                "consumer_radius_max",
+                f"None or a finite number >= consumer_radius={self.consumer_radius}",
+                self.consumer_radius_max,
+            )
+        for name in ("demand_range", "supply_range"):
+            lo_hi = getattr(self, name)
+            _require(
+                isinstance(lo_hi, tuple)
+                and len(lo_hi) == 2
+                and all(_finite(x) for x in lo_hi)
+                and 0 < lo_hi[0] <= lo_hi[1],
+                name,
+                "a pair (lo, hi) of finite numbers with 0 < lo <= hi",
+                lo_hi,
+            )
+        _require(
+            _finite(self.min_consumer_separation) and self.min_consumer_separation >= 0,
+            "min_consumer_separation",
+            "a finite number >= 0",
+            self.min_consumer_separation,
+        )
+        if self.modes is not None:
+            _require(
+                isinstance(self.modes, tuple)
+                and len(self.modes) == self.n_kinds
+                and all(m in (INSTANTANEOUS, PERSISTENT) for m in self.modes),
+                "modes",
+                f"None or a tuple of n_kinds={self.n_kinds} values in {{0 (instantaneous), 1 (persistent)}}",
+                self.modes,
+            )
+        _require(
+            _finite(self.discharge_rate) and self.discharge_rate >= 0,
+            "discharge_rate",
+            "a finite number >= 0",
+            self.discharge_rate,
+        )
+        _require(
+            self.discharge_rate == 0 or self.discharging,
+            "discharge_rate",
+            "0 unless discharging=True",
+            self.discharge_rate,
+        )
+        for ev in self.drain_events:
+            _require(
+                isinstance(ev, tuple)
+                and len(ev) == 2
+                and all(isinstance(x, int) for x in ev)
+                and 0 <= ev[0] < self.max_steps
+                and 0 <= ev[1] < self.n_agents,
+                "drain_events",
+                f"pairs (step in [0, {self.max_steps}), agent in [0, {self.n_agents}))",
+                ev,
+            )
+        _require(
+            not self.drain_events or self.discharging,
+            "drain_events",
+            "empty unless discharging=True",
+            self.drain_events,
+        )
+        _require(isinstance(self.reward, RewardConfig), "reward", "a RewardConfig", self.reward)
+        _require(
+            self.assign_solver in ("exact", "scip"),
+            "assign_solver",
+            "'exact' or 'scip'",
+            self.assign_solver,
+        )
+
+    @property
+    def kind_modes(self) -> tuple[int, ...]:
+        """Depletion mode of each kind (0 instantaneous, 1 persistent)."""
+        if self.modes is not None:
+            return self.modes
+        half = self.n_kinds // 2
+        return tuple(INSTANTANEOUS if k < half else PERSISTENT for k in range(self.n_kinds))
+
+    @property
+    def obs_dim(self) -> int:
+        """Length of one agent's flat observation (see ``lgtc.env.obs.flatten_obs``)."""
+        n, k, m = self.dim, self.n_kinds, self.n_consumers
+        return n + k + m * (n + k + 1) + k
+
+
+def _finite(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)

@@ -1,0 +1,358 @@
+"""The batched multi-agent, multi-resource allocation environment (SPEC §1-3, paper §II-III.A).
+
+``B`` independent environments of ``N`` agents and ``M`` consumers are stepped together as
+tensors; ``step`` has no Python loop over environments or agents.
+
+State, per environment: agent positions ``p[B, N, n]``, supplies ``so[B, N, K]``, consumer
+positions ``d[B, M, n]``, initial demand ``de0[B, M, K]``, the instantaneous demand still
+open ``rem[B, M, K]`` (equal to ``de0`` on persistent kinds), radii ``R[B, M]``, the active
+flags ``[B, N]`` and the optimal assignment ``a[B, N]`` of Eq. QP.
+
+Outstanding demand ``de(t)``: ``rem`` on instantaneous kinds; on persistent kinds
+``max(0, de0 - sum_{i at m} so_i)``, which rises again when agents leave.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from lgtc.env.config import PERSISTENT, EnvConfig
+from lgtc.env.delivery import at_consumer, ordered_release
+from lgtc.env.graph import pairwise_dist, support_matrix
+from lgtc.env.obs import Obs
+from lgtc.env.rewards import SATISFIED_TOL, TERMS, Transition, reward_terms
+from lgtc.env.scenario import Scene, sample_scene
+
+
+class ResourceEnv:
+    """Batched environment. ``reset`` then ``step(actions[B, N, n])``; no auto-reset
+    (call ``reset(env_index=i)`` or ``reset()`` when ``truncated``), as in VMAS.
+
+    ``terminated`` is always False: the episode ends only by truncation at ``max_steps``.
+    """
+
+    def __init__(
+        self,
+        cfg: EnvConfig | None = None,
+        batch_size: int = 1,
+        device: str | torch.device = "cpu",
+        dtype: torch.dtype = torch.float32,
+        seed: int | None = None,
+        **unknown: Any,
+    ) -> None:
+        if unknown:
+            raise TypeError(f"ResourceEnv got unknown keyword arguments: {sorted(unknown)}")
+        if not isinstance(batch_size, int) or batch_size < 1:
+            raise ValueError(
+                f"batch_size={batch_size!r} is invalid: accepted values are integers >= 1"
+            )
+        if dtype not in (torch.float32, torch.float64):
+            raise ValueError(
+                f"dtype={dtype!r} is invalid: accepted values are torch.float32, torch.float64"
+            )
+        self.cfg = cfg if cfg is not None else EnvConfig()
+        self.B, self.device, self.dtype = batch_size, torch.device(device), dtype
+        self.gen = torch.Generator()
+        self.gen.manual_seed(0 if seed is None else seed)
+        modes = torch.tensor(self.cfg.kind_modes, dtype=torch.long, device=self.device)
+        self.kind_mode = modes  # [K]
+        self._pers = (modes == PERSISTENT).to(dtype)  # [K]
+        self._inst = 1.0 - self._pers
+        self._alloc()
+        self.reset(seed=seed)
+
+    # ------------------------------------------------------------------ state
+    def _alloc(self) -> None:
+        c, B, f = self.cfg, self.B, {"device": self.device, "dtype": self.dtype}
+        N, M, K, n = c.n_agents, c.n_consumers, c.n_kinds, c.dim
+        self.pos = torch.zeros(B, N, n, **f)
+        self.supply = torch.zeros(B, N, K, **f)
+        self.supply0 = torch.zeros(B, N, K, **f)
+        self.consumer_pos = torch.zeros(B, M, n, **f)
+        self.demand0 = torch.zeros(B, M, K, **f)
+        self.remaining = torch.zeros(B, M, K, **f)
+        self.radius = torch.zeros(B, M, **f)
+        self.active = torch.ones(B, N, dtype=torch.bool, device=self.device)
+        self.contributed = torch.zeros(B, N, M, K, dtype=torch.bool, device=self.device)
+        self.assignment = torch.zeros(B, N, dtype=torch.long, device=self.device)
+        self.assign_optimal = torch.ones(B, dtype=torch.bool, device=self.device)
+        self.steps = torch.zeros(B, dtype=torch.long, device=self.device)
+        self.outstanding = torch.zeros(B, M, K, **f)
+        self.pers_met_sum = torch.zeros(B, **f)  # sum over steps of persistent demand met
+        self.collisions = torch.zeros(B, dtype=torch.long, device=self.device)
+
+    def reset(self, seed: int | None = None, env_index: int | None = None) -> Obs:
+        """Reset all environments, or only ``env_index``; ``seed`` reseeds the generator first.
+
+        Same seed, same episode: the scene depends only on the generator's state.
+        """
+        if seed is not None:
+            self.gen.manual_seed(int(seed))
+        if env_index is None:
+            idx = torch.arange(self.B, device=self.device)
+        else:
+            if not isinstance(env_index, int) or not 0 <= env_index < self.B:
+                raise ValueError(
+                    f"env_index={env_index!r} is invalid: accepted values are None or an int in [0, {self.B})"
+                )
+            idx = torch.tensor([env_index], device=self.device)
+        self._load(idx, sample_scene(self.cfg, len(idx), self.gen))
+        return self.observe()
+
+    def set_scene(self, scene: Scene, env_index: int | None = None) -> Obs:
+        """Start an episode from a given scene (hand-built tests, scripted experiments).
+
+        ``scene`` holds ``[b, ...]`` tensors for all ``B`` environments (``b = B``) or, with
+        ``env_index``, for that one environment (``b = 1``).
+        """
+        idx = (
+            torch.arange(self.B, device=self.device)
+            if env_index is None
+            else torch.tensor([env_index])
+        )
+        c = self.cfg
+        want = {
+            "agent_pos": (len(idx), c.n_agents, c.dim),
+            "supply": (len(idx), c.n_agents, c.n_kinds),
+            "consumer_pos": (len(idx), c.n_consumers, c.dim),
+            "demand": (len(idx), c.n_consumers, c.n_kinds),
+            "radius": (len(idx), c.n_consumers),
+        }
+        for name, shape in want.items():
+            t = getattr(scene, name)
+            if tuple(t.shape) != shape:
+                raise ValueError(f"scene.{name} has shape {tuple(t.shape)}: expected {shape}")
+            if not torch.isfinite(t).all() or (
+                name != "agent_pos" and name != "consumer_pos" and (t < 0).any()
+            ):
+                raise ValueError(f"scene.{name} must be finite (and >= 0 for quantities and radii)")
+        if (scene.agent_pos.abs() > 1).any() or (scene.consumer_pos.abs() > 1).any():
+            raise ValueError("scene positions must lie in the arena Q = [-1, 1]^n")
+        self._load(idx, scene)
+        return self.observe()
+
+    def _load(self, idx: torch.Tensor, sc: Scene) -> None:
+        to = {"device": self.device, "dtype": self.dtype}
+        self.pos[idx] = sc.agent_pos.to(**to)
+        self.supply[idx] = sc.supply.to(**to)
+        self.supply0[idx] = sc.supply.to(**to)
+        self.consumer_pos[idx] = sc.consumer_pos.to(**to)
+        self.demand0[idx] = sc.demand.to(**to)
+        self.remaining[idx] = sc.demand.to(**to)
+        self.radius[idx] = sc.radius.to(**to)
+        self.active[idx] = True
+        self.contributed[idx] = False
+        self.steps[idx] = 0
+        self.pers_met_sum[idx] = 0.0
+        self.collisions[idx] = 0
+        at = at_consumer(self._dist(), self.radius, self.active)
+        self.outstanding[idx] = self._outstanding(at, self.supply)[0][idx]
+        self._reassign(idx)
+
+    # ------------------------------------------------------------------ helpers
+    def _dist(self) -> torch.Tensor:
+        return pairwise_dist(self.pos, self.consumer_pos)  # [B, N, M]
+
+    def _outstanding(
+        self, at: torch.Tensor, supply: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Outstanding demand ``[B, M, K]`` and persistent delivery ``[B, N, M, K]``."""
+        offer = at.unsqueeze(-1).to(self.dtype) * (supply * self._pers).unsqueeze(2)
+        deliv = ordered_release(offer, self.demand0 * self._pers)  # [B, N, M, K]
+        out = self.remaining * self._inst + (self.demand0 * self._pers - deliv.sum(1)).clamp_min(
+            0.0
+        )
+        return out, deliv
+
+    def requirement(self) -> torch.Tensor:
+        """Demand that Eq. QP allocates ``[B, M, K]``: open instantaneous demand, and the full
+        persistent demand (an agent must stay to serve it)."""
+        return self.remaining * self._inst + self.demand0 * self._pers
+
+    def _reassign(self, idx: torch.Tensor) -> None:
+        """Recompute the optimal assignment (Eq. QP) for environments ``idx``."""
+        if idx.numel() == 0:
+            return
+        from lgtc.assign import solve_assignment
+
+        res = solve_assignment(
+            self.supply[idx],
+            self.requirement()[idx],
+            self._dist()[idx],
+            self.active[idx],
+            method=self.cfg.assign_solver,
+        )
+        self.assignment[idx] = res.assignment.to(self.device)
+        self.assign_optimal[idx] = res.optimal.to(self.device)
+
+    def observe(self) -> Obs:
+        """The team observation (SPEC §1): local data per agent plus the graph support ``S``."""
+        return Obs(
+            agent_pos=self.pos.clone(),
+            agent_supply=self.supply.clone(),
+            consumer_pos=self.consumer_pos.clone(),
+            consumer_demand=self.outstanding.clone(),
+            consumer_radius=self.radius.clone(),
+            kind_mode=self.kind_mode,
+            S=support_matrix(self.pos, self.cfg.comm_radius, self.active),
+            active=self.active.clone(),
+        )
+
+    def _check_actions(self, actions: torch.Tensor) -> torch.Tensor:
+        c = self.cfg
+        shape = (self.B, c.n_agents, c.dim)
+        if not isinstance(actions, torch.Tensor):
+            raise TypeError(
+                f"actions must be a torch.Tensor of shape {shape}, got {type(actions).__name__}"
+            )
+        if tuple(actions.shape) != shape:
+            raise ValueError(
+                f"actions has shape {tuple(actions.shape)}: expected [B, N, n] = {shape}"
+            )
+        actions = actions.to(device=self.device, dtype=self.dtype)
+        if not torch.isfinite(actions).all():
+            raise ValueError("actions contain NaN or infinite values")
+        speed = actions.norm(dim=-1, keepdim=True)  # [B, N, 1]
+        if c.strict_actions:
+            if (speed > c.v_max * (1 + 1e-5)).any():
+                raise ValueError(
+                    f"actions exceed v_max={c.v_max} (max |u| = {speed.max().item():.4g}); "
+                    "accepted: |u|_2 <= v_max, or set strict_actions=False to clip radially"
+                )
+            return actions
+        return actions * (c.v_max / speed.clamp_min(c.v_max))  # radial clip
+
+    # ------------------------------------------------------------------ step
+    def step(
+        self, actions: torch.Tensor
+    ) -> tuple[Obs, torch.Tensor, torch.Tensor, torch.Tensor, dict]:
+        """Advance every environment by ``dt``.
+
+        Returns ``(obs, reward[B, N], terminated[B], truncated[B], info)``; ``info`` holds each
+        reward term (``info["terms"]``), the released / delivered quantities, the assignment
+        used for ``rw_id``, collisions and the running demand-satisfied metric.
+        """
+        c = self.cfg
+        u = self._check_actions(actions)
+        if bool((self.steps >= c.max_steps).any()):
+            raise RuntimeError("step() called on an episode past max_steps: call reset() first")
+        # Scripted drains happen before motion: a drained agent is disabled at once.
+        drained = self._apply_drains()
+        newly_disabled = self._disable_empty() if c.discharging else torch.zeros_like(self.active)
+        rewarded = self.active.clone()  # agents in the game for this step's reward
+        u = u * self.active.unsqueeze(-1)  # disabled agents stop
+
+        pos_prev = self.pos
+        raw = pos_prev + c.dt * u
+        pos = raw.clamp(-1.0, 1.0)  # positions never leave Q
+        overshoot = (raw - pos).norm(dim=-1)  # [B, N]
+        self.pos = pos
+
+        dist = self._dist()  # [B, N, M]
+        at = at_consumer(dist, self.radius, self.active)  # [B, N, M]
+        outstanding_prev = self.outstanding
+        required = (self.requirement() > SATISFIED_TOL).any(-1)  # [B, M]
+
+        # Instantaneous kinds: delivered in full on arrival, in agent-index order.
+        offer = at.unsqueeze(-1).to(self.dtype) * (self.supply * self._inst).unsqueeze(2)
+        q = ordered_release(offer, self.remaining * self._inst)  # [B, N, M, K]
+        rem_prev = self.remaining
+        self.remaining = (self.remaining - q.sum(1)).clamp_min(0.0)
+        self.supply = self.supply - q.sum(2)
+        self.contributed = self.contributed | (q > 0)
+        completed = (
+            (rem_prev > SATISFIED_TOL) & (self.remaining <= SATISFIED_TOL) & (self._inst > 0)
+        )
+
+        # Persistent kinds: delivered while the agent stays (supplies not consumed...).
+        self.outstanding, deliv = self._outstanding(at, self.supply)
+        # ...except in the discharging variant, where a delivering supply decays.
+        if c.discharging and c.discharge_rate > 0:
+            decay = c.discharge_rate * c.dt * (deliv.sum(2) > 0).to(self.dtype)
+            self.supply = (self.supply - decay * self._pers).clamp_min(0.0)
+            newly_disabled = newly_disabled | self._disable_empty()  # landed at end of step
+
+        pair = pairwise_dist(pos, pos)  # [B, N, N]
+        target = self.assignment.clamp_min(0)
+        tr = Transition(
+            pos_prev=pos_prev,
+            pos=pos,
+            overshoot=overshoot,
+            outstanding_prev=outstanding_prev,
+            outstanding=self.outstanding,
+            required=required,
+            released_inst=q,
+            delivered_pers=deliv,
+            completed=completed,
+            contributed=self.contributed,
+            target_pos=self.consumer_pos.gather(1, target.unsqueeze(-1).expand(-1, -1, c.dim)),
+            target_radius=self.radius.gather(1, target),
+            has_target=self.assignment >= 0,
+            pair_dist=pair,
+            active=rewarded,
+        )
+        terms = reward_terms(tr, c.reward, c.collision_eps)
+        reward = torch.stack([terms[k] for k in TERMS]).sum(0)
+
+        both = self.active.unsqueeze(2) & self.active.unsqueeze(1)
+        n_coll = (torch.triu(pair < c.collision_eps, diagonal=1) & both).sum((1, 2))  # [B]
+        self.collisions += n_coll
+        self.pers_met_sum += deliv.sum((1, 2, 3))
+        self.steps += 1
+        assign_used = self.assignment.clone()
+
+        # Events that change supplies or demands trigger a new assignment (SPEC §3).
+        changed = (q.sum((1, 2, 3)) > 0) | newly_disabled.any(-1) | drained
+        self._reassign(changed.nonzero().squeeze(-1))
+
+        truncated = self.steps >= c.max_steps
+        terminated = torch.zeros_like(truncated)
+        info = {
+            "terms": terms,
+            "released": q.sum(2),  # [B, N, K] instantaneous released per agent
+            "delivered_persistent": deliv.sum(2),  # [B, N, K]
+            "released_at": q.sum(1),  # [B, M, K] instantaneous received per consumer
+            "delivered_at": deliv.sum(1),  # [B, M, K] persistent received per consumer
+            "assignment": assign_used,  # [B, N] used for rw_id on this step
+            "assign_optimal": self.assign_optimal.clone(),
+            "collisions": n_coll,
+            "demand_satisfied": self.demand_satisfied(),
+            "newly_disabled": newly_disabled,
+        }
+        return self.observe(), reward, terminated, truncated, info
+
+    # ------------------------------------------------------------------ discharging
+    def _apply_drains(self) -> torch.Tensor:
+        """Scripted drains of ``cfg.drain_events`` due at the current step; ``[B]`` bool."""
+        drained = torch.zeros(self.B, dtype=torch.bool, device=self.device)
+        for step, agent in self.cfg.drain_events:
+            due = self.steps == step
+            if due.any():
+                self.drain(due, agent)
+                drained |= due
+        return drained
+
+    def drain(self, env_mask: torch.Tensor, agent: int) -> None:
+        """Drop ``agent``'s persistent supplies to zero in the environments of ``env_mask[B]``
+        (a scripted discharge; the agent is disabled at the end of the step)."""
+        keep = 1.0 - env_mask.to(self.dtype).unsqueeze(-1) * self._pers  # [B, K]
+        self.supply[:, agent] = self.supply[:, agent] * keep
+
+    def _disable_empty(self) -> torch.Tensor:
+        """Disable agents whose persistent supplies all reached zero (they carried some)."""
+        had = (self.supply0 * self._pers).sum(-1) > 0
+        empty = (self.supply * self._pers).sum(-1) <= 0
+        newly = had & empty & self.active
+        self.active = self.active & ~newly
+        return newly
+
+    # ------------------------------------------------------------------ metrics
+    def demand_satisfied(self) -> torch.Tensor:
+        """``[B]`` fraction of the total initial demand met so far in the episode: the
+        instantaneous demand delivered plus the persistent demand met, time-averaged."""
+        total = self.demand0.sum((1, 2)).clamp_min(1e-12)
+        inst = ((self.demand0 - self.remaining) * self._inst).sum((1, 2))
+        pers = self.pers_met_sum / self.steps.clamp_min(1).to(self.dtype)
+        return (inst + pers) / total

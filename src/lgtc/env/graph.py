@@ -1,0 +1,35 @@
+"""Communication graph and geometry helpers (SPEC §1)."""
+
+from __future__ import annotations
+
+import torch
+
+
+def pairwise_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Euclidean distances ``[B, P, Q]`` between ``a[B, P, n]`` and ``b[B, Q, n]``.
+
+    Computed from differences (not the ``|a|^2 + |b|^2 - 2ab`` trick) so that zero distances
+    are exact and thresholds are reproducible.
+    """
+    return (a.unsqueeze(2) - b.unsqueeze(1)).norm(dim=-1)
+
+
+def adjacency(pos: torch.Tensor, radius: float, active: torch.Tensor) -> torch.Tensor:
+    """Adjacency ``A[B, N, N]`` (float): ``A_ij = 1`` iff ``i != j``, both active and
+    ``|p_i - p_j| <= radius`` (the neighbourhood N_i of paper §II)."""
+    d = pairwise_dist(pos, pos)  # [B, N, N]
+    N = pos.shape[1]
+    eye = torch.eye(N, dtype=torch.bool, device=pos.device)
+    both = active.unsqueeze(2) & active.unsqueeze(1)
+    return ((d <= radius) & both & ~eye).to(pos.dtype)
+
+
+def left_normalize(adj: torch.Tensor) -> torch.Tensor:
+    """``S = D^-1 A`` (rows sum to 1; an isolated agent has a zero row), per the paper's Remark."""
+    deg = adj.sum(-1, keepdim=True)  # [B, N, 1]
+    return adj / deg.clamp_min(1.0)
+
+
+def support_matrix(pos: torch.Tensor, radius: float, active: torch.Tensor) -> torch.Tensor:
+    """The graph support ``S[B, N, N]`` used by the model: left-normalized adjacency."""
+    return left_normalize(adjacency(pos, radius, active))

@@ -1,0 +1,78 @@
+"""The structured observation of the batched environment (SPEC §1, paper §II).
+
+Agent ``i`` observes only its own position and supply, every consumer's position, radius and
+outstanding demand, and the kinds' depletion modes; what it learns of other agents comes only
+through ``S`` (its neighbours' messages). ``Obs`` keeps the team's observations together,
+batch first, so that a decentralized model can be evaluated for all agents at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import torch
+
+
+@dataclass(frozen=True)
+class Obs:
+    """Team observation, batch first. Dims: B envs, N agents, M consumers, K kinds, n space."""
+
+    agent_pos: torch.Tensor
+    """[B, N, n] own positions p_i."""
+    agent_supply: torch.Tensor
+    """[B, N, K] own supplies so_i (zero on kinds not carried)."""
+    consumer_pos: torch.Tensor
+    """[B, M, n] consumer positions d_m."""
+    consumer_demand: torch.Tensor
+    """[B, M, K] outstanding demands de_m(t) (zero on kinds not demanded)."""
+    consumer_radius: torch.Tensor
+    """[B, M] interaction radii R_m."""
+    kind_mode: torch.Tensor
+    """[K] long, depletion mode per kind: 0 instantaneous, 1 persistent."""
+    S: torch.Tensor
+    """[B, N, N] left-normalized adjacency D^-1 A of the communication graph (zero rows if isolated)."""
+    active: torch.Tensor
+    """[B, N] bool, False for disabled agents (they are not in the graph)."""
+
+    @property
+    def batch_size(self) -> int:
+        return self.agent_pos.shape[0]
+
+    @property
+    def n_agents(self) -> int:
+        return self.agent_pos.shape[1]
+
+    @property
+    def n_consumers(self) -> int:
+        return self.consumer_pos.shape[1]
+
+    def index(self, idx: torch.Tensor | slice | int) -> Obs:
+        """The observation of a subset of environments (the batch dim is kept)."""
+        if isinstance(idx, int):
+            idx = slice(idx, idx + 1)
+        kw = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            kw[f.name] = v if f.name == "kind_mode" else v[idx]
+        return Obs(**kw)
+
+    def to(self, device: torch.device | str) -> Obs:
+        return Obs(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
+
+
+def flatten_obs(obs: Obs) -> torch.Tensor:
+    """Each agent's local observation as one flat vector, ``[B, N, obs_dim]``.
+
+    Layout per agent: ``[p_i (n), so_i (K), (d_m (n), de_m (K), R_m (1)) for m in 1..M,
+    mode (K)]``, matching ``EnvConfig.obs_dim``. ``S`` is not included: neighbours' messages
+    are exchanged by the model.
+    """
+    B, N, _ = obs.agent_pos.shape
+    M = obs.consumer_pos.shape[1]
+    cons = torch.cat(
+        [obs.consumer_pos, obs.consumer_demand, obs.consumer_radius.unsqueeze(-1)], dim=-1
+    )  # [B, M, n + K + 1]
+    cons = cons.reshape(B, 1, -1).expand(B, N, -1)  # [B, N, M (n + K + 1)]
+    mode = obs.kind_mode.to(obs.agent_pos.dtype).expand(B, N, -1)  # [B, N, K]
+    del M
+    return torch.cat([obs.agent_pos, obs.agent_supply, cons, mode], dim=-1)

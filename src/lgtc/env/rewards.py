@@ -1,0 +1,96 @@
+"""The reward terms of SPEC §2 (paper §III.A, the sum rw_i = rw_id + rw_im + ...), as a pure
+function of one step's transition. Every term is ``[B, N]`` and returned separately.
+
+Disabled agents (and agents of no term) receive 0 for every term.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from lgtc.env.config import RewardConfig
+
+#: Demand below this is treated as satisfied (for the completion and coverage tests only;
+#: quantities themselves are never rounded, so conservation stays exact).
+SATISFIED_TOL = 1e-6
+
+TERMS = ("rw_id", "rw_im", "rw_is", "rw_rc", "rw_ij", "rw_s", "rw_g", "rw_b")
+
+
+@dataclass(frozen=True)
+class Transition:
+    """What the reward needs from one step. Shapes: B envs, N agents, M consumers, K kinds."""
+
+    pos_prev: torch.Tensor  # [B, N, n] positions before the step
+    pos: torch.Tensor  # [B, N, n] positions after the step
+    overshoot: torch.Tensor  # [B, N] distance the command pushed past the boundary
+    outstanding_prev: torch.Tensor  # [B, M, K] outstanding demand de(t-1)
+    outstanding: torch.Tensor  # [B, M, K] outstanding demand de(t)
+    required: torch.Tensor  # [B, M] bool, consumer had outstanding demand to serve this step
+    released_inst: torch.Tensor  # [B, N, M, K] instantaneous quantities released
+    delivered_pers: torch.Tensor  # [B, N, M, K] persistent quantities being delivered
+    completed: torch.Tensor  # [B, M, K] bool, instantaneous demand fully met on this step
+    contributed: torch.Tensor  # [B, N, M, K] bool, agent ever released to that demand
+    target_pos: torch.Tensor  # [B, N, n] position of the assigned consumer d_{a_i}
+    target_radius: torch.Tensor  # [B, N] radius R_{a_i}
+    has_target: torch.Tensor  # [B, N] bool, the agent has an assignment
+    pair_dist: torch.Tensor  # [B, N, N] distances between agents after the step
+    active: torch.Tensor  # [B, N] bool
+
+
+def reward_terms(tr: Transition, g: RewardConfig, eps: float) -> dict[str, torch.Tensor]:
+    """Each reward term ``[B, N]`` of SPEC §2 for one transition."""
+    act = tr.active.to(tr.pos.dtype)  # [B, N]
+    N = tr.pos.shape[1]
+
+    # rw_g: team-wide demand reduction sum_{l,m} (de_ml(t-1) - de_ml(t)).
+    reduction = (tr.outstanding_prev - tr.outstanding).sum(dim=(1, 2))  # [B]
+    rw_g = g.g_global * reduction.unsqueeze(1) * act
+
+    # rw_s: every consumer with outstanding demand has at least one agent releasing at it.
+    releasing = (tr.released_inst + tr.delivered_pers).sum(-1) > 0  # [B, N, M]
+    covered = releasing.any(dim=1)  # [B, M]
+    all_cov = (covered | ~tr.required).all(-1) & tr.required.any(-1)  # [B]
+    rw_s = g.g_sync * all_cov.to(act.dtype).unsqueeze(1) * act
+
+    # rw_ij: -g (eps^2 - |p_i - p_j|^2) for each other active agent closer than eps.
+    both = tr.active.unsqueeze(2) & tr.active.unsqueeze(1)
+    eye = torch.eye(N, dtype=torch.bool, device=tr.pos.device)
+    close = (tr.pair_dist < eps) & both & ~eye
+    pen = (eps**2 - tr.pair_dist**2).clamp_min(0.0) * close
+    rw_ij = -g.g_collision * pen.sum(-1)
+
+    # rw_im: proportional to the instantaneous quantity released this step.
+    rw_im = g.g_release * tr.released_inst.sum(dim=(2, 3))
+
+    # rw_rc: each contributor to an instantaneous demand completed on this step.
+    done = (tr.contributed & tr.completed.unsqueeze(1)).sum(dim=(2, 3))
+    rw_rc = g.g_complete * done.to(act.dtype) * act
+
+    # rw_is: fixed bonus while satisfying a persistent demand.
+    rw_is = g.g_persist * (tr.delivered_pers.sum(dim=(2, 3)) > 0).to(act.dtype)
+
+    # rw_id: progress towards the assigned consumer outside R_{a_i}; gamma_id inside.
+    d_prev = (tr.pos_prev - tr.target_pos).pow(2).sum(-1)
+    d_now = (tr.pos - tr.target_pos).pow(2).sum(-1)
+    inside = d_now.sqrt() <= tr.target_radius
+    rw_id = torch.where(
+        inside, torch.full_like(d_now, g.g_assign_inside), g.g_assign * (d_prev - d_now)
+    )
+    rw_id = rw_id * (tr.has_target & tr.active).to(act.dtype)
+
+    # rw_b: penalty for pushing against the arena boundary.
+    rw_b = -g.g_boundary * tr.overshoot * act
+
+    return {
+        "rw_id": rw_id,
+        "rw_im": rw_im,
+        "rw_is": rw_is,
+        "rw_rc": rw_rc,
+        "rw_ij": rw_ij,
+        "rw_s": rw_s,
+        "rw_g": rw_g,
+        "rw_b": rw_b,
+    }
