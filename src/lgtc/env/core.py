@@ -151,6 +151,42 @@ class ResourceEnv:
         self.outstanding[idx] = self._outstanding(at, self.supply)[0][idx]
         self._reassign(idx)
 
+    def reset_where(self, mask: torch.Tensor) -> Obs:
+        """Reset the environments where ``mask[B]`` is True (e.g. the truncated ones)."""
+        if mask.shape != (self.B,) or mask.dtype != torch.bool:
+            raise ValueError(
+                f"mask must be a bool tensor of shape ({self.B},), got {mask.dtype} {tuple(mask.shape)}"
+            )
+        idx = mask.nonzero().squeeze(-1)
+        if idx.numel():
+            self._load(idx, sample_scene(self.cfg, len(idx), self.gen))
+        return self.observe()
+
+    _STATE = (
+        "pos", "supply", "supply0", "consumer_pos", "demand0", "remaining", "radius", "active",
+        "contributed", "assignment", "assign_optimal", "steps", "outstanding", "pers_met_sum",
+        "collisions",
+    )  # fmt: skip
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """Every state tensor and the generator state (for exact resume of a training run)."""
+        sd = {k: getattr(self, k).clone() for k in self._STATE}
+        sd["generator"] = self.gen.get_state()
+        return sd
+
+    def load_state_dict(self, sd: dict[str, torch.Tensor]) -> None:
+        missing = [k for k in (*self._STATE, "generator") if k not in sd]
+        if missing:
+            raise ValueError(f"environment state is missing {missing}")
+        for k in self._STATE:
+            cur = getattr(self, k)
+            if sd[k].shape != cur.shape:
+                raise ValueError(
+                    f"environment state {k} has shape {tuple(sd[k].shape)}, expected {tuple(cur.shape)}"
+                )
+            setattr(self, k, sd[k].to(device=cur.device, dtype=cur.dtype).clone())
+        self.gen.set_state(sd["generator"].clone())
+
     # ------------------------------------------------------------------ helpers
     def _dist(self) -> torch.Tensor:
         return pairwise_dist(self.pos, self.consumer_pos)  # [B, N, M]

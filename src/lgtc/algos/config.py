@@ -1,0 +1,158 @@
+"""Configuration of PPO-family training (paper §III.C, Table I)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from lgtc.env.config import EnvConfig
+from lgtc.models.config import ModelConfig
+
+ALGOS = ("lgtc-ippo", "ippo")
+
+
+def _require(cond: bool, name: str, accepted: str, value: object) -> None:
+    if not cond:
+        raise ValueError(f"PPOConfig.{name}={value!r} is invalid: accepted values are {accepted}")
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """IPPO hyper-parameters; defaults are Table I's where the paper gives them."""
+
+    total_steps: int = 1_000_000
+    """Training budget in environment transitions (one transition = one env step of one env)."""
+    num_envs: int = 32
+    """B, environments stepped together during the rollout."""
+    rollout: int = 6144
+    """Transitions collected per update, over all environments (Table I: 6144)."""
+    batch_size: int = 64
+    """Sequence chunks per minibatch (Table I: 64); each chunk is ``chunk_len`` steps of one
+    environment with all its agents."""
+    chunk_len: int = 8
+    """Length of the BPTT chunks through the recurrent LGTC state (stored state at the start)."""
+    epochs: int = 4
+    """Passes over the rollout per update (Table I: 4)."""
+    gamma: float = 0.99
+    """Discount factor."""
+    lam: float = 0.95
+    """GAE lambda."""
+    clip: float = 0.2
+    """PPO clipping epsilon."""
+    lr: float = 2e-4
+    """Adam learning rate (both networks)."""
+    max_grad_norm: float = 0.5
+    """Gradient-norm clip, applied to each network separately."""
+    reg_alpha: float = 0.1
+    """alpha of the contractivity regularizer alpha * Pi (LGTC-IPPO only)."""
+    ent_coef: float = 0.0
+    """Entropy bonus coefficient (Table I: none for the PPO family)."""
+    norm_adv: bool = True
+    """Normalize advantages over the rollout (valid samples only)."""
+    target_kl: float | None = None
+    """If set, stop an update's epochs early once the approximate KL exceeds it."""
+
+    def __post_init__(self) -> None:
+        for name in ("total_steps", "num_envs", "rollout", "batch_size", "chunk_len", "epochs"):
+            v = getattr(self, name)
+            _require(
+                isinstance(v, int) and not isinstance(v, bool) and v >= 1,
+                name,
+                "an integer >= 1",
+                v,
+            )
+        _require(
+            self.rollout % self.num_envs == 0,
+            "rollout",
+            f"a multiple of num_envs={self.num_envs}",
+            self.rollout,
+        )
+        _require(
+            self.rollout_len % self.chunk_len == 0,
+            "chunk_len",
+            f"a divisor of rollout / num_envs = {self.rollout_len}",
+            self.chunk_len,
+        )
+        for name in ("gamma", "lam"):
+            v = getattr(self, name)
+            _require(math.isfinite(v) and 0 <= v <= 1, name, "a number in [0, 1]", v)
+        for name in ("clip", "lr", "max_grad_norm"):
+            v = getattr(self, name)
+            _require(math.isfinite(v) and v > 0, name, "a finite number > 0", v)
+        for name in ("reg_alpha", "ent_coef"):
+            v = getattr(self, name)
+            _require(math.isfinite(v) and v >= 0, name, "a finite number >= 0", v)
+        _require(
+            self.target_kl is None or (math.isfinite(self.target_kl) and self.target_kl > 0),
+            "target_kl",
+            "None or a finite number > 0",
+            self.target_kl,
+        )
+
+    @property
+    def rollout_len(self) -> int:
+        """Steps per environment in one rollout."""
+        return self.rollout // self.num_envs
+
+    @property
+    def n_chunks(self) -> int:
+        """Sequence chunks per rollout."""
+        return self.rollout // self.chunk_len
+
+    @property
+    def n_updates(self) -> int:
+        """Updates needed to reach ``total_steps`` (the last may overshoot by < one rollout)."""
+        return -(-self.total_steps // self.rollout)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A training run: algorithm, task, network and PPO settings."""
+
+    algo: str = "lgtc-ippo"
+    """'lgtc-ippo' (LGTC network + regularizer) or 'ippo' (consensus-free network)."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """The task."""
+    model: ModelConfig = field(default_factory=ModelConfig)
+    """Network architecture; its ``variant`` is set from ``algo`` (see ``model_config``)."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO hyper-parameters."""
+    seed: int = 0
+    """Seed of parameters, environments and action sampling."""
+    run_dir: str = "runs/lgtc-ippo"
+    """Output directory: logs, checkpoints, config."""
+    checkpoint_every: int = 10
+    """Write a checkpoint every this many updates (and at the end)."""
+    threads: int = 0
+    """torch intra-op threads (0: leave torch's default)."""
+    tensorboard: bool = True
+    """Write TensorBoard event files under run_dir/tb."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(
+                f"TrainConfig.algo={self.algo!r} is invalid: accepted values are {ALGOS}"
+            )
+        if not isinstance(self.checkpoint_every, int) or self.checkpoint_every < 1:
+            raise ValueError(
+                f"TrainConfig.checkpoint_every={self.checkpoint_every!r} is invalid: accepted values are integers >= 1"
+            )
+        if not isinstance(self.threads, int) or self.threads < 0:
+            raise ValueError(
+                f"TrainConfig.threads={self.threads!r} is invalid: accepted values are integers >= 0"
+            )
+        if self.model.dim != self.env.dim or self.model.n_kinds != self.env.n_kinds:
+            raise ValueError(
+                f"TrainConfig.model (dim={self.model.dim}, n_kinds={self.model.n_kinds}) must match "
+                f"env (dim={self.env.dim}, n_kinds={self.env.n_kinds})"
+            )
+
+    @property
+    def model_config(self) -> ModelConfig:
+        """The network config with the variant the algorithm needs."""
+        from dataclasses import replace
+
+        variant = "lgtc" if self.algo == "lgtc-ippo" else "ippo"
+        return replace(self.model, variant=variant, v_max=self.env.v_max)

@@ -1,0 +1,69 @@
+"""PPO losses as pure functions returning their terms and diagnostics (paper §III.C).
+
+Each agent has its own advantage and value (IPPO); parameters are shared across agents, so the
+per-agent terms are averaged over all (time, env, agent) samples that are valid.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def _masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    if mask is None:
+        return x.mean()
+    m = mask.to(x.dtype)
+    return (x * m).sum() / m.sum().clamp_min(1.0)
+
+
+def clipped_surrogate(
+    logp: torch.Tensor,
+    logp_old: torch.Tensor,
+    adv: torch.Tensor,
+    clip: float = 0.2,
+    mask: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Clipped PPO policy loss ``-E[min(r A, clip(r, 1-eps, 1+eps) A)]`` (paper's ``J_pi``).
+
+    All inputs share one shape; ``mask`` (bool) selects valid samples (e.g. active agents).
+    Returns the loss and diagnostics: ``approx_kl`` (the unbiased ``(r - 1) - log r``
+    estimator), ``clip_frac`` (share of samples where clipping changed the objective) and
+    ``ratio_mean``.
+    """
+    log_ratio = logp - logp_old
+    ratio = log_ratio.exp()
+    unclipped = ratio * adv
+    clipped = ratio.clamp(1.0 - clip, 1.0 + clip) * adv
+    loss = -_masked_mean(torch.minimum(unclipped, clipped), mask)
+    with torch.no_grad():
+        diag = {
+            "approx_kl": _masked_mean((ratio - 1.0) - log_ratio, mask),
+            "clip_frac": _masked_mean((clipped < unclipped).to(adv.dtype), mask),
+            "ratio_mean": _masked_mean(ratio, mask),
+        }
+    return loss, diag
+
+
+def value_loss(
+    value: torch.Tensor,
+    returns: torch.Tensor,
+    mask: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Squared error ``E[(V - (A + V_old))^2]`` (paper's ``J_V``; ``returns = A + V_old``).
+
+    Returns the loss and ``explained_variance`` ``1 - Var[R - V] / Var[R]`` over valid samples.
+    """
+    loss = _masked_mean((value - returns).pow(2), mask)
+    with torch.no_grad():
+        v, r = (value, returns) if mask is None else (value[mask], returns[mask])
+        var_r = r.var(unbiased=False) if r.numel() > 1 else r.new_tensor(0.0)
+        ev = 1.0 - (r - v).var(unbiased=False) / var_r if var_r > 0 else r.new_tensor(float("nan"))
+    return loss, {"explained_variance": ev}
+
+
+def normalize_advantages(adv: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Zero-mean, unit-std advantages over the valid samples (standard PPO practice)."""
+    if mask is None:
+        return (adv - adv.mean()) / (adv.std(unbiased=False) + 1e-8)
+    a = adv[mask]
+    return (adv - a.mean()) / (a.std(unbiased=False) + 1e-8)

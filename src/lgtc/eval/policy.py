@@ -1,0 +1,54 @@
+"""A trained network as a policy callable ``(env, obs) -> actions`` for rollouts and rendering."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from lgtc.algos.config import TrainConfig
+from lgtc.checkpoint import load_checkpoint, unprefixed
+from lgtc.configio import from_dict
+from lgtc.env import Obs, ResourceEnv
+from lgtc.models import Aux, LGTCNet, clip_velocity
+
+
+class NetPolicy:
+    """Runs a policy ``LGTCNet`` at the environment rate with its recurrent team state.
+
+    The state of environment ``b`` is reset to ``x(0)`` whenever ``env.steps[b] == 0`` (a
+    fresh episode), so one object serves consecutive episodes. ``deterministic`` uses the
+    Gaussian mean; otherwise samples with ``generator``. Works for any N, M (same weights).
+    """
+
+    def __init__(
+        self, net: LGTCNet, deterministic: bool = True, generator: torch.Generator | None = None
+    ) -> None:
+        if net.head != "policy":
+            raise ValueError(f"NetPolicy needs a 'policy' network, got head={net.head!r}")
+        self.net, self.deterministic, self.gen = net.eval(), deterministic, generator
+        self.x: torch.Tensor | None = None
+        self.aux: Aux | None = None
+
+    @torch.no_grad()
+    def __call__(self, env: ResourceEnv, obs: Obs) -> torch.Tensor:
+        B, N = obs.active.shape
+        if self.x is None or tuple(self.x.shape[:2]) != (B, N):
+            self.x = self.net.initial_state(B, N, dtype=obs.agent_pos.dtype)
+        fresh = env.steps == 0
+        if fresh.any():
+            self.x = LGTCNet.reset_state(self.x, fresh)
+        out, self.x, self.aux = self.net(obs, self.x)
+        z = out.mean
+        if not self.deterministic:
+            z = z + out.std * torch.randn(z.shape, generator=self.gen, dtype=z.dtype)
+        return clip_velocity(z, self.net.cfg.v_max)
+
+
+def load_policy(path: str | Path) -> tuple[LGTCNet, TrainConfig]:
+    """The policy network and the run's config from a checkpoint (no code is executed)."""
+    tensors, meta = load_checkpoint(path)
+    cfg = from_dict(TrainConfig, meta["config"])
+    net = LGTCNet(cfg.model_config, "policy")
+    net.load_state_dict(unprefixed("policy", tensors))
+    return net, cfg

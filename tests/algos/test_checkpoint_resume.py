@@ -1,0 +1,92 @@
+"""Checkpoints: round trip, safe loading, corrupt files, and exact resume after a kill."""
+
+from __future__ import annotations
+
+import json
+import pickle
+from pathlib import Path
+
+import pytest
+import torch
+
+from lgtc.algos.config import PPOConfig, TrainConfig
+from lgtc.algos.runner import load_trainer, save_trainer, train
+from lgtc.checkpoint import CheckpointError, load_checkpoint, resolve_checkpoint
+from lgtc.env import EnvConfig
+from lgtc.models import ModelConfig
+
+
+def tiny(run_dir: Path, algo: str = "lgtc-ippo", total: int = 3 * 64) -> TrainConfig:
+    return TrainConfig(
+        algo=algo,
+        env=EnvConfig(n_agents=3, n_consumers=2, n_kinds=2, max_steps=12, kinds_per_consumer=1),
+        model=ModelConfig(n_kinds=2, feat_dim=16, state_dim=8, encoder_hidden=16, hidden=(32,)),
+        ppo=PPOConfig(total_steps=total, num_envs=4, rollout=64, batch_size=4, chunk_len=4, epochs=2),
+        seed=3, run_dir=str(run_dir), checkpoint_every=1, tensorboard=False, progress=False,
+    )  # fmt: skip
+
+
+def params(tr) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in [*tr.policy.parameters(), *tr.value.parameters()]]
+
+
+def test_checkpoint_round_trip(tmp_path):
+    tr = train(tiny(tmp_path / "a", total=64))
+    ck = save_trainer(tr, tmp_path / "b", wall_s=1.0)
+    tr2, meta = load_trainer(ck)
+    assert meta["update"] == 1 and meta["env_steps"] == 64
+    assert all(torch.equal(a, b) for a, b in zip(params(tr), params(tr2)))
+    assert torch.equal(tr.env.pos, tr2.env.pos) and torch.equal(tr.x_pi, tr2.x_pi)
+    assert torch.equal(tr.gen.get_state(), tr2.gen.get_state())
+    s1, s2 = tr.opt.state_dict()["state"], tr2.opt.state_dict()["state"]
+    assert all(torch.equal(s1[k]["exp_avg"], s2[k]["exp_avg"]) for k in s1)
+
+
+@pytest.mark.parametrize("algo", ["lgtc-ippo", "ippo"])
+def test_killed_and_resumed_run_matches_uninterrupted(tmp_path, algo):
+    full = train(tiny(tmp_path / "full", algo))
+    # "Kill" after the first update: keep only the first checkpoint, then resume.
+    part_dir = tmp_path / "part"
+    train(tiny(part_dir, algo, total=64))
+    cfg = json.loads((part_dir / "config.json").read_text())
+    cfg["ppo"]["total_steps"] = 3 * 64
+    ck = resolve_checkpoint(part_dir)
+    meta = json.loads((ck / "meta.json").read_text())
+    meta["config"]["ppo"]["total_steps"] = 3 * 64  # the run was meant to go on
+    (ck / "meta.json").write_text(json.dumps(meta))
+    resumed = train(resume=part_dir)
+    assert resumed.update_idx == 3
+    assert all(torch.equal(a, b) for a, b in zip(params(full), params(resumed)))
+    rows = (part_dir / "progress.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + 3  # header + one row per update, none duplicated
+
+
+def test_loading_executes_no_code(tmp_path):
+    tr = train(tiny(tmp_path / "a", total=64))
+    ck = resolve_checkpoint(tmp_path / "a")
+    # A pickle payload in place of the tensors must be rejected, not executed.
+    marker = tmp_path / "pwned"
+
+    class Evil:
+        def __reduce__(self):
+            return (Path.touch, (marker,))
+
+    (ck / "tensors.safetensors").write_bytes(pickle.dumps(Evil()))
+    with pytest.raises(CheckpointError, match="corrupt"):
+        load_checkpoint(ck)
+    assert not marker.exists()
+    del tr
+
+
+def test_truncated_or_missing_checkpoint_gives_clear_error(tmp_path):
+    train(tiny(tmp_path / "a", total=64))
+    ck = resolve_checkpoint(tmp_path / "a")
+    data = (ck / "tensors.safetensors").read_bytes()
+    (ck / "tensors.safetensors").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="corrupt or truncated"):
+        load_checkpoint(ck)
+    (ck / "meta.json").write_text('{"format": "lgtc-checkpoint-v1", "st')
+    with pytest.raises(CheckpointError, match="meta.json"):
+        load_checkpoint(ck)
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        load_checkpoint(tmp_path / "nowhere")
