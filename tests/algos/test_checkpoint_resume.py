@@ -86,7 +86,7 @@ def test_truncated_or_missing_checkpoint_gives_clear_error(tmp_path):
     with pytest.raises(CheckpointError, match="corrupt or truncated"):
         load_checkpoint(ck)
     (ck / "meta.json").write_text('{"format": "lgtc-checkpoint-v1", "st')
-    with pytest.raises(CheckpointError, match="meta.json"):
+    with pytest.raises(CheckpointError, match=r"meta\.json"):
         load_checkpoint(ck)
     with pytest.raises(CheckpointError, match="no checkpoint"):
         load_checkpoint(tmp_path / "nowhere")
