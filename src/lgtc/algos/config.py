@@ -129,6 +129,8 @@ class TrainConfig:
     """Write TensorBoard event files under run_dir/tb."""
     progress: bool = True
     """Show a progress bar."""
+    max_minutes: float | None = None
+    """Wall-clock cap: stop after the update that crosses it (with a checkpoint); None: none."""
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -143,6 +145,8 @@ class TrainConfig:
             raise ValueError(
                 f"TrainConfig.threads={self.threads!r} is invalid: accepted values are integers >= 0"
             )
+        if self.max_minutes is not None and not (math.isfinite(self.max_minutes) and self.max_minutes > 0):
+            raise ValueError(f"TrainConfig.max_minutes={self.max_minutes!r} is invalid: accepted values are None or a number > 0")
         if self.model.dim != self.env.dim or self.model.n_kinds != self.env.n_kinds:
             raise ValueError(
                 f"TrainConfig.model (dim={self.model.dim}, n_kinds={self.model.n_kinds}) must match "

@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import time
 from pathlib import Path
 
 import torch
@@ -132,8 +133,6 @@ def train(cfg: TrainConfig | None = None, resume: str | Path | None = None) -> P
             unit="step",
             dynamic_ncols=True,
         )
-    import time
-
     t_start = time.perf_counter()
     last: dict[str, float] = {}
     while tr.update_idx < cfg.ppo.n_updates:
@@ -154,8 +153,11 @@ def train(cfg: TrainConfig | None = None, resume: str | Path | None = None) -> P
                 sat=f"{last.get('demand_satisfied', float('nan')):.3f}",
                 sps=f"{logs['steps_per_s']:.0f}",
             )
-        if tr.update_idx % cfg.checkpoint_every == 0 or tr.update_idx == cfg.ppo.n_updates:
+        out_of_time = cfg.max_minutes is not None and time.perf_counter() - t_start > 60 * cfg.max_minutes
+        if tr.update_idx % cfg.checkpoint_every == 0 or tr.update_idx == cfg.ppo.n_updates or out_of_time:
             save_trainer(tr, run, logs["wall_s"])
+        if out_of_time:
+            break
     if bar is not None:
         bar.close()
     if writer is not None:

@@ -1,0 +1,165 @@
+"""The ``lgtc eval``, ``lgtc render`` and ``lgtc demo`` commands."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+from tyro.conf import Positional
+
+from lgtc.algos.config import PPOConfig, TrainConfig
+from lgtc.checkpoint import atomic_write_text
+from lgtc.env import EnvConfig
+from lgtc.eval.policy import NetPolicy, load_policy
+
+
+def _task(cfg: EnvConfig, n_agents: int | None, n_consumers: int | None) -> EnvConfig:
+    kw = {}
+    if n_agents is not None:
+        kw["n_agents"] = n_agents
+    if n_consumers is not None:
+        kw["n_consumers"] = n_consumers
+    return replace(cfg, **kw) if kw else cfg
+
+
+def compare(
+    env_cfg: EnvConfig, policies: dict, episodes: int, seed: int, batch_size: int
+) -> dict[str, dict]:
+    """Every policy on the same seeded episodes; metrics per policy (see ``run_episodes``)."""
+    from lgtc.control.rollout import run_episodes
+
+    return {
+        name: run_episodes(env_cfg, pol, episodes, seed, batch_size)
+        for name, pol in policies.items()
+    }
+
+
+def _print_table(results: dict[str, dict]) -> None:
+    print(f"{'method':<12} {'return/agent':>14} {'demand satisfied':>18} {'collisions':>12}")
+    for name, r in results.items():
+        print(
+            f"{name:<12} {r['return_mean']:>8.3f} ± {r['return_std']:<5.3f}"
+            f"{r['demand_satisfied_mean']:>10.3f} ± {r['demand_satisfied_std']:<5.3f}"
+            f"{r['collisions_mean']:>8.2f}"
+        )
+
+
+def _baselines(env_cfg: EnvConfig) -> dict:
+    from lgtc.control.expert import Expert
+    from lgtc.control.heuristic import NearestDemandHeuristic
+
+    return {"expert": Expert(env_cfg), "heuristic": NearestDemandHeuristic(env_cfg)}
+
+
+def eval_command(
+    checkpoint: Positional[str],
+    episodes: int = 100,
+    seed: int = 12345,
+    batch_size: int = 25,
+    n_agents: int | None = None,
+    n_consumers: int | None = None,
+    baselines: bool = True,
+    output: str | None = None,
+) -> dict[str, dict]:
+    """Evaluate a checkpoint (deterministic policy) against the expert and the heuristic on
+    the same seeded episodes: mean return per agent, demand satisfied, collisions.
+
+    Args:
+        checkpoint: a run directory (its latest checkpoint) or a checkpoint directory.
+        episodes: number of evaluation episodes.
+        seed: seed of the evaluation episodes (the same for every method).
+        batch_size: environments stepped together.
+        n_agents: evaluate at another N (same weights); default: the training task's.
+        n_consumers: evaluate at another M; default: the training task's.
+        baselines: also run the expert and the heuristic.
+        output: optional JSON file for the results.
+    """
+    net, cfg = load_policy(checkpoint)
+    env_cfg = _task(cfg.env, n_agents, n_consumers)
+    policies = {cfg.algo: NetPolicy(net)}
+    if baselines:
+        policies.update(_baselines(env_cfg))
+    res = compare(env_cfg, policies, episodes, seed, batch_size)
+    _print_table(res)
+    if output:
+        atomic_write_text(output, json.dumps(res, indent=1))
+    return res
+
+
+def render_command(
+    checkpoint: Positional[str],
+    output: str = "episode.gif",
+    seed: int = 0,
+    n_agents: int | None = None,
+    n_consumers: int | None = None,
+) -> str:
+    """Write an animation (GIF or MP4, by suffix) of one episode of a checkpoint's policy."""
+    from lgtc.eval.render import record_episode
+
+    net, cfg = load_policy(checkpoint)
+    env_cfg = _task(cfg.env, n_agents, n_consumers)
+    record_episode(env_cfg, NetPolicy(net), seed, output)
+    print(f"wrote {output}")
+    return output
+
+
+def demo_command(
+    out: str = "out",
+    minutes: float = 15.0,
+    total_steps: int = 2_000_000,
+    episodes: int = 50,
+    seed: int = 0,
+    threads: int = 2,
+) -> Path:
+    """Train LGTC-IPPO on the default task (N=10, M=4, 2 kinds per consumer) within a CPU
+    budget, evaluate it against the expert and the heuristic on the same episodes, and write
+    the learning curve, a bar chart of demand satisfied, an animation and the figures as JSON
+    into one new folder under ``out``.
+
+    Args:
+        out: parent folder; the demo writes ``out/demo-<time>/``.
+        minutes: wall-clock training budget (training stops after the update crossing it).
+        total_steps: training budget in environment transitions (whichever comes first).
+        episodes: evaluation episodes per method.
+        seed: training seed.
+        threads: torch threads.
+    """
+    from lgtc.algos.runner import train
+    from lgtc.eval.plots import bar_chart, learning_curve
+    from lgtc.eval.render import record_episode
+
+    torch.set_num_threads(threads)
+    folder = Path(out) / time.strftime("demo-%Y%m%d-%H%M%S")
+    folder.mkdir(parents=True, exist_ok=False)
+    cfg = TrainConfig(
+        run_dir=str(folder / "run"), seed=seed, max_minutes=minutes, threads=threads,
+        ppo=PPOConfig(total_steps=total_steps),
+    )  # fmt: skip
+    print(
+        f"[demo] training LGTC-IPPO for up to {minutes} min / {total_steps} steps -> {folder / 'run'}"
+    )
+    t0 = time.perf_counter()
+    tr = train(cfg)
+    train_min = (time.perf_counter() - t0) / 60
+    print(
+        f"[demo] trained {tr.env_steps} steps in {train_min:.1f} min; evaluating on {episodes} episodes"
+    )
+    policy = NetPolicy(tr.policy)
+    res = compare(
+        cfg.env, {"lgtc-ippo": policy, **_baselines(cfg.env)}, episodes, 10_000 + seed, 25
+    )
+    _print_table(res)
+    learning_curve({"LGTC-IPPO": folder / "run" / "progress.csv"}, folder / "learning_curve.png",
+                   reference={"expert": res["expert"]["demand_satisfied_mean"], "heuristic": res["heuristic"]["demand_satisfied_mean"]})  # fmt: skip
+    bar_chart({k: v["demand_satisfied_mean"] for k, v in res.items()}, {k: v["demand_satisfied_std"] for k, v in res.items()},
+              folder / "demand_satisfied.png", title=f"Default task, {episodes} episodes")  # fmt: skip
+    record_episode(cfg.env, NetPolicy(tr.policy), 10_000 + seed, folder / "episode.gif")
+    summary = {"train_minutes": train_min, "env_steps": tr.env_steps, "results": res}
+    atomic_write_text(folder / "results.json", json.dumps(summary, indent=1))
+    print(
+        f"[demo] wrote {folder}: learning_curve.png, demand_satisfied.png, episode.gif, results.json, run/"
+    )
+    return folder

@@ -1,0 +1,104 @@
+"""Figures from logged results: learning curves and bar charts (PNG, written atomically)."""
+
+from __future__ import annotations
+
+import csv
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+
+
+def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
+    """Save a matplotlib figure atomically (temp file in the same folder, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
+        os.replace(tmp, path)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+        plt.close(fig)
+    return path
+
+
+def read_progress(path: str | Path) -> dict[str, list[float]]:
+    """Columns of a ``progress.csv``; empty cells become NaN."""
+    cols: dict[str, list[float]] = {}
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            for k, v in row.items():
+                cols.setdefault(k, []).append(float(v) if v not in ("", None) else float("nan"))
+    return cols
+
+
+def learning_curve(
+    runs: Mapping[str, str | Path], path: str | Path, reference: Mapping[str, float] | None = None
+) -> Path:
+    """Episode return and demand satisfied against environment steps, one line per run.
+
+    ``reference`` maps a label (e.g. 'expert') to a demand-satisfied level drawn as a line.
+    """
+    fig, (ax_r, ax_d) = plt.subplots(1, 2, figsize=(10, 3.8))
+    for label, csv_path in runs.items():
+        c = read_progress(csv_path)
+        pts = [
+            (s, r, d)
+            for s, r, d in zip(c["env_steps"], c["episode_return"], c["demand_satisfied"])
+            if r == r
+        ]
+        if not pts:
+            continue
+        s, r, d = zip(*pts)
+        ax_r.plot(s, r, label=label)
+        ax_d.plot(s, d, label=label)
+    for label, level in (reference or {}).items():
+        ax_d.axhline(level, ls="--", lw=1, color="k", alpha=0.6)
+        ax_d.text(ax_d.get_xlim()[0], level, f" {label}", va="bottom", fontsize=8)
+    ax_r.set(xlabel="environment steps", ylabel="episode return per agent", title="Return")
+    ax_d.set(
+        xlabel="environment steps",
+        ylabel="fraction of demand met",
+        title="Demand satisfied",
+        ylim=(0, 1.05),
+    )
+    for ax in (ax_r, ax_d):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    return save_figure(fig, path)
+
+
+def bar_chart(
+    values: Mapping[str, float], errors: Mapping[str, float] | None, path: str | Path,
+    ylabel: str = "demand satisfied", title: str = "",
+) -> Path:  # fmt: skip
+    """A bar per method with optional error bars (std)."""
+    names: Sequence[str] = list(values)
+    fig, ax = plt.subplots(figsize=(1.6 + 1.3 * len(names), 3.6))
+    err = [errors.get(n, 0.0) for n in names] if errors else None
+    bars = ax.bar(
+        names,
+        [values[n] for n in names],
+        yerr=err,
+        capsize=4,
+        color=plt.cm.tab10.colors[: len(names)],
+    )
+    for b, n in zip(bars, names):
+        ax.text(
+            b.get_x() + b.get_width() / 2,
+            b.get_height(),
+            f"{values[n]:.3f}",
+            ha="center",
+            va="bottom",
+            fontsize=8,
+        )
+    ax.set(ylabel=ylabel, title=title)
+    ax.grid(axis="y", alpha=0.3)
+    return save_figure(fig, path)
