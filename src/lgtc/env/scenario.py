@@ -45,15 +45,20 @@ def sample_scene(cfg: EnvConfig, b: int, gen: torch.Generator) -> Scene:
     demanded = dmask.any(dim=1)  # [b, K]
     n_dem = demanded.sum(-1)  # [b]
 
-    # Agents: a random ordering of the demanded kinds is dealt round-robin to a random
-    # permutation of agents as their primary kind, so every demanded kind is covered
-    # (EnvConfig checks N * r_a >= number of demanded kinds; N >= #demanded when r_a = 1).
+    # Agents: a random ordering of the demanded kinds is dealt round-robin over a random
+    # permutation of agents (round 0 wraps so every agent gets a kind; later rounds deal the
+    # kinds left over when N < #demanded), so every demanded kind is covered; EnvConfig checks
+    # N * r_a >= #demanded. The remaining carried kinds are drawn at random.
     kscore = torch.rand(b, K, generator=gen).masked_fill(~demanded, -1.0)
     korder = kscore.argsort(dim=-1, descending=True)  # demanded kinds first
     slot = torch.rand(b, N, generator=gen).argsort(dim=-1)  # agent -> position in the deal
-    primary = korder.gather(1, slot % n_dem.unsqueeze(-1))  # [b, N]
     ascore = torch.rand(b, N, K, generator=gen).masked_fill(~demanded.unsqueeze(1), -1.0)
-    ascore.scatter_(2, primary.unsqueeze(-1), 2.0)
+    for r in range(cfg.kinds_per_agent):
+        s = slot % n_dem.unsqueeze(-1) if r == 0 else r * N + slot  # [b, N]
+        valid = s < n_dem.unsqueeze(-1)
+        kind = korder.gather(1, s.clamp(max=K - 1))
+        forced = torch.nn.functional.one_hot(kind, K).bool() & valid.unsqueeze(-1)
+        ascore = ascore.masked_fill(forced, 2.0)
     n_carry = torch.minimum(n_dem, torch.tensor(cfg.kinds_per_agent)).unsqueeze(-1)  # [b, 1]
     smask = _top_mask(ascore, n_carry) & demanded.unsqueeze(1)
     supply = _uniform(gen, (b, N, K), *cfg.supply_range) * smask
