@@ -41,9 +41,9 @@ def _print_table(results: dict[str, dict]) -> None:
     print(f"{'method':<12} {'return/agent':>14} {'demand satisfied':>18} {'collisions':>12}")
     for name, r in results.items():
         print(
-            f"{name:<12} {r['return_mean']:>8.3f} ± {r['return_std']:<5.3f}"
-            f"{r['demand_satisfied_mean']:>10.3f} ± {r['demand_satisfied_std']:<5.3f}"
-            f"{r['collisions_mean']:>8.2f}"
+            f"{name:<12} {r['return_per_agent']:>8.3f} ± {r['return_per_agent_std']:<5.3f}"
+            f"{r['demand_satisfied']:>10.3f} ± {r['demand_satisfied_std']:<5.3f}"
+            f"{r['collisions']:>8.2f}"
         )
 
 
@@ -153,8 +153,8 @@ def demo_command(
     )
     _print_table(res)
     learning_curve({"LGTC-IPPO": folder / "run" / "progress.csv"}, folder / "learning_curve.png",
-                   reference={"expert": res["expert"]["demand_satisfied_mean"], "heuristic": res["heuristic"]["demand_satisfied_mean"]})  # fmt: skip
-    bar_chart({k: v["demand_satisfied_mean"] for k, v in res.items()}, {k: v["demand_satisfied_std"] for k, v in res.items()},
+                   reference={"expert": res["expert"]["demand_satisfied"], "heuristic": res["heuristic"]["demand_satisfied"]})  # fmt: skip
+    bar_chart({k: v["demand_satisfied"] for k, v in res.items()}, {k: v["demand_satisfied_std"] for k, v in res.items()},
               folder / "demand_satisfied.png", title=f"Default task, {episodes} episodes")  # fmt: skip
     record_episode(cfg.env, NetPolicy(tr.policy), 10_000 + seed, folder / "episode.gif")
     summary = {"train_minutes": train_min, "env_steps": tr.env_steps, "results": res}
