@@ -1,0 +1,196 @@
+"""Frozen, validated configuration of the LGTC network and its baselines (SPEC §5, paper §III.B).
+
+Every field has a docstring; derived sizes are properties. ``ModelConfig()`` gives SPEC's
+defaults (``G = F = 64``, final MLP ``[256, 256]``, semi-implicit Euler).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+VARIANTS = ("lgtc", "ippo")
+ACTIVATIONS = ("tanh", "relu", "elu", "silu")
+LOG_STD_MODES = ("param", "state")
+CONSUMER_POOLS = ("sum", "mean")
+
+
+def _require(cond: bool, name: str, accepted: str, value: object) -> None:
+    if not cond:
+        raise ValueError(f"ModelConfig.{name}={value!r} is invalid: accepted values are {accepted}")
+
+
+def _is_int(v: object) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_real(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture of ``LGTCNet`` (policy, value and vector-value networks share it)."""
+
+    dim: int = 2
+    """n, dimension of positions and of the velocity action."""
+    n_kinds: int = 4
+    """K, number of resource kinds (size of the learned kind embedding table)."""
+    variant: str = "lgtc"
+    """'lgtc': cluster-consensus graph ODE (Eq. model-dynamics); 'ippo': the consensus-free
+    baseline of paper §IV (no state, attention on the current input only)."""
+    feat_dim: int = 64
+    """G, width of the consumer features Phi_m and agent features Psi_i (and of Delta)."""
+    state_dim: int = 64
+    """F, number of state features per agent (x in R^{N x F})."""
+    encoder_hidden: int = 64
+    """Width of phi1 / psi1 (the per-kind element networks of the DeepSets encoders)."""
+    unfolds: int = 1
+    """U, fixed solver steps per environment step; each is one neighbour exchange, so one
+    environment step propagates information U hops. [choice] 1: the paper's agents communicate
+    once per 20 Hz step, and the semi-implicit step needs no sub-stepping for stability."""
+    ode_step: float = 0.5
+    """h, ODE time per unfold (one environment step integrates U * h time units). Any finite
+    h > 0 keeps x in [-1, 1] under the semi-implicit scheme (see ``lgtc_cell``)."""
+    leak_dominates_coupling: bool = True
+    """If True, tau_q = softplus(raw_q) + sum_r |(A^T A)_qr|: Theorem 1's conditions (tau >= 0,
+    contraction rate c > 0, invariance of [-1, 1]) hold for every parameter value. If False,
+    the paper's literal tau = softplus(raw) >= 0: then c > 0 and the bound on x hold only
+    while the regularizer keeps the coupling dominated (see ``regularizer``)."""
+    hidden: tuple[int, ...] = (256, 256)
+    """Widths of the final MLP applied to the output y."""
+    activation: str = "tanh"
+    """Activation of the final MLP ('tanh', 'relu', 'elu', 'silu'); encoders use ReLU."""
+    consumer_pool: str = "sum"
+    """How Delta pools the consumer features: 'sum' (paper) or 'mean' (magnitude independent
+    of M)."""
+    v_max: float = 1.0
+    """Maximum speed |u|_2 (velocity actions are radially clipped to it, ``clip_velocity``)."""
+    log_std_mode: str = "param"
+    """'param': state-independent learned log-std per action dim; 'state': a linear head on
+    the trunk features, clamped to [log_std_min, log_std_max]."""
+    log_std_init: float = -0.5
+    """Initial log-std (param mode: its value; state mode: the head's bias)."""
+    log_std_min: float = -5.0
+    """Lower clamp of the log-std."""
+    log_std_max: float = 1.0
+    """Upper clamp of the log-std."""
+    vector_value_hidden: int = 64
+    """Width of the per-consumer pair layer of the vector value head (MOMAPPO)."""
+    reg_rate_margin: float = 0.1
+    """Margin m_c that the regularizer asks of the contraction rate: c >= m_c."""
+    reg_tau_margin: float = 0.0
+    """Margin m_tau that the regularizer asks of the leak: tau >= m_tau."""
+    reg_sharpness: float = 10.0
+    """beta of the regularizer's softplus(beta * (m - c)) / beta (larger: closer to a hinge)."""
+
+    def __post_init__(self) -> None:
+        pos_ints = (
+            "dim",
+            "n_kinds",
+            "feat_dim",
+            "state_dim",
+            "encoder_hidden",
+            "unfolds",
+            "vector_value_hidden",
+        )
+        for name in pos_ints:
+            v = getattr(self, name)
+            _require(_is_int(v) and v >= 1, name, "an integer >= 1", v)
+        _require(self.variant in VARIANTS, "variant", f"one of {VARIANTS}", self.variant)
+        _require(
+            _is_real(self.ode_step) and self.ode_step > 0,
+            "ode_step",
+            "a finite number > 0 (the semi-implicit step keeps x in [-1, 1] for every h > 0)",
+            self.ode_step,
+        )
+        _require(
+            isinstance(self.leak_dominates_coupling, bool),
+            "leak_dominates_coupling",
+            "True or False",
+            self.leak_dominates_coupling,
+        )
+        _require(
+            isinstance(self.hidden, tuple) and all(_is_int(h) and h >= 1 for h in self.hidden),
+            "hidden",
+            "a tuple of integers >= 1 (possibly empty)",
+            self.hidden,
+        )
+        _require(
+            self.activation in ACTIVATIONS, "activation", f"one of {ACTIVATIONS}", self.activation
+        )
+        _require(
+            self.consumer_pool in CONSUMER_POOLS,
+            "consumer_pool",
+            f"one of {CONSUMER_POOLS}",
+            self.consumer_pool,
+        )
+        _require(
+            _is_real(self.v_max) and self.v_max > 0, "v_max", "a finite number > 0", self.v_max
+        )
+        _require(
+            self.log_std_mode in LOG_STD_MODES,
+            "log_std_mode",
+            f"one of {LOG_STD_MODES}",
+            self.log_std_mode,
+        )
+        for name in ("log_std_init", "log_std_min", "log_std_max", "reg_rate_margin"):
+            v = getattr(self, name)
+            _require(_is_real(v), name, "a finite number", v)
+        _require(
+            self.log_std_min < self.log_std_max,
+            "log_std_min",
+            f"a number < log_std_max={self.log_std_max}",
+            self.log_std_min,
+        )
+        _require(
+            self.log_std_min <= self.log_std_init <= self.log_std_max,
+            "log_std_init",
+            f"a number in [log_std_min={self.log_std_min}, log_std_max={self.log_std_max}]",
+            self.log_std_init,
+        )
+        _require(
+            _is_real(self.reg_tau_margin) and self.reg_tau_margin >= 0,
+            "reg_tau_margin",
+            "a finite number >= 0",
+            self.reg_tau_margin,
+        )
+        _require(
+            _is_real(self.reg_sharpness) and self.reg_sharpness > 0,
+            "reg_sharpness",
+            "a finite number > 0",
+            self.reg_sharpness,
+        )
+
+    @property
+    def has_state(self) -> bool:
+        """Whether the network carries a recurrent team state (only the 'lgtc' variant)."""
+        return self.variant == "lgtc"
+
+    @property
+    def state_features(self) -> int:
+        """Features per agent of the carried state: F for 'lgtc', 0 for 'ippo'."""
+        return self.state_dim if self.has_state else 0
+
+    @property
+    def hops_per_step(self) -> int:
+        """Graph hops an agent's output depends on per environment step: U for 'lgtc' (one
+        exchange per unfold; the Psi filter's hop overlaps the first one), 1 for 'ippo'."""
+        return self.unfolds if self.has_state else 1
+
+    @property
+    def ode_time_per_step(self) -> float:
+        """ODE time integrated per environment step, U * h."""
+        return self.unfolds * self.ode_step
+
+    @property
+    def output_dim(self) -> int:
+        """Size of y: [x, Xi Phi, Delta, p] (lgtc) or [(Xi o Phi)_argmax, Delta, p] (ippo)."""
+        if self.has_state:
+            return self.state_dim + 2 * self.feat_dim + self.dim
+        return 2 * self.feat_dim + self.dim
+
+    @property
+    def trunk_dim(self) -> int:
+        """Width of the final MLP's last layer (input of the heads)."""
+        return self.hidden[-1] if self.hidden else self.output_dim

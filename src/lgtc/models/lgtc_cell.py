@@ -1,0 +1,250 @@
+"""The LGTC cell: cluster-consensus graph ODE of paper §III.B, Eq. (model-dynamics).
+
+Team state ``x in R^{N x F}`` (batched ``[B, N, F]``), consumer features ``Phi [B, M, G]``,
+input ``Delta [B, N, G]``, support ``S [B, N, N]``:
+
+    Xi = softmax( tanh(Delta + x A_0 + S x A_1 + b_x) Phi^T )          [B, N, M]
+    f  = relu( W Phi_{argmax_m Xi_i} + b )                              [B, N, F]
+    x' = -(tau + f) o x - S x Abar + f o B_f,    Abar = A^T A (PSD)
+
+with ``tau >= 0`` and ``B_f = tanh(raw) in (-1, 1)`` by construction (Assumption 1), and
+``tau = softplus(raw) + rowsum|Abar|`` when ``ModelConfig.leak_dominates_coupling`` (default).
+
+Solver: semi-implicit (fused) Euler, the linear leak implicit and the rest explicit,
+
+    x <- (x + h (f o B_f - S x Abar)) / (1 + h (tau + f)).
+
+Invariance of [-1, 1] (entry i, q; ``d_i = sum_j |S_ij| <= 1``, ``a_q = sum_r |Abar_qr|``): if
+``|x| <= 1`` entry-wise then ``|num| <= 1 + h f_iq |B_q| + h d_i a_q``, so ``|x^+_iq| <= 1``
+whenever
+
+    tau_q + f_iq (1 - |B_q|) >= d_i a_q                                  (*)
+
+for EVERY h > 0: (*) is the continuous-time condition (the vector field points inward on the
+faces of the cube) and does not involve the step; it is tight (a neighbour state of signs
+matching ``Abar_q`` attains the bound). With ``leak_dominates_coupling`` (*) holds for every
+parameter value (``tau_q >= a_q >= d_i a_q``), so ``ModelConfig`` only asks ``h > 0`` finite.
+Why this scheme: explicit Euler would need ``h (tau_q + f_iq + d_i a_q) <= 1`` as well, which no
+config can guarantee since ``f`` is an unbounded ReLU; an exponential integrator keeps (*) too
+but costs an ``exp`` per entry and unfold; the fused step is the LTC networks' solver, one
+division. As h grows the map tends to the equilibrium map ``(f o B_f - S x Abar) / (tau + f)``,
+still a contraction, so large steps stay well defined (the discrete rate ``c_h`` of
+``regularizer`` falls below the continuous ``c``).
+
+Contraction (same inputs ``f, S``): ``|dx^+_iq| <= (1 + h d_i a_q) / (1 + h (tau_q + f_iq))
+||dx||_inf``, i.e. per unfold a factor ``exp(-h c_h)`` with ``c_h <= c = min(tau + f - d a)``,
+the continuous rate of Theorem 1 (see ``regularizer.contraction_rate``).
+
+Messages: per unfold each agent sends one vector, ``x_j [A_1 | -h Abar]`` (``exchange``: the
+attention filter and the coupling share it), i.e. one neighbour exchange per unfold; U unfolds
+reach U hops. The state of a disabled agent is not sent (its column of S is zero).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F_
+from torch import nn
+
+
+class CellParams(NamedTuple):
+    """Tensors derived from the parameters alone (see ``LGTCCell.derived``)."""
+
+    w_state: torch.Tensor
+    """[F, 2(G + F)] = ``[A_0 | I | A_1 | -h Abar]``: with ``Z = x w_state`` and the exchange
+    ``z = Z[:, :G+F] + S Z[:, G+F:]``, ``z = [x A_0 + S x A_1, x - h S x Abar]``."""
+    one_plus_htau: torch.Tensor
+    """[F]: ``1 + h tau``."""
+    h_drive: torch.Tensor
+    """[F]: ``h B_f``."""
+
+
+class CellOutput(NamedTuple):
+    """Result of one environment step of the cell (U unfolds)."""
+
+    x: torch.Tensor
+    """[B, N, F] next state."""
+    xi: torch.Tensor | None
+    """[B, N, M] attention of the last unfold (evaluated at the state before that unfold);
+    None from an intermediate ``unfold`` (``want_xi=False``)."""
+    f: torch.Tensor
+    """[B, N, F] gate of the last unfold."""
+    selected: torch.Tensor
+    """[B, N] long, consumer selected by each agent in the last unfold."""
+
+
+class LGTCCell(nn.Module):
+    """Eq. (model-dynamics) with the fused semi-implicit Euler solver.
+
+    Args:
+        feat_dim: G.
+        state_dim: F.
+        ode_step: h > 0, ODE time per unfold.
+        unfolds: U >= 1, unfolds per ``forward`` call (one environment step).
+        leak_dominates_coupling: see ``ModelConfig``.
+    """
+
+    def __init__(
+        self,
+        feat_dim: int,
+        state_dim: int,
+        ode_step: float,
+        unfolds: int,
+        leak_dominates_coupling: bool = True,
+    ) -> None:
+        super().__init__()
+        if not ode_step > 0 or unfolds < 1:
+            raise ValueError(f"need ode_step > 0 and unfolds >= 1, got {ode_step}, {unfolds}")
+        G, F = feat_dim, state_dim
+        self.G, self.F = G, F
+        self.h = float(ode_step)
+        self.unfolds = int(unfolds)
+        self.leak_dominates_coupling = bool(leak_dominates_coupling)
+        # A: Abar = A^T A; entries ~ N(0, 0.03^2) give row sums |Abar_q|_1 ~ 0.4 at F = 64.
+        self.A = nn.Parameter(torch.randn(F, F) * (0.24 / F**0.5))
+        self.A0 = nn.Parameter(torch.randn(F, G) / F**0.5)
+        self.A1 = nn.Parameter(torch.randn(F, G) / F**0.5)
+        self.b_x = nn.Parameter(torch.zeros(G))
+        self.gate = nn.Linear(G, F)
+        self.tau_raw = nn.Parameter(torch.zeros(F))  # softplus(0) = ln 2
+        self.bf_raw = nn.Parameter(torch.randn(F))
+        self._frozen: CellParams | None = None
+
+    # ----- parameters of the ODE -------------------------------------------------------------
+    def coupling(self) -> torch.Tensor:
+        """``Abar = A^T A``, ``[F, F]``, symmetric PSD (paper's Remark)."""
+        return self.A.t() @ self.A
+
+    def leak(self, abar: torch.Tensor | None = None) -> torch.Tensor:
+        """``tau``, ``[F]``, ``>= 0`` by construction (plus ``rowsum|Abar|`` if dominating)."""
+        tau = F_.softplus(self.tau_raw)
+        if self.leak_dominates_coupling:
+            abar = self.coupling() if abar is None else abar
+            tau = tau + abar.abs().sum(dim=-1)
+        return tau
+
+    def drive(self) -> torch.Tensor:
+        """``B_f = tanh(raw) in (-1, 1)``, ``[F]`` (Assumption 1)."""
+        return torch.tanh(self.bf_raw)
+
+    def gate_of(self, phi: torch.Tensor) -> torch.Tensor:
+        """``f_m = relu(W Phi_m + b)``: ``[..., G] -> [..., F]`` (the gate for a selection)."""
+        return torch.relu(F_.linear(phi, self.gate.weight, self.gate.bias))
+
+    # ----- the solver ------------------------------------------------------------------------
+    def compute_derived(self) -> CellParams:
+        """``CellParams`` from the current parameters (differentiable)."""
+        abar = self.coupling()
+        tau = self.leak(abar)
+        eye = torch.eye(self.F, dtype=abar.dtype, device=abar.device)
+        w_state = torch.cat([self.A0, eye, self.A1, abar * (-self.h)], dim=1)
+        return CellParams(w_state, 1.0 + self.h * tau, self.h * self.drive())
+
+    def derived(self) -> CellParams:
+        """``CellParams`` reused by every unfold; the frozen copy inside ``frozen()``."""
+        return self._frozen if self._frozen is not None else self.compute_derived()
+
+    @contextmanager
+    def frozen(self) -> Iterator[LGTCCell]:
+        """Inference-only context: the parameter-derived tensors are computed once (detached)
+        and reused by every call until exit. The parameters must not change inside."""
+        with torch.no_grad():
+            self._frozen = self.compute_derived()
+        try:
+            yield self
+        finally:
+            self._frozen = None
+
+    def exchange(self, x: torch.Tensor, S: torch.Tensor, p: CellParams) -> torch.Tensor:
+        """The unfold's one neighbour exchange (neighbours send ``x [A_1 | -h Abar]``).
+
+        ``x [B, N, F], S [B, N, N] -> z [B, N, G + F] = [x A_0 + S x A_1, x - h S x Abar]``.
+        """
+        za = x @ p.w_state
+        k = self.G + self.F
+        return torch.baddbmm(za[..., :k], S, za[..., k:])
+
+    def advance(self, z: torch.Tensor, f: torch.Tensor, p: CellParams) -> torch.Tensor:
+        """Fused semi-implicit Euler: ``(x - h S x Abar + h f o B_f) / (1 + h tau + h f)``."""
+        return torch.addcmul(z[..., self.G :], f, p.h_drive) / torch.add(
+            p.one_plus_htau, f, alpha=self.h
+        )
+
+    def unfold(
+        self,
+        x: torch.Tensor,
+        S: torch.Tensor,
+        delta_bx: torch.Tensor,
+        phi_t: torch.Tensor,
+        gate_table: torch.Tensor,
+        p: CellParams,
+        want_xi: bool = True,
+    ) -> CellOutput:
+        """One unfold (one neighbour exchange) of Eq. (model-dynamics).
+
+        Args:
+            x: ``[B, N, F]`` state.
+            S: ``[B, N, N]`` support (disabled agents already masked).
+            delta_bx: ``[B, N, G]``, ``Delta + b_x``.
+            phi_t: ``[B, G, M]``, ``Phi^T``.
+            gate_table: ``[B, M, F]``, ``relu(W Phi_m + b)`` for every consumer.
+            p: ``derived()``.
+            want_xi: compute the softmax (only the last unfold's is returned).
+
+        Returns:
+            ``CellOutput`` (``xi`` is None when ``want_xi`` is False).
+        """
+        z = self.exchange(x, S, p)
+        logits = torch.bmm(torch.tanh(z[..., : self.G] + delta_bx), phi_t)  # [B, N, M]
+        sel = logits.argmax(dim=-1)
+        f = torch.gather(gate_table, 1, sel.unsqueeze(-1).expand(-1, -1, self.F))
+        x_next = self.advance(z, f, p)
+        xi = torch.softmax(logits, dim=-1) if want_xi else None
+        return CellOutput(x_next, xi, f, sel)
+
+    def forward(
+        self,
+        x: torch.Tensor,
+        S: torch.Tensor,
+        delta: torch.Tensor,
+        phi: torch.Tensor,
+        params: CellParams | None = None,
+    ) -> CellOutput:
+        """One environment step: U unfolds from ``x``.
+
+        Args:
+            x: ``[B, N, F]`` state, entries in [-1, 1].
+            S: ``[B, N, N]`` support (disabled agents masked out).
+            delta: ``[B, N, G]`` input Delta.
+            phi: ``[B, M, G]`` consumer features.
+            params: ``derived()`` if the caller already has it (e.g. once per sequence).
+
+        Returns:
+            ``CellOutput`` with the state after U unfolds and the last unfold's Xi, f, selection.
+        """
+        p = self.derived() if params is None else params
+        delta_bx = delta + self.b_x
+        phi_t = phi.transpose(-1, -2)
+        gate_table = self.gate_of(phi)
+        out = None
+        for u in range(self.unfolds):
+            out = self.unfold(x, S, delta_bx, phi_t, gate_table, p, u == self.unfolds - 1)
+            x = out.x
+        assert out is not None
+        return out
+
+    # ----- the ODE with an exogenous gate (Theorems 1-2, tests) ------------------------------
+    def rhs(self, x: torch.Tensor, S: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+        """Continuous right-hand side ``-(tau + f) o x - S x Abar + f o B_f`` (f given)."""
+        abar = self.coupling()
+        return -(self.leak(abar) + f) * x - torch.bmm(S, x) @ abar + f * self.drive()
+
+    def ode_step(self, x: torch.Tensor, S: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+        """One fused semi-implicit Euler unfold with a given gate ``f [B, N, F] >= 0``: the same
+        ``exchange`` and ``advance`` as ``unfold``, with the attention bypassed."""
+        p = self.derived()
+        return self.advance(self.exchange(x, S, p), f, p)

@@ -1,0 +1,380 @@
+"""LGTCNet: encoders + LGTC cell (or the consensus-free IPPO baseline) + final MLP + a head.
+
+SPEC §5: policy and value are two networks of this architecture with separate parameters,
+``LGTCNet(cfg, "policy")`` and ``LGTCNet(cfg, "value")`` (``"vector_value"`` for MOMAPPO).
+Parameters are shared across agents; agent i's output depends only on its own observation
+(own p, so; the consumers' d, de, R; the kind modes), its state, and what neighbours send
+through S. Per environment step the 'lgtc' variant makes U exchanges (``cfg.unfolds``; the
+first also carries the Psi filter's message), so agent i's outputs depend on agents
+(observations and previous states) at most U hops away; 'ippo' makes one exchange (the Psi
+filter), 1 hop. Over k steps the radius grows to k U hops (``cfg.hops_per_step``).
+
+Disabled agents (``obs.active`` False): rows and columns of S are zeroed (``mask_support``;
+S is not renormalized: the environment's S is already ``D^-1 A`` of the active graph), so they
+neither send nor receive; their state is set to 0 after each step, their policy mean and
+values are 0 (their log-std is left as is: the trainer masks their log-probs).
+
+State handling is explicit: ``forward(obs, x) -> (out, x_next, aux)``; ``x`` is ``[B, N, F]``
+(``[B, N, 0]`` for 'ippo'), starts at ``initial_state`` (zeros, in [-1, 1]) and is reset per
+env with ``reset_state`` (or ``forward_sequence``'s ``reset``). ``forward_sequence`` replays
+stored sequences (encoders and the MLP batched over time, only the cell sequential). For
+rollouts and deployment (no gradient, fixed weights) call inside ``with net.frozen():``: the
+parameter-derived tensors are then computed once instead of per call (same outputs).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
+from dataclasses import fields
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F_
+from torch import nn
+
+from lgtc.env.obs import Obs
+from lgtc.models.config import ModelConfig
+from lgtc.models.encoders import AgentEncoder, ConsumerEncoder
+from lgtc.models.graph import GraphFilter, mask_support, out_degree_weight
+from lgtc.models.lgtc_cell import LGTCCell
+from lgtc.models.regularizer import contraction_penalty, contraction_rate
+
+HEADS = ("policy", "value", "vector_value")
+_ACT = {"tanh": torch.tanh, "relu": torch.relu, "elu": F_.elu, "silu": F_.silu}
+
+
+class PolicyOutput(NamedTuple):
+    """Diagonal Gaussian over raw velocity samples z; send ``clip_velocity(z)`` to the env and
+    use ``log_prob(z)`` of the raw sample in the PPO ratio."""
+
+    mean: torch.Tensor
+    """[B, N, n]."""
+    log_std: torch.Tensor
+    """[B, N, n] (broadcast of the learned vector in 'param' mode)."""
+
+    @property
+    def std(self) -> torch.Tensor:
+        return self.log_std.exp()
+
+    def distribution(self) -> torch.distributions.Normal:
+        return torch.distributions.Normal(self.mean, self.std)
+
+    def log_prob(self, z: torch.Tensor) -> torch.Tensor:
+        """``[B, N, n] -> [B, N]``, summed over action dims."""
+        return self.distribution().log_prob(z).sum(dim=-1)
+
+    def entropy(self) -> torch.Tensor:
+        """``[B, N]``."""
+        return self.distribution().entropy().sum(dim=-1)
+
+
+class Aux(NamedTuple):
+    """Diagnostics of one step: what the agents attended to and the quantities of Pi."""
+
+    xi: torch.Tensor
+    """[B, N, M] attention Xi (last unfold)."""
+    selected: torch.Tensor
+    """[B, N] long, argmax_m Xi_i (the consumer driving agent i's gate)."""
+    f: torch.Tensor | None
+    """[B, N, F] gate of the last unfold ('lgtc'), None for 'ippo'."""
+    S: torch.Tensor
+    """[B, N, N] the support in use (disabled agents masked out)."""
+    active: torch.Tensor
+    """[B, N] bool."""
+
+    @property
+    def degree(self) -> torch.Tensor:
+        """[B, N] d_i = sum_j |S_ij| (enters the contraction rate)."""
+        return out_degree_weight(self.S)
+
+
+class Encoded(NamedTuple):
+    phi: torch.Tensor  # [B, M, G]
+    delta: torch.Tensor  # [B, N, G]
+    S: torch.Tensor  # [B, N, N] masked
+    act: torch.Tensor  # [B, N, 1] float
+    active: torch.Tensor  # [B, N] bool
+    pos: torch.Tensor  # [B, N, n]
+
+
+def clip_velocity(z: torch.Tensor, v_max: float) -> torch.Tensor:
+    """Radial clip of raw samples to the speed limit: ``u = z min(1, v' / |z|_2)``.
+
+    ``v' = v_max (1 - 8 eps)`` (eps of the dtype) so that ``|u|_2 <= v_max`` survives rounding
+    (the environment raises in strict mode). Direction is kept; ``z`` inside the ball is
+    returned unchanged (up to the factor 1). ``[..., n] -> [..., n]``.
+    """
+    vm = v_max * (1.0 - 8.0 * torch.finfo(z.dtype).eps)
+    norm = torch.linalg.vector_norm(z, dim=-1, keepdim=True)
+    return z / torch.clamp(norm / vm, min=1.0)
+
+
+def _flat_time(obs: Obs) -> tuple[Obs, int, int]:
+    """Obs with fields ``[T, B, ...]`` -> fields ``[T*B, ...]`` (kind_mode kept)."""
+    T, B = obs.agent_pos.shape[:2]
+    kw = {}
+    for fl in fields(obs):
+        v = getattr(obs, fl.name)
+        kw[fl.name] = v if fl.name == "kind_mode" else v.reshape(T * B, *v.shape[2:])
+    return Obs(**kw), T, B
+
+
+class LGTCNet(nn.Module):
+    """Policy, value or vector-value network of SPEC §5.
+
+    Args:
+        cfg: architecture.
+        head: 'policy' (PolicyOutput), 'value' (``[B, N]``) or 'vector_value' (``[B, N, M]``,
+            one value per consumer, any M: an MLP on the pair (trunk_i, Phi_m)).
+    """
+
+    def __init__(self, cfg: ModelConfig, head: str = "policy") -> None:
+        super().__init__()
+        if head not in HEADS:
+            raise ValueError(f"head={head!r} is invalid: accepted values are {HEADS}")
+        self.cfg, self.head = cfg, head
+        G, H = cfg.feat_dim, cfg.encoder_hidden
+        self.consumer_enc = ConsumerEncoder(cfg.dim, cfg.n_kinds, H, G)
+        self.agent_enc = AgentEncoder(cfg.dim, cfg.n_kinds, H, G)
+        self.psi_filter = GraphFilter(G, G)  # sum_k S^k Psi B_k + b_u
+        if cfg.has_state:
+            self.cell: LGTCCell | None = LGTCCell(
+                G, cfg.state_dim, cfg.ode_step, cfg.unfolds, cfg.leak_dominates_coupling
+            )
+        else:
+            self.cell = None
+            self.b_x = nn.Parameter(torch.zeros(G))
+        self._act = _ACT[cfg.activation]
+        gain = nn.init.calculate_gain("relu" if cfg.activation != "tanh" else "tanh")
+        self.trunk = nn.ModuleList()
+        width = cfg.output_dim
+        for h in cfg.hidden:
+            lin = nn.Linear(width, h)
+            nn.init.orthogonal_(lin.weight, gain)
+            nn.init.zeros_(lin.bias)
+            self.trunk.append(lin)
+            width = h
+        if head == "policy":
+            self.mean = nn.Linear(width, cfg.dim)
+            nn.init.orthogonal_(self.mean.weight, 0.01)
+            nn.init.zeros_(self.mean.bias)
+            if cfg.log_std_mode == "param":
+                self.log_std = nn.Parameter(torch.full((cfg.dim,), cfg.log_std_init))
+            else:
+                self.log_std_head = nn.Linear(width, cfg.dim)
+                nn.init.orthogonal_(self.log_std_head.weight, 0.01)
+                nn.init.constant_(self.log_std_head.bias, cfg.log_std_init)
+        elif head == "value":
+            self.value = nn.Linear(width, 1)
+            nn.init.orthogonal_(self.value.weight, 1.0)
+            nn.init.zeros_(self.value.bias)
+        else:
+            hv = cfg.vector_value_hidden
+            self.pair_agent = nn.Linear(width, hv)
+            self.pair_consumer = nn.Linear(G, hv, bias=False)
+            self.pair_out = nn.Linear(hv, 1)
+            nn.init.orthogonal_(self.pair_out.weight, 1.0)
+            nn.init.zeros_(self.pair_out.bias)
+
+    # ----- state -----------------------------------------------------------------------------
+    def initial_state(
+        self,
+        batch_size: int,
+        n_agents: int,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype | None = None,
+    ) -> torch.Tensor:
+        """``x(0) = 0``, ``[B, N, F]`` (``[B, N, 0]`` for 'ippo')."""
+        ref = self.consumer_enc.kind_emb
+        return torch.zeros(
+            batch_size,
+            n_agents,
+            self.cfg.state_features,
+            device=ref.device if device is None else device,
+            dtype=ref.dtype if dtype is None else dtype,
+        )
+
+    @staticmethod
+    def reset_state(x: torch.Tensor, envs: torch.Tensor | list[int] | slice) -> torch.Tensor:
+        """A copy of ``x [B, N, F]`` with the state of the given envs zeroed (episode reset).
+
+        ``envs``: bool mask ``[B]``, index tensor / list, or slice. Not in place (autograd).
+        """
+        mask = torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
+        mask[envs] = True
+        return x.masked_fill(mask.view(-1, 1, 1), 0.0)
+
+    @contextmanager
+    def frozen(self) -> Iterator[LGTCNet]:
+        """Inference-only context (deployment, rollouts under no_grad): tensors derived from the
+        parameters alone are computed once and reused until exit; parameters must not change
+        inside. Outputs are identical to the plain call."""
+        with ExitStack() as stack:
+            stack.enter_context(self.consumer_enc.frozen())
+            stack.enter_context(self.agent_enc.frozen())
+            if self.cell is not None:
+                stack.enter_context(self.cell.frozen())
+            yield self
+
+    # ----- the pieces ------------------------------------------------------------------------
+    def encode(self, obs: Obs) -> Encoded:
+        """Encoders and the Psi graph filter: ``Phi [B, M, G]``, ``Delta [B, N, G]``."""
+        if obs.agent_supply.shape[-1] != self.cfg.n_kinds:
+            raise ValueError(
+                f"obs has K={obs.agent_supply.shape[-1]} kinds, "
+                f"the model was built for n_kinds={self.cfg.n_kinds}"
+            )
+        active = obs.active
+        a = active.to(obs.S.dtype)
+        S = obs.S * a.unsqueeze(-1) * a.unsqueeze(-2)  # mask_support
+        mode = obs.kind_mode.to(a.dtype)  # once for both encoders
+        phi = self.consumer_enc.encode(
+            obs.consumer_pos, obs.consumer_radius, obs.consumer_demand, mode
+        )
+        psi = self.agent_enc.encode(obs.agent_pos, obs.agent_supply, mode)
+        pooled = phi.sum(1, keepdim=True) if self.cfg.consumer_pool == "sum" else phi.mean(1, True)
+        delta = self.psi_filter(S, psi) + pooled
+        return Encoded(phi, delta, S, a.unsqueeze(-1), active, obs.agent_pos)
+
+    def _ippo_attention(self, enc: Encoded) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        logits = torch.bmm(torch.tanh(enc.delta + self.b_x), enc.phi.transpose(-1, -2))
+        xi = torch.softmax(logits, dim=-1)
+        sel = logits.argmax(dim=-1)
+        G = self.cfg.feat_dim
+        phi_sel = torch.gather(enc.phi, 1, sel.unsqueeze(-1).expand(-1, -1, G))
+        xi_sel = torch.gather(xi, -1, sel.unsqueeze(-1))
+        return xi, sel, xi_sel * phi_sel  # (Xi o Phi)_argmax, [B, N, G]
+
+    def readout(self, enc: Encoded, y_state: list[torch.Tensor]):
+        """Final MLP and head on ``y = [*y_state, Delta, p]``."""
+        h = torch.cat([*y_state, enc.delta, enc.pos], dim=-1)
+        for lin in self.trunk:
+            h = self._act(F_.linear(h, lin.weight, lin.bias))
+        if self.head == "policy":
+            mean = self.mean(h) * enc.act
+            if self.cfg.log_std_mode == "param":
+                log_std = self.log_std.clamp(self.cfg.log_std_min, self.cfg.log_std_max)
+                log_std = log_std.expand_as(mean)
+            else:
+                log_std = self.log_std_head(h).clamp(self.cfg.log_std_min, self.cfg.log_std_max)
+            return PolicyOutput(mean, log_std)
+        if self.head == "value":
+            return self.value(h).squeeze(-1) * enc.act.squeeze(-1)
+        z = self.pair_agent(h).unsqueeze(-2) + self.pair_consumer(enc.phi).unsqueeze(-3)
+        return self.pair_out(torch.tanh(z)).squeeze(-1) * enc.act  # [B, N, M]
+
+    def _check_state(self, x: torch.Tensor | None, B: int, N: int, like: torch.Tensor):
+        if x is None:
+            return self.initial_state(B, N, like.device, like.dtype)
+        want = (B, N, self.cfg.state_features)
+        if tuple(x.shape) != want:
+            raise ValueError(f"state has shape {tuple(x.shape)}, expected {want} (B, N, F)")
+        return x
+
+    # ----- one environment step --------------------------------------------------------------
+    def forward(self, obs: Obs, x: torch.Tensor | None = None):
+        """One environment step for all agents of all envs.
+
+        Args:
+            obs: team observation (``[B, N, ...]``).
+            x: ``[B, N, F]`` state from the previous step (None: ``initial_state``).
+
+        Returns:
+            ``(out, x_next, aux)``: ``out`` is PolicyOutput (``[B, N, n]``), the value
+            ``[B, N]`` or the vector value ``[B, N, M]``; ``x_next [B, N, F]``; ``aux`` an Aux.
+        """
+        enc = self.encode(obs)
+        B, N = enc.active.shape
+        x = self._check_state(x, B, N, enc.phi)
+        if self.cell is None:
+            xi, sel, xphi_sel = self._ippo_attention(enc)
+            out = self.readout(enc, [xphi_sel])
+            return out, x, Aux(xi, sel, None, enc.S, enc.active)
+        c = self.cell(x, enc.S, enc.delta, enc.phi)
+        x_next = c.x * enc.act
+        out = self.readout(enc, [x_next, torch.bmm(c.xi, enc.phi)])
+        return out, x_next, Aux(c.xi, c.selected, c.f, enc.S, enc.active)
+
+    # ----- stored sequences ------------------------------------------------------------------
+    def forward_sequence(
+        self, obs: Obs, x0: torch.Tensor | None = None, reset: torch.Tensor | None = None
+    ):
+        """Replay a stored sequence: ``obs`` fields ``[T, B, ...]`` (``kind_mode [K]``).
+
+        Args:
+            x0: ``[B, N, F]`` state before step 0 (None: zeros).
+            reset: ``[T, B]`` bool, True where ``obs[t]`` is the first step of a new episode
+                (the state is zeroed before step t), or None.
+
+        Returns:
+            ``(out, x_last, aux)`` with every tensor of ``out``/``aux`` shaped ``[T, B, ...]``;
+            equal to calling ``forward`` step by step (with ``reset_state`` on resets).
+        """
+        flat, T, B = _flat_time(obs)
+        enc = self.encode(flat)
+        N = enc.active.shape[-1]
+        x = self._check_state(x0, B, N, enc.phi)
+        if self.cell is None:
+            xi, sel, xphi_sel = self._ippo_attention(enc)
+            out = self.readout(enc, [xphi_sel])
+            aux = Aux(xi, sel, None, enc.S, enc.active)
+            return _unflat(out, T, B), x, _unflat(aux, T, B)
+        G = self.cfg.feat_dim
+        phi = enc.phi.view(T, B, *enc.phi.shape[1:])
+        delta = enc.delta.view(T, B, N, G)
+        S = enc.S.view(T, B, N, N)
+        act = enc.act.view(T, B, N, 1)
+        params = self.cell.derived()  # once for the whole sequence
+        xs, xis, fs, sels = [], [], [], []
+        for t in range(T):
+            if reset is not None:
+                x = x.masked_fill(reset[t].view(B, 1, 1), 0.0)
+            c = self.cell(x, S[t], delta[t], phi[t], params)
+            x = c.x * act[t]
+            xs.append(x)
+            xis.append(c.xi)
+            fs.append(c.f)
+            sels.append(c.selected)
+        x_all, xi_all = torch.cat(xs), torch.cat(xis)
+        out = self.readout(enc, [x_all, torch.bmm(xi_all, enc.phi)])
+        aux = Aux(xi_all, torch.cat(sels), torch.cat(fs), enc.S, enc.active)
+        return _unflat(out, T, B), x, _unflat(aux, T, B)
+
+    # ----- Theorem 1 -------------------------------------------------------------------------
+    def regularizer(self, aux: Aux | None = None) -> torch.Tensor:
+        """Pi (``regularizer.contraction_penalty``) with the config's margins; 0 for 'ippo'.
+
+        ``aux`` (from ``forward`` or ``forward_sequence``) gives the data-dependent rate;
+        None gives the parameter-only worst case.
+        """
+        if self.cell is None:
+            return self.consumer_enc.kind_emb.new_zeros(())
+        cfg = self.cfg
+        return contraction_penalty(
+            self.cell,
+            None if aux is None else aux.f,
+            None if aux is None else aux.degree,
+            None if aux is None else aux.active,
+            cfg.reg_rate_margin,
+            cfg.reg_tau_margin,
+            cfg.reg_sharpness,
+        )
+
+    def contraction_rate(self, aux: Aux, obs: Obs, discrete: bool = True) -> torch.Tensor:
+        """``[B]`` rate of Theorem 1 for a step's gates and graph: the fused-Euler rate ``c_h``
+        (``discrete``) or the continuous ``c``. See ``regularizer.contraction_rate``."""
+        if self.cell is None or aux.f is None:
+            raise ValueError("the 'ippo' variant has no state dynamics")
+        S = mask_support(obs.S, obs.active)
+        step = self.cfg.ode_step if discrete else None
+        return contraction_rate(self.cell, aux.f, S, obs.active, step)
+
+
+def _unflat(t, T: int, B: int):
+    """Reshape the leading ``T*B`` dim of a tensor / NamedTuple of tensors to ``[T, B]``."""
+    if t is None:
+        return None
+    if isinstance(t, torch.Tensor):
+        return t.view(T, B, *t.shape[1:])
+    return type(t)(*(_unflat(v, T, B) for v in t))
