@@ -145,8 +145,12 @@ class TrainConfig:
             raise ValueError(
                 f"TrainConfig.threads={self.threads!r} is invalid: accepted values are integers >= 0"
             )
-        if self.max_minutes is not None and not (math.isfinite(self.max_minutes) and self.max_minutes > 0):
-            raise ValueError(f"TrainConfig.max_minutes={self.max_minutes!r} is invalid: accepted values are None or a number > 0")
+        if self.max_minutes is not None and not (
+            math.isfinite(self.max_minutes) and self.max_minutes > 0
+        ):
+            raise ValueError(
+                f"TrainConfig.max_minutes={self.max_minutes!r} is invalid: accepted values are None or a number > 0"
+            )
         if self.model.dim != self.env.dim or self.model.n_kinds != self.env.n_kinds:
             raise ValueError(
                 f"TrainConfig.model (dim={self.model.dim}, n_kinds={self.model.n_kinds}) must match "

@@ -17,6 +17,7 @@ from lgtc.algos.buffer import Rollout, chunk_obs, select_seqs, stack_obs, to_chu
 from lgtc.algos.config import TrainConfig
 from lgtc.algos.losses import clipped_surrogate, normalize_advantages, value_loss
 from lgtc.algos.returns import gae
+from lgtc.checkpoint import optimizer_from_flat, optimizer_to_flat, prefixed, unprefixed
 from lgtc.env import ResourceEnv
 from lgtc.models import LGTCNet, clip_velocity
 
@@ -68,11 +69,45 @@ class PPOTrainer:
         self.env_steps = 0
         self.stats = EpisodeStats(torch.zeros(B), [], [], [])
 
+    # ------------------------------------------------------------------ state
+    def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict]:
+        """Everything the run depends on, for an exact resume: weights, Adam moments, RNG
+        states, the environments' state and the recurrent team states."""
+        opt_t, opt_meta = optimizer_to_flat(self.opt)
+        t = {
+            **prefixed("policy", self.policy.state_dict()),
+            **prefixed("value", self.value.state_dict()),
+            **prefixed("opt", opt_t),
+            **prefixed("env", self.env.state_dict()),
+            "trainer.gen": self.gen.get_state(),
+            "trainer.torch_rng": torch.get_rng_state(),
+            "trainer.x_pi": self.x_pi,
+            "trainer.x_v": self.x_v,
+            "trainer.first": self.first,
+            "trainer.ep_ret": self.stats.ret,
+        }
+        return t, {"optimizer": opt_meta}
+
+    def load_state_tensors(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+        self.policy.load_state_dict(unprefixed("policy", tensors))
+        self.value.load_state_dict(unprefixed("value", tensors))
+        optimizer_from_flat(self.opt, unprefixed("opt", tensors), meta["optimizer"])
+        self.env.load_state_dict(unprefixed("env", tensors))
+        self.gen.set_state(tensors["trainer.gen"])
+        torch.set_rng_state(tensors["trainer.torch_rng"])
+        self.x_pi, self.x_v = tensors["trainer.x_pi"], tensors["trainer.x_v"]
+        self.first, self.stats.ret = tensors["trainer.first"], tensors["trainer.ep_ret"]
+        self.obs = self.env.observe()
+
     # ------------------------------------------------------------------ rollout
     @torch.no_grad()
     def collect(self) -> Rollout:
+        """Roll the policy out for ``rollout_len`` steps of every environment."""
+        with self.policy.frozen(), self.value.frozen():
+            return self._collect(self.cfg.ppo.rollout_len)
+
+    def _collect(self, T: int) -> Rollout:
         p, env = self.cfg.ppo, self.env
-        T = p.rollout_len
         seq, acts, logps, vals, rews, terms, truncs, firsts = [], [], [], [], [], [], [], []
         xs_pi, xs_v, final_v = [], [], []
         for _ in range(T):

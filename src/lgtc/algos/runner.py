@@ -19,15 +19,7 @@ import torch
 
 from lgtc.algos.config import TrainConfig
 from lgtc.algos.ppo import PPOTrainer
-from lgtc.checkpoint import (
-    atomic_write_text,
-    load_checkpoint,
-    optimizer_from_flat,
-    optimizer_to_flat,
-    prefixed,
-    save_checkpoint,
-    unprefixed,
-)
+from lgtc.checkpoint import atomic_write_text, load_checkpoint, save_checkpoint
 from lgtc.configio import from_dict, to_dict
 
 CSV_FIELDS = (
@@ -38,32 +30,22 @@ CSV_FIELDS = (
 )  # fmt: skip
 
 
-def trainer_tensors(tr: PPOTrainer) -> tuple[dict[str, torch.Tensor], dict]:
-    opt_t, opt_meta = optimizer_to_flat(tr.opt)
-    t = {
-        **prefixed("policy", tr.policy.state_dict()),
-        **prefixed("value", tr.value.state_dict()),
-        **prefixed("opt", opt_t),
-        **prefixed("env", tr.env.state_dict()),
-        "trainer.gen": tr.gen.get_state(),
-        "trainer.torch_rng": torch.get_rng_state(),
-        "trainer.x_pi": tr.x_pi,
-        "trainer.x_v": tr.x_v,
-        "trainer.first": tr.first,
-        "trainer.ep_ret": tr.stats.ret,
-    }
-    return t, opt_meta
+def make_trainer(cfg: TrainConfig) -> PPOTrainer:
+    """The trainer of ``cfg.algo``. A trainer exposes ``cfg``, ``update_idx``, ``env_steps``,
+    ``iterate() -> logs``, ``state_tensors() -> (tensors, meta)`` and
+    ``load_state_tensors(tensors, meta)``; the runner does the rest."""
+    return PPOTrainer(cfg)
 
 
 def save_trainer(tr: PPOTrainer, run_dir: str | Path, wall_s: float) -> Path:
-    tensors, opt_meta = trainer_tensors(tr)
+    tensors, extra = tr.state_tensors()
     meta = {
         "config": to_dict(tr.cfg),
         "update": tr.update_idx,
         "env_steps": tr.env_steps,
         "wall_s": wall_s,
-        "optimizer": opt_meta,
         "torch_version": torch.__version__,
+        **extra,
     }
     return save_checkpoint(run_dir, tr.update_idx, tensors, meta)
 
@@ -72,16 +54,8 @@ def load_trainer(path: str | Path, cfg: TrainConfig | None = None) -> tuple[PPOT
     """Rebuild a trainer from a checkpoint (its own config unless ``cfg`` is given)."""
     tensors, meta = load_checkpoint(path)
     cfg = cfg or from_dict(TrainConfig, meta["config"])
-    tr = PPOTrainer(cfg)
-    tr.policy.load_state_dict(unprefixed("policy", tensors))
-    tr.value.load_state_dict(unprefixed("value", tensors))
-    optimizer_from_flat(tr.opt, unprefixed("opt", tensors), meta["optimizer"])
-    tr.env.load_state_dict(unprefixed("env", tensors))
-    tr.gen.set_state(tensors["trainer.gen"])
-    torch.set_rng_state(tensors["trainer.torch_rng"])
-    tr.x_pi, tr.x_v = tensors["trainer.x_pi"], tensors["trainer.x_v"]
-    tr.first, tr.stats.ret = tensors["trainer.first"], tensors["trainer.ep_ret"]
-    tr.obs = tr.env.observe()
+    tr = make_trainer(cfg)
+    tr.load_state_tensors(tensors, meta)
     tr.update_idx, tr.env_steps = int(meta["update"]), int(meta["env_steps"])
     return tr, meta
 
@@ -114,7 +88,7 @@ def train(cfg: TrainConfig | None = None, resume: str | Path | None = None) -> P
         _truncate_csv(run / "progress.csv", tr.update_idx)
     else:
         assert cfg is not None
-        tr, wall0, run = PPOTrainer(cfg), 0.0, Path(cfg.run_dir)
+        tr, wall0, run = make_trainer(cfg), 0.0, Path(cfg.run_dir)
         run.mkdir(parents=True, exist_ok=True)
         atomic_write_text(run / "config.json", json.dumps(to_dict(cfg), indent=1))
         atomic_write_text(run / "progress.csv", ",".join(CSV_FIELDS) + "\n")
@@ -153,8 +127,14 @@ def train(cfg: TrainConfig | None = None, resume: str | Path | None = None) -> P
                 sat=f"{last.get('demand_satisfied', float('nan')):.3f}",
                 sps=f"{logs['steps_per_s']:.0f}",
             )
-        out_of_time = cfg.max_minutes is not None and time.perf_counter() - t_start > 60 * cfg.max_minutes
-        if tr.update_idx % cfg.checkpoint_every == 0 or tr.update_idx == cfg.ppo.n_updates or out_of_time:
+        out_of_time = (
+            cfg.max_minutes is not None and time.perf_counter() - t_start > 60 * cfg.max_minutes
+        )
+        if (
+            tr.update_idx % cfg.checkpoint_every == 0
+            or tr.update_idx == cfg.ppo.n_updates
+            or out_of_time
+        ):
             save_trainer(tr, run, logs["wall_s"])
         if out_of_time:
             break

@@ -147,8 +147,8 @@ class ResourceEnv:
         self.steps[idx] = 0
         self.pers_met_sum[idx] = 0.0
         self.collisions[idx] = 0
-        at = at_consumer(self._dist(), self.radius, self.active)
-        self.outstanding[idx] = self._outstanding(at, self.supply)[0][idx]
+        at = at_consumer(self._dist(idx), self.radius[idx], self.active[idx])
+        self.outstanding[idx] = self._outstanding(at, self.supply[idx], idx)[0]
         self._reassign(idx)
 
     def reset_where(self, mask: torch.Tensor) -> Obs:
@@ -188,18 +188,22 @@ class ResourceEnv:
         self.gen.set_state(sd["generator"].clone())
 
     # ------------------------------------------------------------------ helpers
-    def _dist(self) -> torch.Tensor:
-        return pairwise_dist(self.pos, self.consumer_pos)  # [B, N, M]
+    def _dist(self, idx: torch.Tensor | None = None) -> torch.Tensor:
+        """Agent-to-consumer distances ``[B, N, M]`` (of environments ``idx`` if given)."""
+        if idx is None:
+            return pairwise_dist(self.pos, self.consumer_pos)
+        return pairwise_dist(self.pos[idx], self.consumer_pos[idx])
 
     def _outstanding(
-        self, at: torch.Tensor, supply: torch.Tensor
+        self, at: torch.Tensor, supply: torch.Tensor, idx: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Outstanding demand ``[B, M, K]`` and persistent delivery ``[B, N, M, K]``."""
+        """Outstanding demand ``[b, M, K]`` and persistent delivery ``[b, N, M, K]`` for all
+        environments, or for ``idx`` (``at`` and ``supply`` then hold those rows only)."""
+        de0 = self.demand0 if idx is None else self.demand0[idx]
+        rem = self.remaining if idx is None else self.remaining[idx]
         offer = at.unsqueeze(-1).to(self.dtype) * (supply * self._pers).unsqueeze(2)
-        deliv = ordered_release(offer, self.demand0 * self._pers)  # [B, N, M, K]
-        out = self.remaining * self._inst + (self.demand0 * self._pers - deliv.sum(1)).clamp_min(
-            0.0
-        )
+        deliv = ordered_release(offer, de0 * self._pers)  # [b, N, M, K]
+        out = rem * self._inst + (de0 * self._pers - deliv.sum(1)).clamp_min(0.0)
         return out, deliv
 
     def requirement(self) -> torch.Tensor:
@@ -213,18 +217,20 @@ class ResourceEnv:
             return
         from lgtc.assign import solve_assignment
 
+        req = self.remaining[idx] * self._inst + self.demand0[idx] * self._pers
         res = solve_assignment(
             self.supply[idx],
-            self.requirement()[idx],
-            self._dist()[idx],
+            req,
+            self._dist(idx),
             self.active[idx],
             method=self.cfg.assign_solver,
         )
         self.assignment[idx] = res.assignment.to(self.device)
         self.assign_optimal[idx] = res.optimal.to(self.device)
 
-    def observe(self) -> Obs:
-        """The team observation (SPEC §1): local data per agent plus the graph support ``S``."""
+    def observe(self, pair_dist: torch.Tensor | None = None) -> Obs:
+        """The team observation (SPEC §1): local data per agent plus the graph support ``S``.
+        ``pair_dist`` may pass the current agent-to-agent distances ``[B, N, N]``."""
         return Obs(
             agent_pos=self.pos.clone(),
             agent_supply=self.supply.clone(),
@@ -232,7 +238,7 @@ class ResourceEnv:
             consumer_demand=self.outstanding.clone(),
             consumer_radius=self.radius.clone(),
             kind_mode=self.kind_mode,
-            S=support_matrix(self.pos, self.cfg.comm_radius, self.active),
+            S=support_matrix(self.pos, self.cfg.comm_radius, self.active, pair_dist),
             active=self.active.clone(),
         )
 
@@ -357,7 +363,7 @@ class ResourceEnv:
             "demand_satisfied": self.demand_satisfied(),
             "newly_disabled": newly_disabled,
         }
-        return self.observe(), reward, terminated, truncated, info
+        return self.observe(pair), reward, terminated, truncated, info
 
     # ------------------------------------------------------------------ discharging
     def _apply_drains(self) -> torch.Tensor:

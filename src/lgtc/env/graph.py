@@ -14,10 +14,13 @@ def pairwise_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return (a.unsqueeze(2) - b.unsqueeze(1)).norm(dim=-1)
 
 
-def adjacency(pos: torch.Tensor, radius: float, active: torch.Tensor) -> torch.Tensor:
+def adjacency(
+    pos: torch.Tensor, radius: float, active: torch.Tensor, dist: torch.Tensor | None = None
+) -> torch.Tensor:
     """Adjacency ``A[B, N, N]`` (float): ``A_ij = 1`` iff ``i != j``, both active and
-    ``|p_i - p_j| <= radius`` (the neighbourhood N_i of paper §II)."""
-    d = pairwise_dist(pos, pos)  # [B, N, N]
+    ``|p_i - p_j| <= radius`` (the neighbourhood N_i of paper §II). ``dist`` may pass the
+    agent-to-agent distances when the caller has them."""
+    d = pairwise_dist(pos, pos) if dist is None else dist  # [B, N, N]
     N = pos.shape[1]
     eye = torch.eye(N, dtype=torch.bool, device=pos.device)
     both = active.unsqueeze(2) & active.unsqueeze(1)
@@ -30,6 +33,8 @@ def left_normalize(adj: torch.Tensor) -> torch.Tensor:
     return adj / deg.clamp_min(1.0)
 
 
-def support_matrix(pos: torch.Tensor, radius: float, active: torch.Tensor) -> torch.Tensor:
+def support_matrix(
+    pos: torch.Tensor, radius: float, active: torch.Tensor, dist: torch.Tensor | None = None
+) -> torch.Tensor:
     """The graph support ``S[B, N, N]`` used by the model: left-normalized adjacency."""
-    return left_normalize(adjacency(pos, radius, active))
+    return left_normalize(adjacency(pos, radius, active, dist))
