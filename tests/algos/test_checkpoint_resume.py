@@ -42,7 +42,7 @@ def test_checkpoint_round_trip(tmp_path):
     assert all(torch.equal(s1[k]["exp_avg"], s2[k]["exp_avg"]) for k in s1)
 
 
-@pytest.mark.parametrize("algo", ["lgtc-ippo", "ippo"])
+@pytest.mark.parametrize("algo", ["lgtc-ippo", "ippo", "momappo"])
 def test_killed_and_resumed_run_matches_uninterrupted(tmp_path, algo):
     full = train(tiny(tmp_path / "full", algo))
     # "Kill" after the first update: keep only the first checkpoint, then resume.

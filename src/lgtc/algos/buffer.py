@@ -80,9 +80,9 @@ class Rollout:
     obs: Obs  # fields [T, B, ...]
     actions: torch.Tensor  # [T, B, N, n] raw Gaussian samples (before the velocity clip)
     logp: torch.Tensor  # [T, B, N]
-    values: torch.Tensor  # [T, B, N] (or [T, B, N, M] for a vector critic)
-    next_values: torch.Tensor  # like values: V of the observation after each step
-    rewards: torch.Tensor  # [T, B, N] (or [T, B, N, M] per-consumer rewards)
+    values: torch.Tensor  # [T, B, N] per-agent V(s_t) (MOMAPPO: the weighted vector critic)
+    next_values: torch.Tensor  # [T, B, N] V of the observation after each step
+    rewards: torch.Tensor  # [T, B, N]
     terminated: torch.Tensor  # [T, B] bool
     truncated: torch.Tensor  # [T, B] bool
     first: torch.Tensor  # [T, B] bool, step starts an episode (state reset before it)

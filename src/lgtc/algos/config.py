@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from lgtc.env.config import EnvConfig
 from lgtc.models.config import ModelConfig
 
-ALGOS = ("lgtc-ippo", "ippo")
+ALGOS = ("lgtc-ippo", "ippo", "momappo")
 
 
 def _require(cond: bool, name: str, accepted: str, value: object) -> None:
@@ -110,7 +110,8 @@ class TrainConfig:
     """A training run: algorithm, task, network and PPO settings."""
 
     algo: str = "lgtc-ippo"
-    """'lgtc-ippo' (LGTC network + regularizer) or 'ippo' (consensus-free network)."""
+    """'lgtc-ippo' (LGTC network + regularizer), 'ippo' (consensus-free network) or 'momappo'
+    (consensus-free network with a vector critic, one value per consumer)."""
     env: EnvConfig = field(default_factory=EnvConfig)
     """The task."""
     model: ModelConfig = field(default_factory=ModelConfig)

@@ -1,4 +1,4 @@
-"""IPPO / LGTC-IPPO training on the batched environment (paper §III.C, Table I).
+"""IPPO / LGTC-IPPO / MOMAPPO training on the batched environment (paper §III.C, Table I).
 
 Decentralized training and execution: parameters are shared across agents, but each agent's
 advantage and value come from its own reward (IPPO). Policy and value are two networks of one
@@ -54,7 +54,7 @@ class PPOTrainer:
         torch.manual_seed(cfg.seed)
         mcfg = cfg.model_config
         self.policy = LGTCNet(mcfg, "policy")
-        self.value = LGTCNet(mcfg, "value")
+        self.value = LGTCNet(mcfg, "vector_value" if cfg.algo == "momappo" else "value")
         self.opt = torch.optim.Adam(
             [{"params": self.policy.parameters()}, {"params": self.value.parameters()}], lr=p.lr
         )
@@ -117,7 +117,7 @@ class PPOTrainer:
             xs_v.append(self.x_v)
             firsts.append(self.first)
             pout, x_pi, _ = self.policy(obs, self.x_pi)
-            v, x_v, _ = self.value(obs, self.x_v)
+            v, x_v = self._value(obs, self.x_v)
             z = pout.mean + pout.std * torch.randn(pout.mean.shape, generator=self.gen)
             logps.append(pout.log_prob(z))
             acts.append(z)
@@ -130,7 +130,7 @@ class PPOTrainer:
             done = term | trunc
             fv = torch.zeros_like(v)
             if done.any():
-                fv = self.value(obs, x_v)[0] * done.view(-1, *([1] * (v.dim() - 1)))
+                fv = self._value(obs, x_v)[0] * done.unsqueeze(-1)
                 for b in done.nonzero().squeeze(-1).tolist():
                     self.stats.finished_ret.append(self.stats.ret[b].item())
                     self.stats.finished_sat.append(info["demand_satisfied"][b].item())
@@ -141,11 +141,9 @@ class PPOTrainer:
                 x_v = LGTCNet.reset_state(x_v, done)
             final_v.append(fv)
             self.obs, self.x_pi, self.x_v, self.first = obs, x_pi, x_v, done
-        last_v = self.value(self.obs, self.x_v)[0]
+        last_v = self._value(self.obs, self.x_v)[0]
         values = torch.stack(vals)
-        done_all = (torch.stack(terms) | torch.stack(truncs)).view(
-            T, -1, *([1] * (values.dim() - 2))
-        )
+        done_all = (torch.stack(terms) | torch.stack(truncs)).unsqueeze(-1)  # [T, B, 1]
         nxt = torch.cat([values[1:], last_v.unsqueeze(0)])
         next_values = torch.where(done_all, torch.stack(final_v), nxt)
         self.env_steps += T * p.num_envs
@@ -157,20 +155,22 @@ class PPOTrainer:
             x_pi=torch.stack(xs_pi), x_v=torch.stack(xs_v),
         )  # fmt: skip
 
+    def _scalar_value(self, out: torch.Tensor, aux) -> torch.Tensor:
+        """``[.., N]`` per-agent value. MOMAPPO: the vector critic ``[.., N, M]`` (one value per
+        consumer) is combined by the critic's own attention weights ``Xi [.., N, M]``, and this
+        weighted sum is what the scalar return trains (paper §IV)."""
+        return (out * aux.xi).sum(-1) if self.cfg.algo == "momappo" else out
+
+    def _value(self, obs, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out, x_next, aux = self.value(obs, x)
+        return self._scalar_value(out, aux), x_next
+
     # ------------------------------------------------------------------ update
     def update(self, ro: Rollout) -> dict[str, float]:
         p = self.cfg.ppo
         L = p.chunk_len
-        ex = (slice(None),) * 2 + (None,) * (ro.rewards.dim() - 2)
-        adv, ret = gae(
-            ro.rewards,
-            ro.values,
-            ro.next_values,
-            ro.terminated[ex],
-            ro.truncated[ex],
-            p.gamma,
-            p.lam,
-        )
+        term, trunc = ro.terminated.unsqueeze(-1), ro.truncated.unsqueeze(-1)  # [T, B, 1]
+        adv, ret = gae(ro.rewards, ro.values, ro.next_values, term, trunc, p.gamma, p.lam)
         if p.norm_adv:
             adv = normalize_advantages(adv, ro.valid)
         obs_c = chunk_obs(ro.obs, L)
@@ -202,11 +202,11 @@ class PPOTrainer:
     ) -> dict[str, float]:
         p = self.cfg.ppo
         pout, _, aux_pi = self.policy.forward_sequence(obs, x0_pi, first)
-        v, _, aux_v = self.value.forward_sequence(obs, x0_v, first)
+        vout, _, aux_v = self.value.forward_sequence(obs, x0_v, first)
+        v = self._scalar_value(vout, aux_v)
         logp = pout.log_prob(act)
         pg, dpg = clipped_surrogate(logp, logp_old, adv, p.clip, valid)
-        vmask = valid if v.dim() == 3 else valid.unsqueeze(-1).expand_as(v)
-        vl, dv = value_loss(v, ret, vmask)
+        vl, dv = value_loss(v, ret, valid)
         ent = (pout.entropy() * valid).sum() / valid.sum().clamp_min(1)
         reg = torch.zeros(())
         if self.cfg.algo == "lgtc-ippo":
