@@ -89,6 +89,9 @@ def test_reset_guarantees_supply_below_demand(cfg: EnvConfig, seed: int):
     assert torch.equal(demanded & carried, demanded)  # every demanded kind is carried
     assert ((env.demand0 > 0).sum(-1) == cfg.kinds_per_consumer).all()
     assert ((env.supply > 0).sum(-1) <= cfg.kinds_per_agent).all()
+    d = (env.pos.unsqueeze(2) - env.pos.unsqueeze(1)).norm(dim=-1)
+    d = d + 9.0 * torch.eye(cfg.n_agents, dtype=d.dtype)
+    assert (d >= cfg.collision_eps).all()  # agents start apart
 
 
 def test_persistent_demand_returns_when_agent_leaves():

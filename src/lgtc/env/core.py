@@ -60,6 +60,8 @@ class ResourceEnv:
         self.kind_mode = modes  # [K]
         self._pers = (modes == PERSISTENT).to(dtype)  # [K]
         self._inst = 1.0 - self._pers
+        N = self.cfg.n_agents
+        self._upper = torch.ones(N, N, dtype=torch.bool, device=self.device).triu(1)  # i < j
         self._alloc()
         self.reset(seed=seed)
 
@@ -339,7 +341,7 @@ class ResourceEnv:
         reward = torch.stack([terms[k] for k in TERMS]).sum(0)
 
         both = self.active.unsqueeze(2) & self.active.unsqueeze(1)
-        n_coll = (torch.triu(pair < c.collision_eps, diagonal=1) & both).sum((1, 2))  # [B]
+        n_coll = ((pair < c.collision_eps) & both & self._upper).sum((1, 2))  # [B] pairs i < j
         self.collisions += n_coll
         self.pers_met_sum += deliv.sum((1, 2, 3))
         self.steps += 1

@@ -67,8 +67,8 @@ def sample_scene(cfg: EnvConfig, b: int, gen: torch.Generator) -> Scene:
     scale = torch.where(tot_s > tot_d, tot_d / tot_s.clamp_min(1e-12), torch.ones_like(tot_s))
     supply = supply * scale.unsqueeze(1)
 
-    agent_pos = _uniform(gen, (b, N, n), -1.0, 1.0)
-    consumer_pos = _place_consumers(cfg, b, gen)
+    agent_pos = _separated(gen, (b, N, n), -1.0, 1.0, cfg.collision_eps)
+    consumer_pos = _separated(gen, (b, M, n), -0.8, 0.8, cfg.min_consumer_separation)
     if cfg.consumer_radius_max is None:
         radius = torch.full((b, M), cfg.consumer_radius, dtype=torch.float64)
     else:
@@ -76,22 +76,26 @@ def sample_scene(cfg: EnvConfig, b: int, gen: torch.Generator) -> Scene:
     return Scene(agent_pos, supply, consumer_pos, demand, radius)
 
 
-def _place_consumers(
-    cfg: EnvConfig, b: int, gen: torch.Generator, rounds: int = 64
+def _separated(
+    gen: torch.Generator,
+    shape: tuple[int, int, int],
+    lo: float,
+    hi: float,
+    sep: float,
+    rounds: int = 64,
 ) -> torch.Tensor:
-    """Consumers uniform in ``[-0.8, 0.8]^n``, resampled (a fixed number of rounds, so the
-    result stays a function of the seed) while two are closer than ``min_consumer_separation``."""
-    M, n, sep = cfg.n_consumers, cfg.dim, cfg.min_consumer_separation
-    pos = _uniform(gen, (b, M, n), -0.8, 0.8)
-    if sep <= 0 or M < 2:
+    """Points uniform in ``[lo, hi]^n``, the later point of each pair closer than ``sep``
+    resampled for a fixed number of rounds (best effort; the result is a function of the
+    seed). Agents start at least ``collision_eps`` apart, consumers ``min_consumer_separation``."""
+    pos = _uniform(gen, shape, lo, hi)
+    P = shape[1]
+    if sep <= 0 or P < 2:
         return pos
-    eye = torch.eye(M, dtype=torch.bool)
+    lower = torch.ones(P, P, dtype=torch.bool).tril(-1)  # pairs j < i
     for _ in range(rounds):
-        d = (pos.unsqueeze(2) - pos.unsqueeze(1)).norm(dim=-1).masked_fill(eye, float("inf"))
-        # The later consumer of each too-close pair is resampled.
-        bad = torch.tril(d < sep, diagonal=-1).any(dim=-1)  # [b, M]
+        d = (pos.unsqueeze(2) - pos.unsqueeze(1)).norm(dim=-1)
+        bad = ((d < sep) & lower).any(dim=-1)  # [b, P]
         if not bad.any():
             break
-        fresh = _uniform(gen, (b, M, n), -0.8, 0.8)
-        pos = torch.where(bad.unsqueeze(-1), fresh, pos)
+        pos = torch.where(bad.unsqueeze(-1), _uniform(gen, shape, lo, hi), pos)
     return pos
