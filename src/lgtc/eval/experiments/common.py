@@ -1,0 +1,272 @@
+"""Shared pieces of the paper's experiments: networks from a checkpoint, a value-network state
+tracker, a recording rollout, JSON and snapshot (de)serialization.
+
+Results are JSON files written atomically (``write_json``); every figure is redrawn from them
+alone, so a plotting function never needs the checkpoint or a rerun.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from lgtc.algos.config import TrainConfig
+from lgtc.checkpoint import atomic_write_text, load_checkpoint, resolve_checkpoint, unprefixed
+from lgtc.configio import from_dict
+from lgtc.env import Obs, ResourceEnv
+from lgtc.env.delivery import at_consumer
+from lgtc.env.graph import pairwise_dist
+from lgtc.eval.policy import NetPolicy
+from lgtc.eval.render import Snapshot
+from lgtc.models import LGTCNet
+
+Policy = Callable[[ResourceEnv, Obs], torch.Tensor]
+SATISFIED_TOL = 1e-9
+
+
+# ---------------------------------------------------------------------- networks
+@dataclass(frozen=True)
+class Networks:
+    """The two networks of a checkpoint (SPEC §5) and its run config."""
+
+    policy: LGTCNet
+    value: LGTCNet | None
+    """The value network ('value', or 'vector_value' for MOMAPPO); None if not stored."""
+    cfg: TrainConfig
+    path: str
+    """The resolved checkpoint directory."""
+
+    @property
+    def label(self) -> str:
+        """Method name for tables and legends (the run's algorithm, e.g. 'lgtc-ippo')."""
+        return self.cfg.algo
+
+    @property
+    def has_state(self) -> bool:
+        """Whether the networks carry a recurrent LGTC state (False for 'ippo' / 'momappo')."""
+        return self.cfg.model_config.state_features > 0
+
+
+def load_networks(checkpoint: str | Path) -> Networks:
+    """Policy and value networks of a checkpoint (a run directory or a checkpoint directory).
+
+    The value network is built with ``LGTCNet(cfg.model_config, head)`` from the ``value.*``
+    tensors; no code is executed (safetensors + JSON).
+    """
+    tensors, meta = load_checkpoint(checkpoint)
+    cfg = from_dict(TrainConfig, meta["config"])
+    policy = LGTCNet(cfg.model_config, "policy")
+    policy.load_state_dict(unprefixed("policy", tensors))
+    vt = unprefixed("value", tensors)
+    value = None
+    if vt:
+        value = LGTCNet(cfg.model_config, "vector_value" if cfg.algo == "momappo" else "value")
+        value.load_state_dict(vt)
+        value.eval()
+    return Networks(policy.eval(), value, cfg, str(resolve_checkpoint(checkpoint)))
+
+
+class StateTracker:
+    """Runs a network on the same observations as the policy, carrying its recurrent state
+    ``x`` like ``NetPolicy`` does (reset where ``env.steps == 0``). Call it with
+    ``(env, obs)`` before ``env.step``; ``x`` then holds the state after that observation."""
+
+    def __init__(self, net: LGTCNet) -> None:
+        self.net = net.eval()
+        self.x: torch.Tensor | None = None
+        self.out: Any = None
+
+    @torch.no_grad()
+    def __call__(self, env: ResourceEnv, obs: Obs) -> None:
+        B, N = obs.active.shape
+        if self.x is None or tuple(self.x.shape[:2]) != (B, N):
+            self.x = self.net.initial_state(B, N, dtype=obs.agent_pos.dtype)
+        fresh = env.steps == 0
+        if fresh.any():
+            self.x = LGTCNet.reset_state(self.x, fresh)
+        self.out, self.x, _ = self.net(obs, self.x)
+
+
+class PolicyStateView:
+    """The recurrent state of a ``NetPolicy`` seen as a tracker (no extra forward pass): call
+    it after the policy has acted on ``obs``; ``x`` is then the policy's state."""
+
+    def __init__(self, policy: NetPolicy) -> None:
+        self.policy = policy
+
+    def __call__(self, env: ResourceEnv, obs: Obs) -> None:
+        return None
+
+    @property
+    def x(self) -> torch.Tensor | None:
+        return self.policy.x
+
+
+Tracker = StateTracker | PolicyStateView
+
+
+# ---------------------------------------------------------------------- rollouts
+def coverage(env: ResourceEnv) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(needs [B, M], covered [B, M])`` now: the consumer still has demand to allocate
+    (``env.requirement()``: open instantaneous demand or any persistent demand), and an active
+    agent is at it (inside its area; the nearest area where areas overlap)."""
+    needs = (env.requirement() > SATISFIED_TOL).any(-1)
+    dist = pairwise_dist(env.pos, env.consumer_pos)
+    covered = at_consumer(dist, env.radius, env.active).any(1)
+    return needs, covered
+
+
+@dataclass
+class Trace:
+    """What :func:`record` saw in environment 0, one row per step ``k`` (after the step)."""
+
+    reward: np.ndarray  # [T, N]
+    pos: np.ndarray  # [T, N, n]
+    active: np.ndarray  # [T, N] bool
+    needs: np.ndarray  # [T, M] bool
+    covered: np.ndarray  # [T, M] bool
+    assignment: np.ndarray  # [T, N] Eq. QP assignment after the step
+    demand_satisfied: np.ndarray  # [T]
+    collisions: np.ndarray  # [T]
+    states: dict[str, np.ndarray]  # name -> [T, N, F] state after observing step k's input
+    snapshots: dict[int, Snapshot]  # env.steps -> picture
+
+    @property
+    def all_covered(self) -> np.ndarray:
+        """``[T]`` bool: every consumer with outstanding demand had an active agent at it."""
+        return (self.covered | ~self.needs).all(-1)
+
+
+def record(
+    env: ResourceEnv,
+    policy: Policy,
+    steps: int,
+    trackers: dict[str, Tracker] | None = None,
+    snapshot_steps: Iterable[int] = (),
+) -> Trace:
+    """Run ``steps`` steps of ``policy`` from the env's current state (environment 0 is
+    recorded) under ``torch.no_grad``. ``trackers`` run on the same observations after the
+    policy, before each step; their states are recorded. ``snapshot_steps``: values of ``env.steps`` at which a
+    :class:`Snapshot` is taken (before that step; ``steps`` itself for the last state)."""
+    trackers = trackers or {}
+    snap_at = set(snapshot_steps)
+    rows: dict[str, list] = {k: [] for k in ("r", "p", "a", "n", "c", "as", "ds", "co")}
+    states: dict[str, list] = {k: [] for k in trackers}
+    snaps: dict[int, Snapshot] = {}
+    obs = env.observe()
+    with torch.no_grad():
+        for _ in range(steps):
+            if int(env.steps[0]) in snap_at:
+                snaps[int(env.steps[0])] = Snapshot.from_env(env, 0)
+            action = policy(env, obs)
+            for name, tr in trackers.items():
+                tr(env, obs)
+                assert tr.x is not None
+                states[name].append(tr.x[0].double().cpu().numpy().copy())
+            obs, reward, _, _, info = env.step(action)
+            needs, cov = coverage(env)
+            for key, val in (
+                ("r", reward[0]), ("p", env.pos[0]), ("a", env.active[0]), ("n", needs[0]),
+                ("c", cov[0]), ("as", env.assignment[0]), ("ds", info["demand_satisfied"][0]),
+                ("co", info["collisions"][0]),
+            ):  # fmt: skip
+                rows[key].append(val.detach().cpu().numpy().copy())
+    if int(env.steps[0]) in snap_at:
+        snaps[int(env.steps[0])] = Snapshot.from_env(env, 0)
+    return Trace(
+        reward=np.asarray(rows["r"], dtype=np.float64),
+        pos=np.asarray(rows["p"], dtype=np.float64),
+        active=np.asarray(rows["a"], dtype=bool),
+        needs=np.asarray(rows["n"], dtype=bool),
+        covered=np.asarray(rows["c"], dtype=bool),
+        assignment=np.asarray(rows["as"], dtype=np.int64),
+        demand_satisfied=np.asarray(rows["ds"], dtype=np.float64),
+        collisions=np.asarray(rows["co"], dtype=np.int64),
+        states={k: np.asarray(v, dtype=np.float64) for k, v in states.items()},
+        snapshots=snaps,
+    )
+
+
+# ---------------------------------------------------------------------- JSON
+def jsonable(obj: Any) -> Any:
+    """Nested lists / dicts of plain numbers: numpy and torch values converted, NaN and
+    infinities become None (strict JSON)."""
+    if isinstance(obj, torch.Tensor):
+        obj = obj.detach().cpu().numpy()
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer, int)):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        f = float(obj)
+        return f if math.isfinite(f) else None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def write_json(path: str | Path, obj: Any) -> Path:
+    """Write ``obj`` as strict JSON, atomically (temp file, then rename)."""
+    atomic_write_text(path, json.dumps(jsonable(obj), indent=1, allow_nan=False) + "\n")
+    return Path(path)
+
+
+def read_json(path: str | Path, experiment: str | None = None) -> dict:
+    """Read a results file; with ``experiment``, check its ``"experiment"`` field."""
+    data = json.loads(Path(path).read_text())
+    if experiment is not None and data.get("experiment") != experiment:
+        raise ValueError(
+            f"{path} holds experiment={data.get('experiment')!r}, expected {experiment!r}"
+        )
+    return data
+
+
+def nan_array(values: Any) -> np.ndarray:
+    """A float array from JSON lists where None stands for NaN."""
+    return np.array(
+        [[np.nan if v is None else v for v in row] for row in values]
+        if values and isinstance(values[0], list)
+        else [np.nan if v is None else v for v in values],
+        dtype=np.float64,
+    )
+
+
+_SNAP_TYPES = {"active": bool, "assignment": np.int64, "kind_mode": np.int64}
+
+
+def snapshot_to_dict(s: Snapshot) -> dict:
+    """A JSON-able copy of a :class:`Snapshot`."""
+    return {f.name: jsonable(getattr(s, f.name)) for f in fields(s)}
+
+
+def snapshot_from_dict(d: dict) -> Snapshot:
+    """The :class:`Snapshot` of ``snapshot_to_dict`` (arrays restored with their dtypes)."""
+    kw: dict[str, Any] = {}
+    for f in fields(Snapshot):
+        v = d[f.name]
+        if isinstance(v, list):
+            kw[f.name] = np.asarray(v, dtype=_SNAP_TYPES.get(f.name, np.float64))
+        else:
+            kw[f.name] = v
+    return Snapshot(**kw)
+
+
+def mean_std(values: Iterable[float]) -> tuple[float, float]:
+    """Mean and population std of finite values (NaN, NaN if none)."""
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=np.float64)
+    if v.size == 0:
+        return float("nan"), float("nan")
+    return float(v.mean()), float(v.std())

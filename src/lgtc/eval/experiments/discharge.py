@@ -1,0 +1,331 @@
+"""Discharging scenario (paper Figs. 6-7, SPEC §7): a battery is drained, the agent lands, and
+the team reallocates.
+
+Scenario: ``N = 5`` agents, ``M = 3`` consumers and one persistent resource, the battery. The
+network was trained with ``K`` kinds, so the task keeps the checkpoint's ``K`` and kind modes
+and uses a single persistent kind (``battery_kind``; default: the first kind that is
+persistent in training) as the only kind demanded and carried: every consumer demands
+``demand`` of it and every agent carries ``supply``. Positions and radii are drawn from
+``seed`` (the env's own scene sampler); the quantities are then set by hand (``set_scene``).
+The env is the training task's ``EnvConfig`` with ``discharging=True``, no continuous decay,
+``max_steps = duration_s / dt`` and one scripted drain ``(drain_step, agent)``.
+
+Rule for the drained agent (unless ``drain_agent`` is given): the same episode is first run
+without the drain up to ``drain_step`` (everything is deterministic, so the real run is the
+same until then); the drained agent is the lowest-index agent that is *alone* inside a
+consumer's area at that moment (so that its consumer becomes uncovered); if none is alone,
+the lowest-index agent of the smallest non-empty group; if no agent is inside any area, the
+agent nearest to a consumer. The expert's run picks its own agent by the same rule.
+
+Reallocation time (``metrics.reallocation_time``): from the drain until every consumer with
+outstanding demand has an active agent inside its area again, for at least ``hold_s`` seconds
+(or until the end); ``None`` and ``recovered: false`` if it never happens.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from tyro.conf import Positional
+
+from lgtc.control.cbf import CBFConfig, CBFFilter, SafePolicy
+from lgtc.control.expert import Expert
+from lgtc.env import PERSISTENT, EnvConfig, ResourceEnv
+from lgtc.env.scenario import Scene, sample_scene
+from lgtc.eval.experiments.common import (
+    Networks,
+    Policy,
+    PolicyStateView,
+    StateTracker,
+    Trace,
+    Tracker,
+    load_networks,
+    record,
+    snapshot_to_dict,
+    write_json,
+)
+from lgtc.eval.experiments.metrics import (
+    normalized_projection,
+    ones_direction,
+    principal_direction,
+    reallocation_time,
+)
+from lgtc.eval.policy import NetPolicy
+
+EXPERIMENT = "discharge"
+
+
+def battery_kind_of(train_env: EnvConfig, battery_kind: int | None) -> int:
+    """The kind used as the battery: ``battery_kind`` or the first persistent kind of the
+    training task (kind 0 if none is persistent; the scenario then makes it persistent)."""
+    K = train_env.n_kinds
+    if battery_kind is None:
+        pers = [k for k, m in enumerate(train_env.kind_modes) if m == PERSISTENT]
+        return pers[0] if pers else 0
+    if not isinstance(battery_kind, int) or not 0 <= battery_kind < K:
+        raise ValueError(
+            f"battery_kind={battery_kind!r} is invalid: accepted values are None or an int in [0, {K})"
+        )
+    return battery_kind
+
+
+def discharge_task(
+    train_env: EnvConfig,
+    n_agents: int,
+    n_consumers: int,
+    steps: int,
+    battery: int,
+    drain: tuple[int, int] | None,
+) -> EnvConfig:
+    """The scenario's ``EnvConfig``: the training task with N, M, one carried / demanded kind,
+    ``battery`` persistent, ``discharging=True``, ``max_steps=steps`` and the drain event."""
+    modes = list(train_env.kind_modes)
+    modes[battery] = PERSISTENT
+    return replace(
+        train_env, n_agents=n_agents, n_consumers=n_consumers, modes=tuple(modes),
+        kinds_per_consumer=1, kinds_per_agent=1, discharging=True, discharge_rate=0.0,
+        drain_events=() if drain is None else (drain,), max_steps=steps,
+    )  # fmt: skip
+
+
+def discharge_scene(cfg: EnvConfig, seed: int, battery: int, demand: float, supply: float) -> Scene:
+    """Positions and radii from the env's sampler (seeded); every consumer demands ``demand``
+    of the battery kind and every agent carries ``supply`` of it, nothing else."""
+    for name, v in (("demand", demand), ("supply", supply)):
+        if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+            raise ValueError(f"{name}={v!r} is invalid: accepted values are finite numbers > 0")
+    if cfg.n_agents * supply > cfg.n_consumers * demand + 1e-12:
+        raise ValueError(
+            f"supply={supply} is invalid: accepted values satisfy N * supply <= M * demand "
+            f"({cfg.n_agents} * supply <= {cfg.n_consumers * demand}), the paper's assumption"
+        )
+    base = sample_scene(cfg, 1, torch.Generator().manual_seed(int(seed)))
+    so = torch.zeros_like(base.supply)
+    de = torch.zeros_like(base.demand)
+    so[..., battery], de[..., battery] = supply, demand
+    return Scene(base.agent_pos, so, base.consumer_pos, de, base.radius)
+
+
+def pick_drained_agent(
+    pos: np.ndarray, active: np.ndarray, consumer_pos: np.ndarray, radius: np.ndarray
+) -> tuple[int, str]:
+    """``(agent, rule)`` per the module's rule, from one environment's state (``pos [N, n]``,
+    ``active [N]``, ``consumer_pos [M, n]``, ``radius [M]``)."""
+    d = np.linalg.norm(pos[:, None, :] - consumer_pos[None, :, :], axis=-1)  # [N, M]
+    inside = (d <= radius[None, :]) & active[:, None]
+    at = np.where(inside, d, np.inf).argmin(-1)  # nearest area an agent is inside
+    is_in = inside.any(-1)
+    counts = np.bincount(at[is_in], minlength=len(consumer_pos))
+    alone = [i for i in range(len(pos)) if is_in[i] and counts[at[i]] == 1]
+    if alone:
+        return alone[0], "alone in a consumer's area"
+    if is_in.any():
+        smallest = min(counts[counts > 0])
+        return next(i for i in range(len(pos)) if is_in[i] and counts[at[i]] == smallest), (
+            "lowest index of the smallest group (nobody was alone)"
+        )
+    cand = np.where(active, d.min(-1), np.inf)
+    return int(cand.argmin()), "nearest to a consumer (nobody inside an area)"
+
+
+def _served(pos: np.ndarray, consumer_pos: np.ndarray, active: np.ndarray) -> list[int]:
+    d = np.linalg.norm(pos[:, None, :] - consumer_pos[None, :, :], axis=-1)
+    return np.where(active, d.argmin(-1), -1).tolist()
+
+
+def _run(
+    cfg: EnvConfig, scene: Scene, make_policy, nets: Networks | None, steps: int,
+    snapshot_steps: tuple[int, ...] = (),
+) -> tuple[Trace, ResourceEnv]:  # fmt: skip
+    env = ResourceEnv(cfg, batch_size=1, seed=0)
+    env.set_scene(scene)
+    policy = make_policy(cfg)
+    trackers: dict[str, Tracker] = {}
+    if nets is not None and nets.has_state:
+        if nets.value is not None:
+            trackers["value"] = StateTracker(nets.value)
+        inner = policy.policy if isinstance(policy, SafePolicy) else policy
+        if isinstance(inner, NetPolicy):
+            trackers["policy"] = PolicyStateView(inner)
+    return record(env, policy, steps, trackers, snapshot_steps), env
+
+
+def run_method(train_env: EnvConfig, args: dict, make_policy, nets: Networks | None) -> dict:
+    """Probe run (no drain) to pick the agent, then the real run; one method's results.
+    ``make_policy(cfg) -> policy``; ``nets``: track the networks' states (None: no states)."""
+    N, M, T, s, battery = (args[k] for k in ("n_agents", "n_consumers", "steps", "drain_step", "battery"))  # fmt: skip
+    probe_cfg = discharge_task(train_env, N, M, T, battery, None)
+    scene = discharge_scene(probe_cfg, **args["scene"])
+    agent, rule = args["drain_agent"], "given"
+    probe, penv = _run(probe_cfg, scene, make_policy, None, s)
+    if agent is None:
+        agent, rule = pick_drained_agent(
+            probe.pos[-1], probe.active[-1], penv.consumer_pos[0].double().numpy(),
+            penv.radius[0].double().numpy(),
+        )  # fmt: skip
+    if not 0 <= agent < N:
+        raise ValueError(f"drain_agent={agent!r} is invalid: accepted values are in [0, {N})")
+    cfg = discharge_task(train_env, N, M, T, battery, (s, agent))
+    shots = (s, min(s + args["after_steps"], T), T)
+    tr, env = _run(cfg, scene, make_policy, nets, T, shots)
+    cpos = env.consumer_pos[0].double().numpy()
+    covered = tr.all_covered
+    realloc = reallocation_time(covered.tolist(), s, cfg.dt, args["hold_steps"])
+    out = {
+        "drained_agent": agent,
+        "rule": rule,
+        "pre_drain_matches_probe": bool(np.allclose(probe.pos, tr.pos[:s])),
+        "coverage_lost": not bool(covered[s]),
+        "reallocation_time_s": realloc,
+        "recovered": realloc is not None,
+        "all_covered": covered,
+        "uncovered": (tr.needs & ~tr.covered).sum(-1),
+        "active": tr.active,
+        "served_before": _served(tr.pos[s - 1], cpos, tr.active[s - 1]) if s else None,
+        "served_end": _served(tr.pos[-1], cpos, tr.active[-1]),
+        "demand_satisfied": float(tr.demand_satisfied[-1]),
+        "collisions": int(tr.collisions.sum()),
+        "return_per_agent": float(tr.reward.sum(0).mean()),
+        "snapshots": {str(k): snapshot_to_dict(v) for k, v in sorted(tr.snapshots.items())},
+    }
+    if out["served_before"] is not None:
+        out["switched_agents"] = [
+            i for i, (a, b) in enumerate(zip(out["served_before"], out["served_end"]))
+            if a >= 0 and b >= 0 and a != b
+        ]  # fmt: skip
+    for key, x in tr.states.items():
+        out[f"{key}_projection_ones"] = normalized_projection(x, ones_direction(x.shape[-1]))
+        if key == "value":
+            out["value_projection_pc1"] = normalized_projection(x, principal_direction(x))
+    return out
+
+
+def run_discharge(
+    checkpoint: str, seed: int = 0, drain_time_s: float = 50.0, duration_s: float = 95.0,
+    cbf: bool = True, drain_agent: int | None = None, battery_kind: int | None = None,
+    n_agents: int = 5, n_consumers: int = 3, demand: float = 1.0, supply: float = 0.6,
+    hold_s: float = 1.0, after_s: float = 2.0, expert: bool = True, verbose: bool = True,
+) -> dict:  # fmt: skip
+    """Run the scenario for the policy (and the expert); the results dict."""
+    nets = load_networks(checkpoint)
+    train_env = nets.cfg.env
+    dt = train_env.dt
+    for name, v in (("drain_time_s", drain_time_s), ("duration_s", duration_s),
+                    ("hold_s", hold_s), ("after_s", after_s)):  # fmt: skip
+        if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+            raise ValueError(f"{name}={v!r} is invalid: accepted values are finite numbers >= 0")
+    T, s = round(duration_s / dt), round(drain_time_s / dt)
+    if not 1 <= s < T:
+        raise ValueError(
+            f"drain_time_s={drain_time_s} is invalid: accepted values are in "
+            f"[dt={dt}, duration_s={duration_s}) (one step at least before the drain)"
+        )
+    battery = battery_kind_of(train_env, battery_kind)
+    args = {
+        "n_agents": n_agents, "n_consumers": n_consumers, "steps": T, "drain_step": s,
+        "battery": battery, "drain_agent": drain_agent, "after_steps": round(after_s / dt),
+        "hold_steps": max(1, round(hold_s / dt)),
+        "scene": {"seed": seed, "battery": battery, "demand": demand, "supply": supply},
+    }  # fmt: skip
+
+    def make_net(cfg: EnvConfig) -> Policy:
+        pol = NetPolicy(nets.policy)
+        return SafePolicy(pol, CBFFilter(CBFConfig.from_env(cfg))) if cbf else pol
+
+    methods = {nets.label: (make_net, nets)}
+    if expert:
+        methods["expert"] = (Expert, None)
+    t0 = time.perf_counter()
+    runs = {}
+    for name, (make, n) in methods.items():
+        t1 = time.perf_counter()
+        runs[name] = run_method(train_env, args, make, n)
+        runs[name]["wall_s"] = time.perf_counter() - t1
+        if verbose:
+            r = runs[name]
+            rt = (
+                "never" if r["reallocation_time_s"] is None else f"{r['reallocation_time_s']:.2f} s"
+            )
+            print(
+                f"[discharge] {name:<10} drained agent {r['drained_agent']} ({r['rule']}); "
+                f"coverage lost: {r['coverage_lost']}; reallocation time {rt}; "
+                f"demand satisfied {r['demand_satisfied']:.3f} ({r['wall_s']:.1f} s)",
+                flush=True,
+            )
+    return {
+        "experiment": EXPERIMENT,
+        "checkpoint": nets.path,
+        "method": nets.label,
+        "seed": seed,
+        "dt": dt,
+        "steps": T,
+        "drain_step": s,
+        "drain_time_s": s * dt,
+        "duration_s": T * dt,
+        "hold_s": args["hold_steps"] * dt,
+        "cbf": cbf,
+        "n_agents": n_agents,
+        "n_consumers": n_consumers,
+        "n_kinds": train_env.n_kinds,
+        "battery_kind": battery,
+        "kind_modes": discharge_task(train_env, n_agents, n_consumers, T, battery, None).kind_modes,
+        "demand": demand,
+        "supply": supply,
+        "state_note": None
+        if nets.has_state
+        else f"the {nets.label} networks carry no LGTC "
+        "state (state_features = 0): state plot skipped",
+        "runs": runs,
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def discharge_command(
+    checkpoint: Positional[str],
+    seed: int = 0,
+    drain_time_s: float = 50.0,
+    duration_s: float = 95.0,
+    cbf: bool = True,
+    drain_agent: int | None = None,
+    battery_kind: int | None = None,
+    hold_s: float = 1.0,
+    after_s: float = 2.0,
+    expert: bool = True,
+    out: str = "docs/results/discharge",
+) -> Path:
+    """Paper Figs. 6-7: 5 agents, 3 consumers, one persistent battery each; at
+    ``drain_time_s`` one agent's battery is drained and it lands; the team reallocates.
+
+    Reports the reallocation time (drain until every consumer with outstanding demand is
+    covered again for ``hold_s``), for the policy (with the decentralized CBF filter) and the
+    expert. Writes ``out/results.json``, ``out/discharge_states.png`` (value-network cluster
+    states over time, Fig. 7, and uncovered consumers) and ``out/discharge_snapshots.png``
+    (before the drain, just after, the end; Fig. 6). Returns the JSON path.
+
+    Args:
+        checkpoint: a run directory (its latest checkpoint) or a checkpoint directory.
+        seed: seed of the positions.
+        drain_time_s: time of the drain (s); 50 s in the paper.
+        duration_s: episode length (s); 95 s = 1900 steps at 20 Hz.
+        cbf: filter the policy's commands with the decentralized CBF (SafePolicy).
+        drain_agent: the agent to drain (default: the rule of the module docstring).
+        battery_kind: kind used as the battery (default: the first persistent kind).
+        hold_s: coverage must hold this long to count as re-covered.
+        after_s: the "just after" snapshot is taken this long after the drain.
+        expert: also run the centralized expert on the same scenario.
+        out: output folder.
+    """
+    res = run_discharge(checkpoint, seed, drain_time_s, duration_s, cbf, drain_agent,
+                        battery_kind, hold_s=hold_s, after_s=after_s, expert=expert)  # fmt: skip
+    path = write_json(Path(out) / "results.json", res)
+    from lgtc.eval.experiments.discharge_plots import plot_discharge
+
+    plot_discharge(path)
+    if res["state_note"]:
+        print(f"[discharge] {res['state_note']}")
+    print(f"[discharge] wrote {path}")
+    return path

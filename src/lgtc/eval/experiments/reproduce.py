@@ -1,0 +1,214 @@
+"""One command for the paper's evaluation (SPEC §7): scaling, clustering, discharging, and the
+learning comparison if its results exist; then a single Markdown report.
+
+Layout of ``out``: ``scaling/``, ``clustering/``, ``discharge/`` (each ``results.json`` and
+its PNGs), ``compare/`` (figures of ``lgtc.eval.compare`` when available), ``reproduce.json``
+(budget, timings, notes) and ``report.md``. ``write_report`` rebuilds the report from these
+JSON files alone.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import platform
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+from tyro.conf import Positional
+
+from lgtc.eval.experiments.common import read_json, write_json
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How much of each experiment to run."""
+
+    agents: tuple[int, ...]
+    """N of the scaling sweep at M = 4."""
+    consumers: tuple[int, ...]
+    """M of the scaling sweep at N = 10."""
+    trials: int
+    """Episodes per size and method."""
+    duration_s: float = 95.0
+    """Length of the discharging episode (s)."""
+    drain_time_s: float = 50.0
+    """Time of the drain in the discharging episode (s)."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.trials, int) or self.trials < 1:
+            raise ValueError(
+                f"Budget.trials={self.trials!r} is invalid: accepted values are integers >= 1"
+            )
+        for name in ("agents", "consumers"):
+            v = getattr(self, name)
+            if not v or not all(isinstance(x, int) and x >= 1 for x in v):
+                raise ValueError(
+                    f"Budget.{name}={v!r} is invalid: accepted values are non-empty tuples of integers >= 1"
+                )
+        if not 0 < self.drain_time_s < self.duration_s:
+            raise ValueError(
+                f"Budget.drain_time_s={self.drain_time_s!r} is invalid: accepted values are in "
+                f"(0, duration_s={self.duration_s})"
+            )
+
+
+#: The paper's budget (§IV: 10 trials per size; N from 5 to 50, M from 2 to 10; §V: 50 s drain).
+FULL = Budget(
+    agents=(5, 10, 20, 30, 40, 50), consumers=(2, 4, 6, 8, 10), trials=10, duration_s=95.0
+)
+#: A budget that finishes well within 30 minutes on 2 CPU cores.
+QUICK = Budget(agents=(5, 10, 20, 30, 50), consumers=(2, 4, 6, 10), trials=3, duration_s=95.0)
+
+
+def run_compare_plots(compare_dir: str | Path, out: str | Path) -> dict:
+    """Redraw the learning comparison (paper Fig. 4) from ``compare_dir`` (the folder of
+    ``lgtc experiment compare``: ``runs/*.json``) with ``lgtc.eval.compare.plot_compare(folder,
+    png)`` and ``compare_table(folder, md)``, into ``out``. Returns ``{"status", "note",
+    "figures", "table"}``; never raises (a missing module or folder, or a failure, becomes a
+    note)."""
+    folder, out = Path(compare_dir), Path(out)
+    res: dict = {"status": "missing", "note": "", "figures": [], "table": None}
+    if not folder.is_dir() or not any(folder.rglob("*.json")):
+        return {**res, "note": f"no compare results (JSON) under {folder}"}
+    try:
+        mod = importlib.import_module("lgtc.eval.compare")
+    except ModuleNotFoundError:
+        return {**res, "note": "module lgtc.eval.compare does not exist"}
+    plot, table = getattr(mod, "plot_compare", None), getattr(mod, "compare_table", None)
+    if not callable(plot):
+        return {**res, "note": "lgtc.eval.compare has no plot_compare(folder, path)"}
+    try:
+        fig = plot(str(folder), str(out / "compare.png"))
+        text = table(str(folder), str(out / "compare.md")) if callable(table) else None
+    except Exception as e:  # a broken plotter must not lose the other experiments
+        return {**res, "status": "error", "note": f"lgtc.eval.compare failed: {type(e).__name__}: {e}"}  # fmt: skip
+    return {"status": "ok", "note": f"drawn by lgtc.eval.compare.plot_compare from {folder}",
+            "figures": [str(fig)], "table": text}  # fmt: skip
+
+
+def reproduce_command(
+    checkpoint: Positional[str],
+    quick: bool = False,
+    out: str = "docs/report",
+    seed: int = 0,
+    compare_dir: str = "docs/results/compare",
+    threads: int = 0,
+) -> Path:
+    """Run the paper's evaluation for a checkpoint and write one Markdown report.
+
+    Runs the scaling sweep against the expert (Fig. 5), the reward / state clustering episode
+    (Fig. 3) and the discharging scenario (Figs. 6-7), includes the learning comparison
+    (Fig. 4) when ``compare_dir`` holds results and ``lgtc.eval.compare`` exists, and writes
+    ``out/report.md`` with every figure (relative links) and table, each captioned with the
+    paper's corresponding result. Returns the report's path.
+
+    Args:
+        checkpoint: a run directory (its latest checkpoint) or a checkpoint directory.
+        quick: a smaller budget (3 trials, fewer sizes): minutes on 2 CPU cores.
+            Default: the paper's budget (10 trials per size).
+        out: output folder.
+        seed: seed of every experiment.
+        compare_dir: folder of ``lgtc experiment compare``'s per-run JSON.
+        threads: torch threads (0: leave torch's default).
+    """
+    if threads:
+        torch.set_num_threads(threads)
+    return run_reproduce(checkpoint, QUICK if quick else FULL, out, seed, compare_dir, quick)
+
+
+def run_reproduce(
+    checkpoint: str,
+    budget: Budget,
+    out: str | Path = "docs/report",
+    seed: int = 0,
+    compare_dir: str | Path = "docs/results/compare",
+    quick: bool = False,
+) -> Path:
+    """``reproduce_command`` with an explicit :class:`Budget`; returns the report's path."""
+    from lgtc.eval.experiments.clustering import clustering_command
+    from lgtc.eval.experiments.discharge import discharge_command
+    from lgtc.eval.experiments.scaling import scaling_command
+
+    root = Path(out)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    steps = (
+        ("scaling", lambda: scaling_command(checkpoint, budget.agents, budget.consumers,
+                                            budget.trials, seed, out=str(root / "scaling"))),
+        ("clustering", lambda: clustering_command(checkpoint, seed, out=str(root / "clustering"))),
+        ("discharge", lambda: discharge_command(checkpoint, seed, budget.drain_time_s,
+                                                budget.duration_s, out=str(root / "discharge"))),
+        ("compare", lambda: run_compare_plots(compare_dir, root / "compare")),
+    )  # fmt: skip
+    compare: dict = {}
+    for name, fn in steps:
+        t1 = time.perf_counter()
+        print(f"[reproduce] {name} ...", flush=True)
+        res = fn()
+        if name == "compare":
+            compare = res
+            print(f"[reproduce] compare: {res['status']}: {res['note']}")
+        timings[name] = time.perf_counter() - t1
+    timings["total"] = time.perf_counter() - t0
+    meta = {
+        "experiment": "reproduce",
+        "checkpoint": str(checkpoint),
+        "quick": quick,
+        "budget": asdict(budget),
+        "seed": seed,
+        "threads": torch.get_num_threads(),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}",
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "wall_s": timings,
+        "compare_dir": str(compare_dir),
+        "compare": compare,
+    }
+    write_json(root / "reproduce.json", meta)
+    path = write_report(root)
+    print(f"[reproduce] wrote {path} in {timings['total'] / 60:.1f} min")
+    return path
+
+
+def report_command(out: Positional[str] = "docs/report") -> Path:
+    """Rebuild ``out/report.md`` from the JSON results already in ``out`` (no rerun)."""
+    return write_report(Path(out))
+
+
+def write_report(root: str | Path) -> Path:
+    """Write ``root/report.md`` from ``root/{reproduce,scaling,clustering,discharge}`` JSON;
+    sections whose JSON is missing say so."""
+    from lgtc.eval.experiments.report import render_report
+
+    root = Path(root)
+    data = {}
+    for name in ("reproduce", "scaling", "clustering", "discharge"):
+        p = root / ("reproduce.json" if name == "reproduce" else f"{name}/results.json")
+        data[name] = read_json(p) if p.is_file() else None
+    text = render_report(data, root)
+    from lgtc.checkpoint import atomic_write_text
+
+    atomic_write_text(root / "report.md", text)
+    return root / "report.md"
+
+
+def replot_command(results: Positional[str], out: str | None = None) -> list[Path]:
+    """Redraw an experiment's figures from its ``results.json`` alone (scaling, clustering or
+    discharge, read from the file's ``"experiment"`` field) into ``out`` (default: the JSON's
+    folder)."""
+    from lgtc.eval.experiments.clustering import plot_clustering
+    from lgtc.eval.experiments.discharge_plots import plot_discharge
+    from lgtc.eval.experiments.scaling import plot_scaling
+
+    plotters = {"scaling": plot_scaling, "clustering": plot_clustering, "discharge": plot_discharge}
+    kind = read_json(results).get("experiment")
+    if kind not in plotters:
+        raise ValueError(
+            f"{results} holds experiment={kind!r}: accepted values are {sorted(plotters)}"
+        )
+    files = plotters[kind](results, out)
+    for f in files:
+        print(f"wrote {f}")
+    return files

@@ -1,0 +1,210 @@
+"""The paper's experiments end to end at a tiny size: JSON written, figures redrawn from it."""
+
+from __future__ import annotations
+
+import json
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from lgtc.algos.config import PPOConfig, TrainConfig
+from lgtc.algos.runner import make_trainer, save_trainer
+from lgtc.env import EnvConfig, ResourceEnv
+from lgtc.eval.experiments.clustering import clustering_command, plot_clustering
+from lgtc.eval.experiments.common import (
+    PolicyStateView,
+    StateTracker,
+    load_networks,
+    read_json,
+    record,
+    snapshot_from_dict,
+)
+from lgtc.eval.experiments.discharge import discharge_command, run_discharge
+from lgtc.eval.experiments.discharge_plots import plot_discharge
+from lgtc.eval.experiments.reproduce import Budget, replot_command, run_reproduce
+from lgtc.eval.experiments.scaling import plot_scaling, scaling_command
+from lgtc.eval.policy import NetPolicy
+from lgtc.models import ModelConfig
+
+TINY_DISCHARGE = {"drain_time_s": 0.5, "duration_s": 1.5, "hold_s": 0.1, "after_s": 0.2}
+
+
+def _tiny_checkpoint(root: Path, algo: str) -> Path:
+    cfg = TrainConfig(
+        algo=algo,
+        env=EnvConfig(n_agents=3, n_consumers=2, n_kinds=2, max_steps=12, kinds_per_consumer=1),
+        model=ModelConfig(n_kinds=2, feat_dim=16, state_dim=8, encoder_hidden=16, hidden=(32,)),
+        ppo=PPOConfig(total_steps=64, num_envs=4, rollout=64, batch_size=4, chunk_len=4, epochs=1),
+        seed=3, run_dir=str(root), tensorboard=False, progress=False,
+    )  # fmt: skip
+    save_trainer(make_trainer(cfg), root, wall_s=0.0)  # untrained, same checkpoint format
+    return root
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory) -> Path:
+    torch.manual_seed(0)
+    return _tiny_checkpoint(tmp_path_factory.mktemp("lgtc"), "lgtc-ippo")
+
+
+@pytest.fixture(scope="module")
+def ckpt_ippo(tmp_path_factory) -> Path:
+    return _tiny_checkpoint(tmp_path_factory.mktemp("ippo"), "ippo")
+
+
+def _nonempty(p: Path) -> bool:
+    return p.is_file() and p.stat().st_size > 1000
+
+
+def test_load_networks_builds_value_net(ckpt, ckpt_ippo):
+    nets = load_networks(ckpt)
+    assert nets.value is not None and nets.value.head == "value" and nets.has_state
+    assert not load_networks(ckpt_ippo).has_state
+
+
+def test_trackers_see_the_policy_observations(ckpt):
+    nets = load_networks(ckpt)
+    env = ResourceEnv(nets.cfg.env, batch_size=1, seed=5)
+    pol = NetPolicy(nets.policy)
+    trackers = {"view": PolicyStateView(pol), "again": StateTracker(nets.policy)}
+    trackers["value"] = StateTracker(nets.value)
+    tr = record(env, pol, 12, trackers, snapshot_steps=(0, 12))
+    assert tr.states["view"].shape == (12, 3, 8) and set(tr.snapshots) == {0, 12}
+    np.testing.assert_allclose(tr.states["view"], tr.states["again"], atol=1e-6)
+    assert np.abs(tr.states["value"]).max() > 0 and np.abs(tr.states["value"]).max() <= 1
+
+
+def test_scaling_end_to_end_and_replot(ckpt, tmp_path):
+    path = scaling_command(
+        str(ckpt), agents=(3, 4), consumers=(1, 2), trials=2, batch_size=2, out=str(tmp_path)
+    )
+    d = read_json(path, "scaling")
+    for sweep, key, vals in (("agents", "n_agents", [3, 4]), ("consumers", "n_consumers", [1, 2])):
+        s = d["sweeps"][sweep]
+        assert set(s["methods"]) == {"lgtc-ippo", "expert"}
+        for rows in s["methods"].values():
+            assert [r[key] for r in rows] == vals
+            assert all(len(r["per_episode"]["return_per_agent"]) == 2 for r in rows)
+            assert all(0 <= r["demand_satisfied"] <= 1 for r in rows)
+    assert d["assign_optimal_fraction_min"] == 1.0  # the expert stayed exact at every size
+    for f in ("scaling_return.png", "scaling_demand.png"):
+        (tmp_path / f).unlink()
+    files = plot_scaling(path)  # from the JSON alone
+    assert len(files) == 2 and all(_nonempty(f) for f in files)
+    again = read_json(scaling_command(str(ckpt), (3,), (2,), 2, out=str(tmp_path / "b")))
+    first = d["sweeps"]["agents"]["methods"]["expert"][0]["per_episode"]
+    assert again["sweeps"]["agents"]["methods"]["expert"][0]["per_episode"] == first  # seeded
+
+
+def test_scaling_rejects_bad_sizes(ckpt, tmp_path):
+    with pytest.raises(ValueError, match="agents"):
+        scaling_command(str(ckpt), agents=(), trials=1, out=str(tmp_path))
+    with pytest.raises(ValueError, match="n_agents"):  # N < M at the fixed N of the M sweep
+        scaling_command(str(ckpt), agents=(3,), consumers=(20,), trials=1, out=str(tmp_path))
+
+
+def test_clustering_end_to_end(ckpt, tmp_path):
+    path = clustering_command(str(ckpt), seed=1, reward_window=4, out=str(tmp_path))
+    d = read_json(path, "clustering")
+    N = d["n_agents"]
+    assert len(d["groups"]) == N and d["n_groups"] == len(set(d["groups"]))
+    assert -1 <= d["ari_reward"] <= 1 and -1 <= d["ari_value_state"] <= 1
+    assert np.asarray(d["value_projection_ones"]).shape == (d["steps"], N)
+    assert 0 <= d["value_state_spread"] <= 2
+    assert d["state_note"] is None
+    for f in ("clustering_rewards.png", "clustering_states.png"):
+        (tmp_path / f).unlink()
+    files = plot_clustering(path)
+    assert [f.name for f in files] == ["clustering_rewards.png", "clustering_states.png"]
+    assert all(_nonempty(f) for f in files)
+
+
+def test_clustering_without_state_skips_state_plot(ckpt_ippo, tmp_path):
+    d = read_json(clustering_command(str(ckpt_ippo), out=str(tmp_path)))
+    assert "no LGTC state" in d["state_note"] and "ari_value_state" not in d
+    assert _nonempty(tmp_path / "clustering_rewards.png")
+    assert not (tmp_path / "clustering_states.png").exists()
+
+
+def test_discharge_event_at_scheduled_time_and_replot(ckpt, tmp_path):
+    path = discharge_command(str(ckpt), seed=2, out=str(tmp_path), **TINY_DISCHARGE)
+    d = read_json(path, "discharge")
+    s = d["drain_step"]
+    assert s == 10 and d["steps"] == 30 and d["battery_kind"] == 1 and d["kind_modes"] == [0, 1]
+    for name, r in d["runs"].items():
+        act = np.asarray(r["active"])  # [T, N], after each step
+        a = r["drained_agent"]
+        assert act[:s, a].all(), name  # active until the drain...
+        assert not act[s:, a].any(), name  # ...disabled from the scheduled step on
+        others = np.delete(act, a, axis=1)
+        assert others.all(), name  # nobody else lands (no continuous decay)
+        assert r["pre_drain_matches_probe"], name
+        t = r["reallocation_time_s"]
+        assert r["recovered"] == (t is not None)
+        assert t is None or 0 <= t <= (d["steps"] - s) * d["dt"]
+        assert sorted(int(k) for k in r["snapshots"]) == [s, s + 4, 30]
+        before = snapshot_from_dict(r["snapshots"][str(s)])
+        after = snapshot_from_dict(r["snapshots"][str(s + 4)])
+        assert before.active[a] and not after.active[a]
+        assert (np.count_nonzero(before.supply, axis=0) > 0).tolist() == [False, True]
+    assert np.asarray(d["runs"]["lgtc-ippo"]["value_projection_ones"]).shape == (30, 5)
+    for f in ("discharge_states.png", "discharge_snapshots.png"):
+        (tmp_path / f).unlink()
+    files = plot_discharge(path)
+    assert len(files) == 2 and all(_nonempty(f) for f in files)
+    assert [f.name for f in replot_command(str(path), str(tmp_path / "re"))] == [
+        "discharge_states.png",
+        "discharge_snapshots.png",
+    ]
+    with pytest.raises(ValueError, match="experiment"):
+        (tmp_path / "x.json").write_text('{"experiment": "nope"}')
+        replot_command(str(tmp_path / "x.json"))
+
+
+def test_discharge_given_agent_and_validation(ckpt_ippo, tmp_path):
+    d = run_discharge(str(ckpt_ippo), drain_agent=4, cbf=False, expert=False, **TINY_DISCHARGE)
+    r = d["runs"]["ippo"]
+    assert r["drained_agent"] == 4 and r["rule"] == "given"
+    assert "value_projection_ones" not in r and "no LGTC state" in d["state_note"]
+    with pytest.raises(ValueError, match="drain_time_s"):
+        run_discharge(str(ckpt_ippo), drain_time_s=2.0, duration_s=1.0)
+    with pytest.raises(ValueError, match="supply"):
+        run_discharge(str(ckpt_ippo), supply=2.0, **TINY_DISCHARGE)
+    with pytest.raises(ValueError, match="battery_kind"):
+        run_discharge(str(ckpt_ippo), battery_kind=5, **TINY_DISCHARGE)
+
+
+def test_reproduce_writes_report(ckpt, tmp_path, monkeypatch):
+    budget = Budget(agents=(3,), consumers=(2,), trials=1, duration_s=1.0, drain_time_s=0.5)
+    compare = tmp_path / "compare_runs"
+    (compare / "runs").mkdir(parents=True)
+    (compare / "runs" / "ippo_s0.json").write_text(json.dumps({"algo": "ippo"}))
+    fake = types.ModuleType("lgtc.eval.compare")  # stands for the real module's API
+
+    def plot_compare(out: str, path: str | None = None) -> Path:
+        from lgtc.eval.plots import bar_chart
+
+        assert Path(out) == compare
+        return bar_chart({"a": 1.0}, None, path)
+
+    def compare_table(out: str, path: str | None = None) -> str:
+        return "| method | seeds |\n|---|---|\n| IPPO | 1 |\n"
+
+    fake.plot_compare = plot_compare  # type: ignore[attr-defined]
+    fake.compare_table = compare_table  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "lgtc.eval.compare", fake)
+    report = run_reproduce(str(ckpt), budget, tmp_path / "rep", compare_dir=compare)
+    text = report.read_text()
+    for needle in ("Paper Fig. 5", "Paper Fig. 3", "Paper Figs. 6-7", "Paper Fig. 4",
+                   "scaling/scaling_return.png", "discharge/discharge_states.png",
+                   "compare/compare.png", "| IPPO | 1 |", "reallocation time"):  # fmt: skip
+        assert needle in text, needle
+    for link in (line.split("](")[1].rstrip(")") for line in text.splitlines() if "![" in line):
+        assert (tmp_path / "rep" / link).is_file(), link
+    monkeypatch.delitem(sys.modules, "lgtc.eval.compare")
+    report = run_reproduce(str(ckpt), budget, tmp_path / "rep2", compare_dir=tmp_path / "none")
+    assert "Not included: no compare results" in report.read_text()
