@@ -9,7 +9,6 @@ and BPTT over sequence chunks (see ``lgtc.algos.buffer``).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import torch
 
@@ -18,30 +17,39 @@ from lgtc.algos.config import TrainConfig
 from lgtc.algos.losses import clipped_surrogate, normalize_advantages, value_loss
 from lgtc.algos.returns import gae
 from lgtc.checkpoint import optimizer_from_flat, optimizer_to_flat, prefixed, unprefixed
-from lgtc.env import ResourceEnv
+from lgtc.env import TERMS, ResourceEnv
 from lgtc.models import LGTCNet, clip_velocity
 
 
-@dataclass
 class EpisodeStats:
-    """Running per-env accumulators and the episodes finished since the last read."""
+    """Running per-env episode sums (return and each reward term, mean over agents) and the
+    figures of the episodes finished since the last ``pop``."""
 
-    ret: torch.Tensor  # [B] running return, mean over agents
-    finished_ret: list[float]
-    finished_sat: list[float]
-    finished_coll: list[float]
+    def __init__(self, B: int) -> None:
+        self.ret = torch.zeros(B)  # [B] running return, mean over agents
+        self.terms = torch.zeros(len(TERMS), B)  # [terms, B] running sums per reward term
+        self.finished: list[dict[str, float]] = []
+
+    def add(self, reward: torch.Tensor, info: dict) -> None:
+        self.ret += reward.mean(-1)
+        self.terms += torch.stack([info["terms"][k].mean(-1) for k in TERMS])
+
+    def finish(self, done: torch.Tensor, info: dict, env: ResourceEnv) -> None:
+        for b in done.nonzero().squeeze(-1).tolist():
+            row = {"episode_return": self.ret[b].item(), "demand_satisfied": info["demand_satisfied"][b].item(),
+                   "collisions": float(env.collisions[b].item())}  # fmt: skip
+            row.update({f"ep_{k}": self.terms[t, b].item() for t, k in enumerate(TERMS)})
+            self.finished.append(row)
+        self.ret[done] = 0.0
+        self.terms[:, done] = 0.0
 
     def pop(self) -> dict[str, float]:
-        out = {}
-        if self.finished_ret:
-            n = len(self.finished_ret)
-            out = {
-                "episode_return": sum(self.finished_ret) / n,
-                "demand_satisfied": sum(self.finished_sat) / n,
-                "collisions": sum(self.finished_coll) / n,
-                "episodes": float(n),
-            }
-        self.finished_ret, self.finished_sat, self.finished_coll = [], [], []
+        out: dict[str, float] = {}
+        if self.finished:
+            n = len(self.finished)
+            out = {k: sum(r[k] for r in self.finished) / n for k in self.finished[0]}
+            out["episodes"] = float(n)
+        self.finished = []
         return out
 
 
@@ -67,7 +75,7 @@ class PPOTrainer:
         self.first = torch.ones(B, dtype=torch.bool)
         self.update_idx = 0
         self.env_steps = 0
-        self.stats = EpisodeStats(torch.zeros(B), [], [], [])
+        self.stats = EpisodeStats(B)
 
     # ------------------------------------------------------------------ state
     def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict]:
@@ -85,6 +93,7 @@ class PPOTrainer:
             "trainer.x_v": self.x_v,
             "trainer.first": self.first,
             "trainer.ep_ret": self.stats.ret,
+            "trainer.ep_terms": self.stats.terms,
         }
         return t, {"optimizer": opt_meta}
 
@@ -97,6 +106,7 @@ class PPOTrainer:
         torch.set_rng_state(tensors["trainer.torch_rng"])
         self.x_pi, self.x_v = tensors["trainer.x_pi"], tensors["trainer.x_v"]
         self.first, self.stats.ret = tensors["trainer.first"], tensors["trainer.ep_ret"]
+        self.stats.terms = tensors["trainer.ep_terms"]
         self.obs = self.env.observe()
 
     # ------------------------------------------------------------------ rollout
@@ -126,16 +136,12 @@ class PPOTrainer:
             rews.append(r)
             terms.append(term)
             truncs.append(trunc)
-            self.stats.ret += r.mean(-1)
+            self.stats.add(r, info)
             done = term | trunc
             fv = torch.zeros_like(v)
             if done.any():
                 fv = self._value(obs, x_v)[0] * done.unsqueeze(-1)
-                for b in done.nonzero().squeeze(-1).tolist():
-                    self.stats.finished_ret.append(self.stats.ret[b].item())
-                    self.stats.finished_sat.append(info["demand_satisfied"][b].item())
-                    self.stats.finished_coll.append(float(env.collisions[b].item()))
-                self.stats.ret[done] = 0.0
+                self.stats.finish(done, info, env)
                 obs = env.reset_where(done)
                 x_pi = LGTCNet.reset_state(x_pi, done)
                 x_v = LGTCNet.reset_state(x_v, done)

@@ -17,23 +17,27 @@ from pathlib import Path
 
 import torch
 
-from lgtc.algos.config import TrainConfig
+from lgtc.algos.config import SAC_ALGOS, TrainConfig
 from lgtc.algos.ppo import PPOTrainer
+from lgtc.algos.sac import SACTrainer
 from lgtc.checkpoint import atomic_write_text, load_checkpoint, save_checkpoint
 from lgtc.configio import from_dict, to_dict
+from lgtc.env import TERMS
 
 CSV_FIELDS = (
     "update", "env_steps", "episode_return", "demand_satisfied", "collisions", "episodes",
     "mean_reward", "policy_loss", "value_loss", "regularizer", "entropy", "approx_kl",
     "clip_frac", "explained_variance", "action_std", "grad_norm_policy", "grad_norm_value",
-    "steps_per_s", "rollout_s", "update_s", "wall_s",
+    "steps_per_s", "rollout_s", "update_s", "wall_s", *(f"ep_{k}" for k in TERMS),
 )  # fmt: skip
 
 
-def make_trainer(cfg: TrainConfig) -> PPOTrainer:
+def make_trainer(cfg: TrainConfig) -> PPOTrainer | SACTrainer:
     """The trainer of ``cfg.algo``. A trainer exposes ``cfg``, ``update_idx``, ``env_steps``,
     ``iterate() -> logs``, ``state_tensors() -> (tensors, meta)`` and
     ``load_state_tensors(tensors, meta)``; the runner does the rest."""
+    if cfg.algo in SAC_ALGOS:
+        return SACTrainer(cfg)
     return PPOTrainer(cfg)
 
 
