@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from lgtc.algos.config import PPOConfig, TrainConfig
+from lgtc.algos.config import PPOConfig, SACConfig, TrainConfig
 from lgtc.algos.runner import load_trainer, save_trainer, train
 from lgtc.checkpoint import CheckpointError, load_checkpoint, resolve_checkpoint
 from lgtc.env import EnvConfig
@@ -22,6 +22,7 @@ def tiny(run_dir: Path, algo: str = "lgtc-ippo", total: int = 3 * 64) -> TrainCo
         env=EnvConfig(n_agents=3, n_consumers=2, n_kinds=2, max_steps=12, kinds_per_consumer=1),
         model=ModelConfig(n_kinds=2, feat_dim=16, state_dim=8, encoder_hidden=16, hidden=(32,)),
         ppo=PPOConfig(total_steps=total, num_envs=4, rollout=64, batch_size=4, chunk_len=4, epochs=2),
+        sac=SACConfig(buffer_size=100, batch_size=8, learning_starts=24),  # vdn-sac, qmix-sac
         seed=3, run_dir=str(run_dir), checkpoint_every=1, tensorboard=False, progress=False,
     )  # fmt: skip
 
@@ -42,7 +43,7 @@ def test_checkpoint_round_trip(tmp_path):
     assert all(torch.equal(s1[k]["exp_avg"], s2[k]["exp_avg"]) for k in s1)
 
 
-@pytest.mark.parametrize("algo", ["lgtc-ippo", "ippo", "momappo"])
+@pytest.mark.parametrize("algo", ["lgtc-ippo", "ippo", "momappo", "vdn-sac", "qmix-sac"])
 def test_killed_and_resumed_run_matches_uninterrupted(tmp_path, algo):
     full = train(tiny(tmp_path / "full", algo))
     # "Kill" after the first update: keep only the first checkpoint, then resume.

@@ -1,4 +1,4 @@
-"""Configuration of PPO-family training (paper §III.C, Table I)."""
+"""Configuration of training: the PPO family and the SAC baselines (paper §III.C, §IV, Table I)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ from dataclasses import dataclass, field
 from lgtc.env.config import EnvConfig
 from lgtc.models.config import ModelConfig
 
-ALGOS = ("lgtc-ippo", "ippo", "momappo")
+ALGOS = ("lgtc-ippo", "ippo", "momappo", "vdn-sac", "qmix-sac")
+SAC_ALGOS = ("vdn-sac", "qmix-sac")
 
 
 def _require(cond: bool, name: str, accepted: str, value: object) -> None:
@@ -105,19 +106,126 @@ class PPOConfig:
         return -(-self.total_steps // self.rollout)
 
 
+def _require_sac(cond: bool, name: str, accepted: str, value: object) -> None:
+    if not cond:
+        raise ValueError(f"SACConfig.{name}={value!r} is invalid: accepted values are {accepted}")
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    """VDN-SAC / QMIX-SAC hyper-parameters (paper §IV, Table I's VDN/QMIX column).
+
+    The run length, the number of environments and the iteration size (transitions per
+    ``iterate()``, i.e. per logged row and checkpoint unit) are ``TrainConfig.ppo``'s
+    ``total_steps``, ``num_envs`` and ``rollout``: the runner reads them for every algorithm.
+    """
+
+    buffer_size: int = 20_000
+    """Replay capacity in transitions; one transition is one env step of one environment with
+    all its agents (Table I: 20000)."""
+    batch_size: int = 256
+    """Transitions per gradient step (Table I: 256)."""
+    grad_steps: int = 1
+    """Gradient steps after each batched environment step, i.e. per ``num_envs`` transitions
+    (Table I: 1 epoch)."""
+    learning_starts: int = 2048
+    """Transitions in the buffer before the first gradient step (actions until then are sampled
+    from the initial policy)."""
+    gamma: float = 0.99
+    """Discount factor."""
+    lr: float = 2e-4
+    """Adam learning rate of the actor, the critics and the mixer (Table I: 2e-4)."""
+    max_grad_norm: float = 0.5
+    """Gradient-norm clip, applied to the actor and to the critics + mixer separately."""
+    polyak: float = 0.005
+    """tau of the target update theta_t <- (1 - tau) theta_t + tau theta (Table I: 0.005)."""
+    alpha: float = 0.01
+    """Entropy coefficient (temperature) of the soft Q targets and the actor (Table I: 0.01);
+    the initial value when ``auto_alpha``."""
+    auto_alpha: bool = False
+    """If True, tune the temperature towards ``target_entropy`` (Haarnoja et al. 2018b);
+    [choice] False: Table I's fixed coefficient."""
+    target_entropy: float | None = None
+    """Per-agent entropy target of ``auto_alpha``; None: -dim (minus the action dimension)."""
+    mix_hidden: tuple[int, ...] = (32, 32)
+    """Widths of the QMIX monotonic mixing network (Table I: MIX [32, 32])."""
+    mix_hyper_hidden: int = 64
+    """Hidden width of the hypernetworks that produce the mixing weights from the state."""
+
+    def __post_init__(self) -> None:
+        for name in ("buffer_size", "batch_size", "grad_steps", "mix_hyper_hidden"):
+            v = getattr(self, name)
+            _require_sac(_is_int(v) and v >= 1, name, "an integer >= 1", v)
+        _require_sac(
+            _is_int(self.learning_starts) and self.learning_starts >= 0,
+            "learning_starts",
+            "an integer >= 0",
+            self.learning_starts,
+        )
+        _require_sac(
+            self.learning_starts <= self.buffer_size,
+            "learning_starts",
+            f"an integer <= buffer_size={self.buffer_size}",
+            self.learning_starts,
+        )
+        _require_sac(
+            _real(self.gamma) and 0 <= self.gamma <= 1, "gamma", "a number in [0, 1]", self.gamma
+        )
+        for name in ("lr", "max_grad_norm"):
+            v = getattr(self, name)
+            _require_sac(_real(v) and v > 0, name, "a finite number > 0", v)
+        _require_sac(
+            _real(self.polyak) and 0 < self.polyak <= 1, "polyak", "a number in (0, 1]", self.polyak
+        )
+        _require_sac(
+            _real(self.alpha) and self.alpha >= 0, "alpha", "a finite number >= 0", self.alpha
+        )
+        _require_sac(
+            not self.auto_alpha or self.alpha > 0, "alpha", "> 0 when auto_alpha", self.alpha
+        )
+        _require_sac(
+            isinstance(self.auto_alpha, bool), "auto_alpha", "True or False", self.auto_alpha
+        )
+        _require_sac(
+            self.target_entropy is None or _real(self.target_entropy),
+            "target_entropy",
+            "None or a finite number",
+            self.target_entropy,
+        )
+        _require_sac(
+            isinstance(self.mix_hidden, tuple)
+            and len(self.mix_hidden) >= 1
+            and all(_is_int(h) and h >= 1 for h in self.mix_hidden),
+            "mix_hidden",
+            "a non-empty tuple of integers >= 1",
+            self.mix_hidden,
+        )
+
+
+def _is_int(v: object) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _real(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """A training run: algorithm, task, network and PPO settings."""
 
     algo: str = "lgtc-ippo"
-    """'lgtc-ippo' (LGTC network + regularizer), 'ippo' (consensus-free network) or 'momappo'
-    (consensus-free network with a vector critic, one value per consumer)."""
+    """'lgtc-ippo' (LGTC network + regularizer), 'ippo' (consensus-free network), 'momappo'
+    (consensus-free network with a vector critic, one value per consumer), 'vdn-sac' or
+    'qmix-sac' (consensus-free tanh-squashed actor, per-agent soft Q mixed by a sum or QMIX)."""
     env: EnvConfig = field(default_factory=EnvConfig)
     """The task."""
     model: ModelConfig = field(default_factory=ModelConfig)
     """Network architecture; its ``variant`` is set from ``algo`` (see ``model_config``)."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
-    """PPO hyper-parameters."""
+    """PPO hyper-parameters (for the SAC algorithms: only total_steps, num_envs, rollout)."""
+    sac: SACConfig = field(default_factory=SACConfig)
+    """SAC hyper-parameters (vdn-sac, qmix-sac only)."""
     seed: int = 0
     """Seed of parameters, environments and action sampling."""
     run_dir: str = "runs/lgtc-ippo"
@@ -152,6 +260,10 @@ class TrainConfig:
             raise ValueError(
                 f"TrainConfig.max_minutes={self.max_minutes!r} is invalid: accepted values are None or a number > 0"
             )
+        if not isinstance(self.sac, SACConfig):
+            raise ValueError(
+                f"TrainConfig.sac={self.sac!r} is invalid: accepted values are a SACConfig"
+            )
         if self.model.dim != self.env.dim or self.model.n_kinds != self.env.n_kinds:
             raise ValueError(
                 f"TrainConfig.model (dim={self.model.dim}, n_kinds={self.model.n_kinds}) must match "
@@ -159,8 +271,15 @@ class TrainConfig:
             )
 
     @property
+    def tanh_squash(self) -> bool:
+        """Whether the policy's action is ``clip_velocity(v_max tanh(z))`` (SAC) rather than
+        ``clip_velocity(z)`` (PPO family)."""
+        return self.algo in SAC_ALGOS
+
+    @property
     def model_config(self) -> ModelConfig:
-        """The network config with the variant the algorithm needs."""
+        """The network config with the variant the algorithm needs ('lgtc' for lgtc-ippo,
+        the consensus-free 'ippo' for every baseline, the SAC actor included)."""
         from dataclasses import replace
 
         variant = "lgtc" if self.algo == "lgtc-ippo" else "ippo"
