@@ -78,7 +78,7 @@ def test_collision_penalty():
         [[0.5, 0.5], [0.56, 0.5]], [[0.4, 0.0], [0.0, 0.3]], [[0.0, 0.0]], [[0.6, 0.5]], [0.15]
     )
     env, _, t = terms_after(CFG, sc, [0.0, 0.0], [0.0, 0.0])
-    expected = -20.0 * (0.1**2 - 0.06**2)
+    expected = -5.0 * (0.1**2 - 0.06**2)
     assert t["rw_ij"] == pytest.approx([expected, expected])
     assert env.collisions.item() == 1
 

@@ -25,7 +25,7 @@ class RewardConfig:
     """Gain of rw_g: team-wide demand reduction sum_{l,m}(de(t-1) - de(t))."""
     g_sync: float = 0.02
     """rw_s: bonus per step when every consumer with outstanding demand has a releasing agent."""
-    g_collision: float = 20.0
+    g_collision: float = 5.0
     """rw_ij gain: -g (eps^2 - |p_i - p_j|^2) for each neighbour closer than eps."""
     g_release: float = 1.0
     """rw_im: gain times the instantaneous quantity the agent released this step."""
