@@ -12,7 +12,6 @@ from torch import nn
 from lgtc.algos.config import PPOConfig, SACConfig, TrainConfig
 from lgtc.algos.runner import make_trainer, train
 from lgtc.algos.sac import (
-    SACPolicy,
     SACTrainer,
     SoftQNet,
     actor_loss,
@@ -26,7 +25,7 @@ from lgtc.algos.sac import (
 from lgtc.checkpoint import resolve_checkpoint
 from lgtc.control.rollout import run_episodes
 from lgtc.env import EnvConfig, ResourceEnv
-from lgtc.eval.policy import load_policy
+from lgtc.eval.policy import NetPolicy, load_policy
 from lgtc.models import ModelConfig, PolicyOutput
 
 ENV = EnvConfig(n_agents=3, n_consumers=2, n_kinds=2, max_steps=12, kinds_per_consumer=1)
@@ -124,7 +123,7 @@ def test_short_run_end_to_end_writes_a_loadable_policy(tmp_path, algo):
     assert len(rows) == 1 + 3 and tr.grad_steps == (3 * 64 - 24) // 4 + 1
     net, cfg = load_policy(tmp_path / algo)  # the actor is stored under "policy."
     assert cfg.tanh_squash and not net.cfg.has_state
-    res = run_episodes(ENV, SACPolicy(net), episodes=2, seed=0, batch_size=2)
+    res = run_episodes(ENV, NetPolicy(net, squash=True), episodes=2, seed=0, batch_size=2)
     assert res["episodes"] == 2 and 0 <= res["demand_satisfied"] <= 1
 
 

@@ -94,20 +94,6 @@ def deterministic_action(pout: PolicyOutput, v_max: float) -> torch.Tensor:
     return clip_velocity(v_max * torch.tanh(pout.mean), v_max)
 
 
-class SACPolicy:
-    """A SAC actor as a deterministic policy callable ``(env, obs) -> actions`` (the 'ippo'
-    variant has no recurrent state, so nothing is carried between steps)."""
-
-    def __init__(self, net: LGTCNet) -> None:
-        if net.head != "policy" or net.cfg.has_state:
-            raise ValueError("SACPolicy needs a stateless ('ippo' variant) policy network")
-        self.net = net
-
-    @torch.no_grad()
-    def __call__(self, env: ResourceEnv, obs: Obs) -> torch.Tensor:
-        return deterministic_action(self.net(obs)[0], self.net.cfg.v_max)
-
-
 # ---------------------------------------------------------------------- critic
 class SoftQNet(nn.Module):
     """Per-agent soft ``Q_i(z_i, a_i)``, ``(obs [B, N, ...], a [B, N, n]) -> [B, N]``.

@@ -13,7 +13,7 @@ from tyro.conf import Positional
 from lgtc.algos.config import PPOConfig, TrainConfig
 from lgtc.checkpoint import atomic_write_text
 from lgtc.env import EnvConfig
-from lgtc.eval.policy import NetPolicy, load_policy
+from lgtc.eval.policy import NetPolicy, policy_from_checkpoint
 
 
 def _task(cfg: EnvConfig, n_agents: int | None, n_consumers: int | None) -> EnvConfig:
@@ -77,9 +77,9 @@ def eval_command(
         baselines: also run the expert and the heuristic.
         output: optional JSON file for the results.
     """
-    net, cfg = load_policy(checkpoint)
+    policy, cfg = policy_from_checkpoint(checkpoint)
     env_cfg = _task(cfg.env, n_agents, n_consumers)
-    policies = {cfg.algo: NetPolicy(net)}
+    policies = {cfg.algo: policy}
     if baselines:
         policies.update(_baselines(env_cfg))
     res = compare(env_cfg, policies, episodes, seed, batch_size)
@@ -99,9 +99,9 @@ def render_command(
     """Write an animation (GIF or MP4, by suffix) of one episode of a checkpoint's policy."""
     from lgtc.eval.render import record_episode
 
-    net, cfg = load_policy(checkpoint)
+    policy, cfg = policy_from_checkpoint(checkpoint)
     env_cfg = _task(cfg.env, n_agents, n_consumers)
-    record_episode(env_cfg, NetPolicy(net), seed, output)
+    record_episode(env_cfg, policy, seed, output)
     print(f"wrote {output}")
     return output
 

@@ -50,10 +50,9 @@ _KEY = ("algo", "seed", "eval_every", "eval_episodes", "eval_seed", "config")
 def eval_policy(tr):
     """The deterministic policy of a trainer: ``v_max tanh(mean)`` for SAC, the clipped
     Gaussian mean (``NetPolicy``) otherwise."""
-    from lgtc.algos.sac import SACPolicy
     from lgtc.eval.policy import NetPolicy
 
-    return SACPolicy(tr.policy) if tr.cfg.tanh_squash else NetPolicy(tr.policy)
+    return NetPolicy(tr.policy, squash=tr.cfg.tanh_squash)
 
 
 def evaluate(tr, episodes: int, seed: int, batch_size: int) -> dict[str, float]:

@@ -18,15 +18,25 @@ class NetPolicy:
 
     The state of environment ``b`` is reset to ``x(0)`` whenever ``env.steps[b] == 0`` (a
     fresh episode), so one object serves consecutive episodes. ``deterministic`` uses the
-    Gaussian mean; otherwise samples with ``generator``. Works for any N, M (same weights).
+    Gaussian mean; otherwise samples with ``generator``. ``squash`` applies ``v_max tanh``
+    (SAC actors) before the radial clip. Works for any N, M (same weights).
     """
 
     def __init__(
-        self, net: LGTCNet, deterministic: bool = True, generator: torch.Generator | None = None
+        self,
+        net: LGTCNet,
+        deterministic: bool = True,
+        generator: torch.Generator | None = None,
+        squash: bool = False,
     ) -> None:
         if net.head != "policy":
             raise ValueError(f"NetPolicy needs a 'policy' network, got head={net.head!r}")
-        self.net, self.deterministic, self.gen = net.eval(), deterministic, generator
+        self.net, self.deterministic, self.gen, self.squash = (
+            net.eval(),
+            deterministic,
+            generator,
+            squash,
+        )
         self.x: torch.Tensor | None = None
         self.aux: Aux | None = None
 
@@ -42,7 +52,15 @@ class NetPolicy:
         z = out.mean
         if not self.deterministic:
             z = z + out.std * torch.randn(z.shape, generator=self.gen, dtype=z.dtype)
+        if self.squash:  # SAC actors are tanh-squashed Gaussians
+            z = self.net.cfg.v_max * torch.tanh(z)
         return clip_velocity(z, self.net.cfg.v_max)
+
+
+def policy_from_checkpoint(path: str | Path) -> tuple[NetPolicy, TrainConfig]:
+    """The deterministic ``NetPolicy`` of a checkpoint (squashed for SAC runs) and its config."""
+    net, cfg = load_policy(path)
+    return NetPolicy(net, squash=cfg.tanh_squash), cfg
 
 
 def load_policy(path: str | Path) -> tuple[LGTCNet, TrainConfig]:

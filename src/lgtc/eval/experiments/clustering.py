@@ -78,7 +78,7 @@ def run_clustering(
     reward_window = min(reward_window, env_cfg.max_steps)  # a short episode: all of it
     env = ResourceEnv(env_cfg, batch_size=1, seed=seed)
     env.reset(seed=seed)
-    policy = NetPolicy(nets.policy)
+    policy = NetPolicy(nets.policy, squash=nets.cfg.tanh_squash)
     trackers: dict[str, Tracker] = {}
     if nets.has_state and nets.value is not None:
         trackers["value"] = StateTracker(nets.value)

@@ -233,7 +233,7 @@ def run_discharge(
     }  # fmt: skip
 
     def make_net(cfg: EnvConfig) -> Policy:
-        pol = NetPolicy(nets.policy)
+        pol = NetPolicy(nets.policy, squash=nets.cfg.tanh_squash)
         return SafePolicy(pol, CBFFilter(CBFConfig.from_env(cfg))) if cbf else pol
 
     methods = {nets.label: (make_net, nets)}

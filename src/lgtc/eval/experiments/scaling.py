@@ -108,7 +108,9 @@ def run_scaling(
                 env_cfg = replace(base, n_agents=n, n_consumers=m)
             except ValueError as e:
                 raise ValueError(f"{sweep} sweep at n_agents={n}, n_consumers={m}: {e}") from e
-            methods: dict[str, Policy] = {nets.label: NetPolicy(nets.policy)}
+            methods: dict[str, Policy] = {
+                nets.label: NetPolicy(nets.policy, squash=nets.cfg.tanh_squash)
+            }
             if expert:
                 methods["expert"] = Expert(env_cfg)
             for name, pol in methods.items():
