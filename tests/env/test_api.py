@@ -117,3 +117,25 @@ def test_scripted_drain_disables_agent():
             assert (info["delivered_persistent"][:, 2] == 0).all()
             assert (info["assignment"][:, 2] == -1).all() or t == 4
     assert (env.supply[:, 2] == 0).all()
+
+
+def test_assignment_sends_agents_to_consumers_that_want_their_kind():
+    # Agent 0 carries kind 0 and sits next to consumer 1 (which wants kind 1); agent 1 the
+    # reverse. SPEC's literal Eq. QP (floor 0) finds the swapped, useless assignment cheaper;
+    # the demand floor makes Eq. QP match kinds.
+    from lgtc.env.scenario import Scene
+
+    def t(x):
+        return torch.tensor([x], dtype=torch.float64)
+
+    sc = Scene(
+        t([[0.5, 0.5], [-0.5, -0.5]]), t([[0.5, 0.0], [0.0, 0.5]]),
+        t([[-0.5, -0.4], [0.5, 0.4]]), t([[0.5, 0.0], [0.0, 0.5]]), t([0.15, 0.15]),
+    )  # fmt: skip
+    kw = {"n_agents": 2, "n_consumers": 2, "n_kinds": 2, "kinds_per_consumer": 1, "modes": (0, 0)}
+    literal = ResourceEnv(EnvConfig(assign_demand_floor=0.0, **kw), dtype=torch.float64)
+    literal.set_scene(sc)
+    assert literal.assignment[0].tolist() == [1, 0]
+    floored = ResourceEnv(EnvConfig(**kw), dtype=torch.float64)
+    floored.set_scene(sc)
+    assert floored.assignment[0].tolist() == [0, 1]

@@ -105,6 +105,11 @@ class EnvConfig:
     """Scripted drains (step, agent): at that step the agent's persistent supplies drop to 0."""
     assign_solver: str = "exact"
     """Assignment solver for rw_id: 'exact' (fast, proven optimal) or 'scip' (PySCIPOpt reference)."""
+    assign_demand_floor: float = 0.01
+    """Eq. QP sees demands floored at this value (``max(de_ml, floor)``), so bringing a kind a
+    consumer does not demand costs ``so / floor`` in l2. SPEC's literal choice (skip the
+    ``de_ml = 0`` terms, ``floor = 0``) makes such mismatches free, and its optimum then sends
+    agents to consumers that do not want their kind (see docs/design.md)."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Gains of the reward terms."""
 
@@ -224,6 +229,12 @@ class EnvConfig:
             "drain_events",
             "empty unless discharging=True",
             self.drain_events,
+        )
+        _require(
+            _finite(self.assign_demand_floor) and self.assign_demand_floor >= 0,
+            "assign_demand_floor",
+            "a finite number >= 0 (0: SPEC's literal Eq. QP)",
+            self.assign_demand_floor,
         )
         _require(isinstance(self.reward, RewardConfig), "reward", "a RewardConfig", self.reward)
         _require(

@@ -220,6 +220,7 @@ class ResourceEnv:
         from lgtc.assign import solve_assignment
 
         req = self.remaining[idx] * self._inst + self.demand0[idx] * self._pers
+        req = req.clamp_min(self.cfg.assign_demand_floor)  # see EnvConfig.assign_demand_floor
         res = solve_assignment(
             self.supply[idx],
             req,
