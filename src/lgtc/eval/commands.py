@@ -112,7 +112,8 @@ def demo_command(
     total_steps: int = 2_000_000,
     episodes: int = 50,
     seed: int = 0,
-    threads: int = 2,
+    threads: int = 1,
+    lr: float = 1e-3,
 ) -> Path:
     """Train LGTC-IPPO on the default task (N=10, M=4, 2 kinds per consumer) within a CPU
     budget, evaluate it against the expert and the heuristic on the same episodes, and write
@@ -125,7 +126,9 @@ def demo_command(
         total_steps: training budget in environment transitions (whichever comes first).
         episodes: evaluation episodes per method.
         seed: training seed.
-        threads: torch threads.
+        threads: torch threads (1: on small shared machines more threads stall, see
+            docs/design.md).
+        lr: Adam learning rate; Table I's 2e-4 learns too slowly for a 15-minute CPU budget.
     """
     from lgtc.algos.runner import train
     from lgtc.eval.plots import bar_chart, learning_curve
@@ -136,7 +139,7 @@ def demo_command(
     folder.mkdir(parents=True, exist_ok=False)
     cfg = TrainConfig(
         run_dir=str(folder / "run"), seed=seed, max_minutes=minutes, threads=threads,
-        ppo=PPOConfig(total_steps=total_steps),
+        ppo=PPOConfig(total_steps=total_steps, lr=lr),
     )  # fmt: skip
     print(
         f"[demo] training LGTC-IPPO for up to {minutes} min / {total_steps} steps -> {folder / 'run'}"
