@@ -36,6 +36,14 @@ class Budget:
     """Length of the discharging episode (s)."""
     drain_time_s: float = 50.0
     """Time of the drain in the discharging episode (s)."""
+    compare_seeds: int = 4
+    """Seeds per method of the learning comparison (Fig. 4)."""
+    compare_steps: int = 1_000_000
+    """Environment steps per run of the learning comparison."""
+    compare_eval_every: int = 49_152
+    """Environment steps between the comparison's evaluations."""
+    compare_eval_episodes: int = 50
+    """Evaluation episodes of the comparison."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.trials, int) or self.trials < 1:
@@ -60,7 +68,23 @@ FULL = Budget(
     agents=(5, 10, 20, 30, 40, 50), consumers=(2, 4, 6, 8, 10), trials=10, duration_s=95.0
 )
 #: A budget that finishes well within 30 minutes on 2 CPU cores.
-QUICK = Budget(agents=(5, 10, 20, 30, 50), consumers=(2, 4, 6, 10), trials=3, duration_s=95.0)
+QUICK = Budget(
+    agents=(5, 10, 20, 30, 50), consumers=(2, 4, 6, 10), trials=3, duration_s=95.0,
+    compare_seeds=2, compare_steps=24_576, compare_eval_every=12_288, compare_eval_episodes=10,
+)  # fmt: skip
+
+
+def _compare(budget: Budget, compare_dir: str | Path, out: Path, train: bool) -> dict:
+    """Train (or reuse) the learning comparison at the budget's size, then draw it."""
+    if train:
+        from lgtc.eval.compare import compare_command
+
+        compare_command(
+            seeds=budget.compare_seeds, total_steps=budget.compare_steps,
+            eval_every=budget.compare_eval_every, eval_episodes=budget.compare_eval_episodes,
+            out=str(compare_dir), threads=max(1, torch.get_num_threads()),
+        )  # fmt: skip
+    return run_compare_plots(compare_dir, out)
 
 
 def run_compare_plots(compare_dir: str | Path, out: str | Path) -> dict:
@@ -96,6 +120,7 @@ def reproduce_command(
     seed: int = 0,
     compare_dir: str = "docs/results/compare",
     threads: int = 0,
+    compare: bool = True,
 ) -> Path:
     """Run the paper's evaluation for a checkpoint and write one Markdown report.
 
@@ -113,10 +138,14 @@ def reproduce_command(
         seed: seed of every experiment.
         compare_dir: folder of ``lgtc experiment compare``'s per-run JSON.
         threads: torch threads (0: leave torch's default).
+        compare: run (or extend) the learning comparison of all five methods in
+            ``compare_dir`` at the budget's size first; runs already complete are reused.
+            ``--no-compare`` only draws what ``compare_dir`` holds.
     """
     if threads:
         torch.set_num_threads(threads)
-    return run_reproduce(checkpoint, QUICK if quick else FULL, out, seed, compare_dir, quick)
+    budget = QUICK if quick else FULL
+    return run_reproduce(checkpoint, budget, out, seed, compare_dir, quick, compare)
 
 
 def run_reproduce(
@@ -126,6 +155,7 @@ def run_reproduce(
     seed: int = 0,
     compare_dir: str | Path = "docs/results/compare",
     quick: bool = False,
+    train_compare: bool = False,
 ) -> Path:
     """``reproduce_command`` with an explicit :class:`Budget`; returns the report's path."""
     from lgtc.eval.experiments.clustering import clustering_command
@@ -141,7 +171,7 @@ def run_reproduce(
         ("clustering", lambda: clustering_command(checkpoint, seed, out=str(root / "clustering"))),
         ("discharge", lambda: discharge_command(checkpoint, seed, budget.drain_time_s,
                                                 budget.duration_s, out=str(root / "discharge"))),
-        ("compare", lambda: run_compare_plots(compare_dir, root / "compare")),
+        ("compare", lambda: _compare(budget, compare_dir, root / "compare", train_compare)),
     )  # fmt: skip
     compare: dict = {}
     for name, fn in steps:
