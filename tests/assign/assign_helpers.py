@@ -38,7 +38,7 @@ def brute_force(so: np.ndarray, de: np.ndarray, dist: np.ndarray, act: np.ndarra
 
 def general_instance(rng: np.random.Generator, n: int, m: int, k: int):
     """A random instance with varied structure: sparse supplies and demands, zero-supply
-    agents, duplicate agents, one-kind cases and inactive agents.
+    agents, duplicate agents, one-kind cases, cheap deliveries and inactive agents.
 
     Returns ``(so [n, k], de [m, k], dist [n, m], active [n])``.
     """
@@ -56,6 +56,9 @@ def general_instance(rng: np.random.Generator, n: int, m: int, k: int):
     if rng.random() < 0.1:  # every agent carries the same supply
         so[:] = so[0]
     dist = np.linalg.norm(p[:, None] - q[None], axis=-1)
+    if rng.random() < 0.3:  # cheap deliveries: a component's value can then be negative
+        so *= rng.uniform(0.1, 0.6)
+        dist *= rng.uniform(0.05, 0.5)
     active = np.ones(n, dtype=bool)
     if rng.random() < 0.3:
         active = rng.random(n) < 0.7

@@ -89,6 +89,36 @@ def test_reset_like_instances_feasible_and_consistent() -> None:
             assert float(one.objective[0]) == pytest.approx(float(res.objective[b]), rel=1e-9)
 
 
+def test_regression_negative_component_value() -> None:
+    """Kind 0 alone is worth less than nothing delivered (negative "delta" value): its
+    search must not take 0 as a lower bound. Found by a random comparison with SCIP."""
+    so = np.zeros((9, 2))
+    so[[0, 2, 3, 5], 0] = [0.2365, 0.2138, 0.2307, 0.1781]
+    so[[1, 4, 6, 7, 8], 1] = [0.1629, 0.0997, 0.2175, 0.225, 0.1337]
+    de = np.array([[0.8892, 0.8402], [0.8145, 0.9798], [0.991, 0.5852], [0.8509, 0.5133]])
+    de = np.vstack([de, [0.5441, 0.6459]])
+    dist = np.array(
+        [
+            [1.7838, 1.6993, 0.9727, 0.7249, 2.2583],
+            [1.1266, 1.1857, 0.5807, 0.5782, 1.7471],
+            [0.9976, 0.7802, 0.052, 0.266, 1.3372],
+            [0.5055, 0.5337, 0.4674, 0.7581, 1.0713],
+            [0.379, 0.9678, 1.1295, 1.3924, 1.2891],
+            [0.465, 0.369, 0.5191, 0.8244, 0.9073],
+            [0.0246, 0.6247, 0.9892, 1.2867, 0.9148],
+            [1.54, 1.3871, 0.6579, 0.3903, 1.9393],
+            [0.7424, 1.2029, 1.0667, 1.2552, 1.6389],
+        ]
+    )
+    act = np.ones(9, dtype=bool)
+    res = _solve1(so, de, dist, act)
+    assert float(res.objective[0]) == pytest.approx(brute_force(so, de, dist, act), rel=1e-12)
+    # the kind-0 agents alone (no column constraint: 4 agents, 5 consumers)
+    sub = _solve1(so[[0, 2, 3, 5]], de, dist[[0, 2, 3, 5]], np.ones(4, dtype=bool))
+    want = brute_force(so[[0, 2, 3, 5]], de, dist[[0, 2, 3, 5]], np.ones(4, dtype=bool))
+    assert float(sub.objective[0]) == pytest.approx(want, rel=1e-12)
+
+
 def test_no_active_agent() -> None:
     rng = np.random.default_rng(1)
     so, de, dist, _ = general_instance(rng, 5, 3, 2)

@@ -16,18 +16,21 @@ RTOL, ATOL = 1e-7, 1e-9
 
 
 def _instances(rng: np.random.Generator, count: int, sizes: list[tuple[int, int]]):
-    """Alternate reset-like instances (1 to 3 kinds per agent) and general random ones."""
+    """Cycle through reset-like instances (1 to 3 kinds per agent), general random ones, and
+    reset-like ones with demands floored at 0.01 (as the environment passes them)."""
     for t in range(count):
         n, m = sizes[t % len(sizes)]
-        if t % 2 == 0:
+        if t % 3 == 1:
+            so, de, dist, act = general_instance(rng, n, m, int(rng.integers(1, 5)))
+        else:
             k = int(rng.integers(2, 7))
             ra = int(rng.integers(1, min(3, k) + 1))
             so, de, dist = (x[0] for x in random_instances(rng, 1, n, m, k, min(2, k), ra))
             act = np.ones(n, dtype=bool)
             if t % 4 == 0:
                 act[rng.integers(n)] = False
-        else:
-            so, de, dist, act = general_instance(rng, n, m, int(rng.integers(1, 5)))
+            if t % 3 == 2:
+                de = np.maximum(de, 0.01)
         yield so, de, dist, act
 
 

@@ -47,7 +47,7 @@ def branch_and_bound(
         comp_end [n + 1] int: one past the last agent of the component of agent ``i``.
         comp_id [n] int: component index (0 .. p-1) of agent ``i``.
         rest_lb [n + 1]: lower bound of the value of the agents ``i ..`` when ``i`` starts a
-            component (0 where unknown); ``rest_lb[n] = 0``.
+            component (-inf where unknown: values can be negative); ``rest_lb[n] = 0``.
         dmin [p + 1, M]: see the module docstring (zeros and a last row of inf: unknown).
         mask [M] bool: consumers that need an agent; ``z``: zero-supply fillers.
         inc_val, inc_assign [n]: the incumbent (``inf`` and anything: none).
@@ -115,7 +115,8 @@ def branch_and_bound(
                     best[j] = assign[j]
         elif need <= n - d:
             ce = comp_end[d]
-            first = d == 0 or comp_end[d - 1] != ce  # first agent of its component
+            # first agent of its component, whose own optimum is bounded by rest_lb[d]
+            first = (d == 0 or comp_end[d - 1] != ce) and rest_lb[d] > -INF
             dnext = dmin[comp_id[d] + 1]
             tot_c, tot_a, min_d = independent(d, ce, so, sq, c, de, S, isopen, urow, extra, ecov)
             b_ind = cur + tot_c + rest_lb[ce]

@@ -33,11 +33,15 @@ INF = np.inf
 @nb.njit(cache=True)
 def _alone(n: int, m_: int):
     """``comp_end``, ``comp_id``, ``rest_lb`` and ``dmin`` of ``branch_and_bound`` for one
-    component solved alone (``dmin``: 0 for itself, inf for later components: none)."""
+    component solved alone: its own optimum is unknown (``rest_lb[0] = -inf``: values can be
+    negative, 0 is no bound), nothing comes after it (``rest_lb[n] = 0``); ``dmin``: 0 (any
+    extra cost is >= 0) for itself, inf for later components (there are none)."""
     dmin = np.zeros((2, m_))
+    rest_lb = np.full(n + 1, -INF)
+    rest_lb[n] = 0.0
     for m in range(m_):
         dmin[1, m] = INF
-    return np.full(n + 1, n, np.int64), np.zeros(n, np.int64), np.zeros(n + 1), dmin
+    return np.full(n + 1, n, np.int64), np.zeros(n, np.int64), rest_lb, dmin
 
 
 @nb.njit(cache=True)
@@ -235,7 +239,8 @@ def _phase2(so, sq, c, de, same_prev, starts, sol1, vals, lbs, cnt1, z, tol, dea
             dmin[r, m] = min(delta[r, m], dmin[r + 1, m])
     comp_end = np.empty(n + 1, np.int64)
     comp_id = np.empty(n, np.int64)
-    rest_lb = np.zeros(n + 1)
+    rest_lb = np.full(n + 1, -INF)  # only read at component starts and at n
+    rest_lb[n] = 0.0
     for r in range(p):
         for i in range(starts[r], starts[r + 1]):
             comp_end[i] = starts[r + 1]
