@@ -29,6 +29,19 @@ class CheckpointError(RuntimeError):
     """A checkpoint is missing, truncated, corrupt or of an unknown format."""
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def publish(tmp: str | Path, path: str | Path, directory: bool = False) -> None:
+    """Rename a finished temporary file (or directory) onto ``path`` atomically, with the
+    permissions a plain ``open`` would have given it (``mkstemp`` creates them 0600)."""
+    os.chmod(tmp, (0o777 if directory else 0o666) & ~_umask())
+    os.replace(tmp, path)
+
+
 def atomic_write_text(path: str | Path, text: str) -> None:
     """Write ``text`` to ``path`` atomically (temp file in the same directory, then rename)."""
     path = Path(path)
@@ -39,7 +52,7 @@ def atomic_write_text(path: str | Path, text: str) -> None:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -60,7 +73,7 @@ def save_checkpoint(
         (tmp / META).write_text(json.dumps({"format": FORMAT, "step": step, **meta}, indent=1))
         if final.exists():
             shutil.rmtree(final)
-        os.replace(tmp, final)
+        publish(tmp, final, directory=True)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

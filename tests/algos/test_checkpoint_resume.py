@@ -91,3 +91,14 @@ def test_truncated_or_missing_checkpoint_gives_clear_error(tmp_path):
         load_checkpoint(ck)
     with pytest.raises(CheckpointError, match="no checkpoint"):
         load_checkpoint(tmp_path / "nowhere")
+
+
+def test_atomic_files_get_ordinary_permissions(tmp_path):
+    import os
+
+    from lgtc.checkpoint import atomic_write_text
+
+    atomic_write_text(tmp_path / "a.txt", "x")
+    mask = os.umask(0)
+    os.umask(mask)
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o666 & ~mask

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import matplotlib
 
+from lgtc.checkpoint import publish
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
@@ -22,7 +24,7 @@ def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
-        os.replace(tmp, path)
+        publish(tmp, path)
     finally:
         Path(tmp).unlink(missing_ok=True)
         plt.close(fig)
@@ -59,9 +61,9 @@ def learning_curve(
         s, r, d = zip(*pts)
         ax_r.plot(s, r, label=label)
         ax_d.plot(s, d, label=label)
-    for label, level in (reference or {}).items():
-        ax_d.axhline(level, ls="--", lw=1, color="k", alpha=0.6)
-        ax_d.text(ax_d.get_xlim()[0], level, f" {label}", va="bottom", fontsize=8)
+    for k, (label, level) in enumerate(sorted((reference or {}).items(), key=lambda kv: -kv[1])):
+        color = plt.cm.Dark2.colors[k % 8]
+        ax_d.axhline(level, ls="--", lw=1, color=color, label=f"{label} ({level:.2f})")
     ax_r.set(xlabel="environment steps", ylabel="episode return per agent", title="Return")
     ax_d.set(
         xlabel="environment steps",

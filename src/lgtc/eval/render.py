@@ -33,6 +33,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Rectangle
 
+from lgtc.checkpoint import publish
 from lgtc.env.config import PERSISTENT, EnvConfig
 from lgtc.env.core import ResourceEnv
 from lgtc.env.graph import support_matrix
@@ -325,7 +326,7 @@ def write_episode(
     try:
         frames = (render_frame(s, dpi=dpi) for s in snapshots)
         (_write_gif if suffix == ".gif" else _write_mp4)(frames, tmp, fps)
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
