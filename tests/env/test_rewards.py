@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from conftest import act, make_env, scene
+from env_scenes import act, make_env, scene
 
 from lgtc.env import TERMS, EnvConfig
 

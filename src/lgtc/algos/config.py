@@ -7,14 +7,16 @@ from dataclasses import dataclass, field
 
 from lgtc.env.config import EnvConfig
 from lgtc.models.config import ModelConfig
+from lgtc.validation import is_int as _is_int
+from lgtc.validation import is_number as _real
+from lgtc.validation import requirer
 
 ALGOS = ("lgtc-ippo", "ippo", "momappo", "vdn-sac", "qmix-sac")
 SAC_ALGOS = ("vdn-sac", "qmix-sac")
 
 
-def _require(cond: bool, name: str, accepted: str, value: object) -> None:
-    if not cond:
-        raise ValueError(f"PPOConfig.{name}={value!r} is invalid: accepted values are {accepted}")
+_require = requirer("PPOConfig")
+_require_sac = requirer("SACConfig")
 
 
 @dataclass(frozen=True)
@@ -106,11 +108,6 @@ class PPOConfig:
         return -(-self.total_steps // self.rollout)
 
 
-def _require_sac(cond: bool, name: str, accepted: str, value: object) -> None:
-    if not cond:
-        raise ValueError(f"SACConfig.{name}={value!r} is invalid: accepted values are {accepted}")
-
-
 @dataclass(frozen=True)
 class SACConfig:
     """VDN-SAC / QMIX-SAC hyper-parameters (paper §IV, Table I's VDN/QMIX column).
@@ -200,14 +197,6 @@ class SACConfig:
             "a non-empty tuple of integers >= 1",
             self.mix_hidden,
         )
-
-
-def _is_int(v: object) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _real(v: object) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 @dataclass(frozen=True)

@@ -19,16 +19,9 @@ import math
 
 import torch
 
+from lgtc.validation import is_number, require
 
-def require(cond: bool, name: str, accepted: str, value: object) -> None:
-    """Raise ``ValueError`` naming the field ``name`` and its accepted values unless ``cond``."""
-    if not cond:
-        raise ValueError(f"{name}={value!r} is invalid: accepted values are {accepted}")
-
-
-def is_number(v: object) -> bool:
-    """A finite real number (bool excluded)."""
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+__all__ = ["is_number", "require"]
 
 
 def saturate(u: torch.Tensor, v_max: float) -> torch.Tensor:

@@ -8,13 +8,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from lgtc.validation import is_number as _finite
+from lgtc.validation import require as _require
+
 INSTANTANEOUS = 0
 PERSISTENT = 1
-
-
-def _require(cond: bool, name: str, accepted: str, value: object) -> None:
-    if not cond:
-        raise ValueError(f"{name}={value!r} is invalid: accepted values are {accepted}")
 
 
 @dataclass(frozen=True)
@@ -257,7 +255,3 @@ class EnvConfig:
         """Length of one agent's flat observation (see ``lgtc.env.obs.flatten_obs``)."""
         n, k, m = self.dim, self.n_kinds, self.n_consumers
         return n + k + m * (n + k + 1) + k
-
-
-def _finite(v: object) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)

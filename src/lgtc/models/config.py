@@ -6,8 +6,11 @@ defaults (``G = F = 64``, final MLP ``[256, 256]``, semi-implicit Euler).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+
+from lgtc.validation import is_int as _is_int
+from lgtc.validation import is_number as _is_real
+from lgtc.validation import requirer
 
 VARIANTS = ("lgtc", "ippo")
 ACTIVATIONS = ("tanh", "relu", "elu", "silu")
@@ -15,17 +18,7 @@ LOG_STD_MODES = ("param", "state")
 CONSUMER_POOLS = ("sum", "mean")
 
 
-def _require(cond: bool, name: str, accepted: str, value: object) -> None:
-    if not cond:
-        raise ValueError(f"ModelConfig.{name}={value!r} is invalid: accepted values are {accepted}")
-
-
-def _is_int(v: object) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _is_real(v: object) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+_require = requirer("ModelConfig")
 
 
 @dataclass(frozen=True)

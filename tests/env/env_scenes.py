@@ -1,4 +1,4 @@
-"""Helpers for hand-built environment scenes."""
+"""Helpers for hand-built environment scenes (imported by the env tests)."""
 
 from __future__ import annotations
 
