@@ -21,7 +21,6 @@ from lgtc.control.slots import capacity, slot_offsets
 from lgtc.env import EnvConfig, ResourceEnv
 from lgtc.env.scenario import Scene
 
-MODES = ["env", "penalized"]
 CORNERS = [[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]]
 
 
@@ -31,25 +30,21 @@ def easy_cfg(mode: int, n: int = 4, **kw) -> EnvConfig:
     )
 
 
-@pytest.mark.parametrize("assignment", MODES)
-def test_easy_instantaneous_scene_is_fully_satisfied(assignment):
-    # Quantities 1.0: with smaller ones Eq. QP as specified prefers mismatched kinds (its
-    # so/de term makes a matched agent cost more than an unmatched one), see ExpertConfig.
+def test_easy_instantaneous_scene_is_fully_satisfied():
     cfg = easy_cfg(0, max_steps=80)
     agents = circle(4, 0.3, phase=0.4)
     env = make_env(cfg, matched_scene(cfg, agents, CORNERS))
-    out = rollout(env, Expert(cfg, cfg=ExpertConfig(assignment=assignment)))
+    out = rollout(env, Expert(cfg))
     assert float(out["info"]["demand_satisfied"][0]) == pytest.approx(1.0, abs=1e-9)
     assert float(env.remaining.sum()) == pytest.approx(0.0, abs=1e-9)
     assert out["vmax"] <= cfg.v_max * (1 + 1e-6)
 
 
-@pytest.mark.parametrize("assignment", MODES)
-def test_easy_persistent_scene_covers_every_consumer(assignment):
+def test_easy_persistent_scene_covers_every_consumer():
     cfg = easy_cfg(1, max_steps=80)
     agents = circle(4, 0.3, phase=0.4)
     env = make_env(cfg, matched_scene(cfg, agents, CORNERS))
-    rollout(env, Expert(cfg, cfg=ExpertConfig(assignment=assignment)))
+    rollout(env, Expert(cfg))
     assert float(env.outstanding.max()) <= 1e-9  # every consumer covered at the end
     d = (env.pos[0] - env.consumer_pos[0]).norm(dim=-1)
     assert (d <= cfg.consumer_radius).all()
@@ -60,7 +55,7 @@ def test_antipodal_crossing_is_collision_free_and_completes():
     cfg = easy_cfg(1, n=8, max_steps=120)
     start = circle(8, 0.8)
     env = make_env(cfg, matched_scene(cfg, start, -start))
-    out = rollout(env, Expert(cfg, cfg=ExpertConfig(assignment="penalized")))
+    out = rollout(env, Expert(cfg))
     assert out["dmin"] >= cfg.collision_eps
     assert int(env.collisions.sum()) == 0
     assert float(env.outstanding.max()) <= 1e-9  # no deadlock: every consumer reached
@@ -88,14 +83,13 @@ def test_crowded_consumer_packs_agents_inside(n):
     assert inside == min(n, capacity(0.15, expert.cfg.slot_spacing, expert.cfg.slot_margin))
 
 
-@pytest.mark.parametrize("assignment", MODES)
-def test_dense_random_scenes_are_collision_free(assignment):
+def test_dense_random_scenes_are_collision_free():
     cfg = EnvConfig(n_agents=20, n_consumers=4, max_steps=150)
     gen = torch.Generator().manual_seed(2)
     ref = ResourceEnv(cfg, batch_size=4, dtype=F64, seed=11)
     starts = separated(gen, 4, 20, 0.11)  # start outside every safety disk
     env = make_env(cfg, Scene(starts, ref.supply, ref.consumer_pos, ref.demand0, ref.radius))
-    out = rollout(env, Expert(cfg, cfg=ExpertConfig(assignment=assignment)))
+    out = rollout(env, Expert(cfg))
     assert out["dmin"] >= cfg.collision_eps
     assert int(env.collisions.sum()) == 0
     assert out["vmax"] <= cfg.v_max * (1 + 1e-6)
@@ -121,7 +115,7 @@ def test_random_dense_resets_never_collide():
 
 def test_beats_the_heuristic_on_the_default_task():
     cfg = EnvConfig()
-    expert = run_episodes(cfg, Expert(cfg, cfg=ExpertConfig(assignment="penalized")), 20, 0, 20)
+    expert = run_episodes(cfg, Expert(cfg), 20, 0, 20)
     heur = run_episodes(cfg, NearestDemandHeuristic(cfg), 20, 0, 20)
     assert expert["demand_satisfied"] > heur["demand_satisfied"]
     assert expert["return_per_agent"] > heur["return_per_agent"]
@@ -166,7 +160,6 @@ def test_slot_layouts_fit_and_keep_the_spacing():
         ({"gamma": 25.0}, "gamma"),
         ({"slot_spacing": 0.1}, "slot_spacing"),
         ({"solver": "gurobi"}, "solver"),
-        ({"assignment": "greedy"}, "assignment"),
     ],
 )
 def test_bad_config_names_the_field(kwargs, field):

@@ -77,5 +77,5 @@ def test_expert_command_runs_both_policies(capsys):
     assert set(out) >= {"expert", "heuristic", "config"}
     assert out["expert"]["episodes"] == 2
     assert "demand satisfied" in capsys.readouterr().out
-    with pytest.raises(ValueError, match="assignment"):
-        expert_command(episodes=1, assignment="nearest")
+    with pytest.raises(ValueError, match="episodes"):
+        expert_command(episodes=0)

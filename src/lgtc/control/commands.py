@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-from lgtc.control.common import require
-from lgtc.control.expert import ASSIGNMENTS, Expert, ExpertConfig
+from lgtc.control.expert import Expert
 from lgtc.control.heuristic import NearestDemandHeuristic
 from lgtc.control.rollout import run_episodes
 from lgtc.env.config import EnvConfig
@@ -23,7 +22,6 @@ def expert_command(
     batch_size: int = 25,
     avoid: bool = True,
     animation: str | None = None,
-    assignment: str = "env",
 ) -> dict:
     """Evaluate the centralized expert and the greedy heuristic on the same episodes.
 
@@ -39,16 +37,13 @@ def expert_command(
         batch_size: Episodes simulated in parallel.
         avoid: Centralized collision avoidance (joint CBF-QP) in the expert.
         animation: If set, a .gif or .mp4 path: an animation of the expert's first episode.
-        assignment: The expert's assignment: 'env' (Eq. QP as the env solves it) or
-            'penalized' (Eq. QP with unwanted kinds penalized; see ExpertConfig).
 
     Returns:
         ``{"expert": metrics, "heuristic": metrics, "config": {...}}`` with the metrics dicts
         of ``lgtc.control.rollout.run_episodes`` (without the per-episode lists).
     """
-    require(assignment in ASSIGNMENTS, "assignment", f"one of {ASSIGNMENTS}", assignment)
     env_cfg = EnvConfig(n_agents=n_agents, n_consumers=n_consumers)
-    expert = Expert(env_cfg, avoid=avoid, cfg=ExpertConfig(assignment=assignment))
+    expert = Expert(env_cfg, avoid=avoid)
     results = {}
     for name, policy in (("expert", expert), ("heuristic", NearestDemandHeuristic(env_cfg))):
         m = run_episodes(env_cfg, policy, episodes=episodes, seed=seed, batch_size=batch_size)
@@ -56,7 +51,7 @@ def expert_command(
         results[name] = m
     print(
         f"N={n_agents} M={n_consumers}, {episodes} episodes of {env_cfg.max_steps} steps, "
-        f"seed {seed}, expert assignment '{assignment}', avoidance {'on' if avoid else 'off'}"
+        f"seed {seed}, avoidance {'on' if avoid else 'off'}"
     )
     print(f"{'':22s}{'expert':>22s}{'heuristic':>22s}")
     for label, key in _ROWS:
@@ -72,7 +67,6 @@ def expert_command(
         "seed": seed,
         "batch_size": batch_size,
         "avoid": avoid,
-        "assignment": assignment,
     }
     return results
 

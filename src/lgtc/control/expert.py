@@ -36,7 +36,6 @@ from lgtc.env.core import ResourceEnv
 from lgtc.env.obs import Obs
 
 SOLVERS = ("daqp", "osqp")
-ASSIGNMENTS = ("env", "penalized")
 
 
 @dataclass(frozen=True)
@@ -63,14 +62,6 @@ class ExpertConfig:
     """QP solver used through qpsolvers: 'daqp' (exact dense active set) or 'osqp'."""
     slack_weight: float = 1e4
     """Penalty of the pair slacks in the fallback QP used only when the QP is infeasible."""
-    assignment: str = "env"
-    """'env': the env's Eq. QP assignment (SPEC §3 as specified, re-solved by the env on
-    events). 'penalized': the expert re-solves Eq. QP on the same events with every zero
-    demand de_ml = 0 replaced by ``unwanted_demand``, so bringing a kind the consumer does not
-    want costs so_il / unwanted_demand instead of nothing (SPEC's [choice] skips those terms,
-    which makes such mismatches free and the Eq. QP optimum poor on demand satisfied)."""
-    unwanted_demand: float = 1e-2
-    """Stand-in for de_ml = 0 in the 'penalized' assignment (small: mismatches expensive)."""
 
     def __post_init__(self) -> None:
         for name in (
@@ -79,7 +70,6 @@ class ExpertConfig:
             "gamma",
             "slot_spacing",
             "slack_weight",
-            "unwanted_demand",
         ):
             v = getattr(self, name)
             require(is_number(v) and v > 0, f"ExpertConfig.{name}", "a finite number > 0", v)
@@ -97,12 +87,6 @@ class ExpertConfig:
             "ExpertConfig.polytope_sides",
             "an integer >= 4",
             self.polytope_sides,
-        )
-        require(
-            self.assignment in ASSIGNMENTS,
-            "ExpertConfig.assignment",
-            f"one of {ASSIGNMENTS}",
-            self.assignment,
         )
         require(self.solver in SOLVERS, "ExpertConfig.solver", f"one of {SOLVERS}", self.solver)
         require(
@@ -156,42 +140,16 @@ class Expert:
         self._assign: np.ndarray | None = None  # [B, N] assignment the slots were made for
         self._slots: np.ndarray | None = None  # [B, N, n]
         self._events: tuple[torch.Tensor, ...] | None = None  # what triggers a re-solve
-        self._own: torch.Tensor | None = None  # [B, N] 'penalized' assignment
 
     def __call__(self, env: ResourceEnv, obs: Obs | None = None) -> torch.Tensor:
         return self.act(env)
 
     # ------------------------------------------------------------------ assignment
     def assignment(self, env: ResourceEnv) -> torch.Tensor:
-        """The consumer of each agent ``[B, N]`` long (-1: none), per ``cfg.assignment``.
-
-        'penalized' re-solves on the env's assignment events: supplies, the demand Eq. QP
-        allocates (``env.requirement()``) or the active set changed, or a reset.
-        """
-        if self.cfg.assignment == "env":
-            return env.assignment
-        events = (env.supply.clone(), env.requirement(), env.active.clone())
-        old = self._events
-        if self._env_id != id(env) or old is None or old[0].shape != events[0].shape:
-            redo = torch.ones(env.B, dtype=torch.bool, device=env.device)
-            self._own = torch.full_like(env.assignment, -1)
-        else:
-            redo = (env.steps == 0) | (env.active != old[2]).any(-1)
-            for new, prev in zip(events[:2], old[:2]):
-                redo |= (new != prev).flatten(1).any(-1)
-        self._events = events
-        idx = redo.nonzero().squeeze(-1)
-        if idx.numel():
-            from lgtc.assign import solve_assignment
-
-            de = events[1][idx]
-            de = torch.where(de > 0, de, torch.full_like(de, self.cfg.unwanted_demand))
-            dist = (env.pos[idx].unsqueeze(2) - env.consumer_pos[idx].unsqueeze(1)).norm(dim=-1)
-            res = solve_assignment(
-                env.supply[idx], de, dist, env.active[idx], method=env.cfg.assign_solver
-            )
-            self._own[idx] = res.assignment.to(self._own.device)
-        return self._own
+        """The consumer of each agent ``[B, N]`` long (-1: none): the env's optimal Eq. QP
+        assignment, which the env re-solves on every assignment event (reset, delivery, drain,
+        disabled agent)."""
+        return env.assignment
 
     # ------------------------------------------------------------------ slots
     def slots(self, env: ResourceEnv) -> np.ndarray:
