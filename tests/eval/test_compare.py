@@ -71,3 +71,15 @@ def test_a_larger_budget_extends_the_runs(out):
     assert [e["env_steps"] for e in after] == [0, 64, 128, 192]
     strip = [{k: v for k, v in e.items() if not k.endswith("_s")} for e in before]
     assert [{k: v for k, v in e.items() if not k.endswith("_s")} for e in after[:3]] == strip
+
+
+def test_workers_give_the_same_runs_as_one_process(out, tmp_path):
+    algos = ("ippo", "vdn-sac")
+    compare_command(algos=algos, total_steps=128, out=str(tmp_path), workers=2, **KW)
+    for algo in algos:
+        a = json.loads((out / "runs" / f"{algo}_s0.json").read_text())["evals"][:3]
+        b = json.loads((tmp_path / "runs" / f"{algo}_s0.json").read_text())["evals"]
+        strip = lambda es: [{k: v for k, v in e.items() if not k.endswith("_s")} for e in es]  # noqa: E731
+        assert strip(a) == strip(b)
+    with pytest.raises(ValueError, match="workers"):
+        compare_command(algos=algos, total_steps=128, out=str(tmp_path), workers=0, **KW)

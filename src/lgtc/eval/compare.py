@@ -24,7 +24,9 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 from pathlib import Path
 
@@ -179,6 +181,19 @@ def run_config(
     )  # fmt: skip
 
 
+#: Relative cost of one iteration per method (measured: SAC ~4x IPPO per env step), used to
+#: start the longest runs first when runs are spread over worker processes.
+_COST = {"vdn-sac": 4.0, "qmix-sac": 4.5, "lgtc-ippo": 1.4, "momappo": 1.1, "ippo": 1.0}
+
+
+def _run_job(job: tuple) -> str:
+    """One comparison run in a worker process (``job`` = ``train_with_evals``' arguments)."""
+    cfg = job[0]
+    torch.set_num_threads(max(cfg.threads, 1))
+    train_with_evals(*job)
+    return f"{cfg.algo} seed {cfg.seed}"
+
+
 # ---------------------------------------------------------------------- figures from JSON
 def load_runs(out: str | Path) -> dict[str, list[dict]]:
     """Every run record under ``out/runs``, grouped by algorithm (in ``ALL_ALGOS`` order)."""
@@ -265,6 +280,7 @@ def compare_command(
     eval_seed: int = 100_000,
     eval_batch: int = 25,
     threads: int = 1,
+    workers: int = 1,
     keep_checkpoints: bool = False,
     plot_only: bool = False,
 ) -> dict[str, list[dict]]:
@@ -288,6 +304,9 @@ def compare_command(
         eval_seed: seed of the evaluation episodes.
         eval_batch: environments stepped together during evaluation.
         threads: torch threads per run.
+        workers: runs trained at once, each in its own process (``threads`` threads each);
+            with more than one, the costliest runs (SAC) start first. A run's result does not
+            depend on ``workers``: each run is seeded on its own.
         keep_checkpoints: keep every segment's checkpoint (default: only the latest).
         plot_only: only redraw the figure and the table from ``out/runs/*.json``.
     """
@@ -298,19 +317,35 @@ def compare_command(
                     ("eval_episodes", eval_episodes)):  # fmt: skip
         if not isinstance(v, int) or v < 1:
             raise ValueError(f"{name}={v!r} is invalid: accepted values are integers >= 1")
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers={workers!r} is invalid: accepted values are integers >= 1")
     root = Path(out)
     if not plot_only:
         torch.set_num_threads(max(threads, 1))
         t0 = time.perf_counter()
+        jobs = []
         for algo in algos:
             for seed in range(first_seed, first_seed + seeds):
                 name = f"{algo}_s{seed}"
                 cfg = run_config(algo, seed, total_steps, root / "train" / name, env, model,
                                  ppo, sac, threads)  # fmt: skip
-                train_with_evals(cfg, eval_every, eval_episodes, eval_seed,
-                                 root / "runs" / f"{name}.json", eval_batch, keep_checkpoints)  # fmt: skip
+                jobs.append((cfg, eval_every, eval_episodes, eval_seed,
+                             root / "runs" / f"{name}.json", eval_batch, keep_checkpoints))  # fmt: skip
+        if workers == 1:
+            for job in jobs:
+                train_with_evals(*job)
                 plot_compare(root)
                 compare_table(root)
+        else:
+            jobs.sort(key=lambda j: -_COST.get(j[0].algo, 1.0))  # longest first (stable)
+            ctx = multiprocessing.get_context("spawn")  # no forked torch thread pools
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+                for fut in as_completed([pool.submit(_run_job, j) for j in jobs]):
+                    done = fut.result()
+                    print(f"[compare] finished {done} "
+                          f"({(time.perf_counter() - t0) / 60:.1f} min)", flush=True)  # fmt: skip
+                    plot_compare(root)
+                    compare_table(root)
         print(f"[compare] all runs done in {(time.perf_counter() - t0) / 60:.1f} min")
     fig = plot_compare(root)
     table = compare_table(root)
