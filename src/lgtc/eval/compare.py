@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import multiprocessing
+import shutil
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
