@@ -25,7 +25,7 @@ from lgtc.eval.experiments.common import (
 )
 from lgtc.eval.experiments.discharge import discharge_command, run_discharge
 from lgtc.eval.experiments.discharge_plots import plot_discharge
-from lgtc.eval.experiments.reproduce import Budget, replot_command, run_reproduce
+from lgtc.eval.experiments.reproduce import Budget, replot_command, report_command, run_reproduce
 from lgtc.eval.experiments.scaling import plot_scaling, scaling_command
 from lgtc.eval.policy import NetPolicy
 from lgtc.models import ModelConfig
@@ -208,3 +208,15 @@ def test_reproduce_writes_report(ckpt, tmp_path, monkeypatch):
     monkeypatch.delitem(sys.modules, "lgtc.eval.compare")
     report = run_reproduce(str(ckpt), budget, tmp_path / "rep2", compare_dir=tmp_path / "none")
     assert "Not included: no compare results" in report.read_text()
+    # the report of rep2 redrawn with a comparison that ran on its own (the real module)
+    from lgtc.eval.compare import FORMAT
+
+    rec = {"format": FORMAT, "algo": "ippo", "complete": True, "evals": [
+        {"env_steps": s, "return_per_agent": r, "demand_satisfied": d, "collisions": 0.0}
+        for s, r, d in ((0, 0.1, 0.2), (64, 0.5, 0.375))]}  # fmt: skip
+    (compare / "runs" / "ippo_s0.json").write_text(json.dumps(rec))
+    text = report_command(str(tmp_path / "rep2"), compare_dir=str(compare)).read_text()
+    assert "Not included: no compare results" not in text and "0.375 ± 0.000" in text
+    assert read_json(tmp_path / "rep2" / "reproduce.json")["compare_dir"] == str(compare)
+    with pytest.raises(ValueError, match="compare_dir"):
+        report_command(str(tmp_path / "rep2"), compare_dir=str(tmp_path / "none"))

@@ -202,9 +202,26 @@ def run_reproduce(
     return path
 
 
-def report_command(out: Positional[str] = "docs/report") -> Path:
-    """Rebuild ``out/report.md`` from the JSON results already in ``out`` (no rerun)."""
-    return write_report(Path(out))
+def report_command(out: Positional[str] = "docs/report", compare_dir: str | None = None) -> Path:
+    """Rebuild ``out/report.md`` from the JSON results already in ``out`` (no rerun).
+
+    Args:
+        out: the report folder (``lgtc reproduce``'s ``out``).
+        compare_dir: if given, first redraw the learning comparison (Fig. 4) into
+            ``out/compare`` from this ``lgtc experiment compare`` folder and record it in
+            ``out/reproduce.json`` (e.g. after a longer comparison than the reproduce budget's).
+    """
+    root = Path(out)
+    if compare_dir is not None:
+        meta_path = root / "reproduce.json"
+        if not meta_path.is_file():
+            raise ValueError(f"compare_dir needs {meta_path} (run lgtc reproduce first)")
+        res = run_compare_plots(compare_dir, root / "compare")
+        if res["status"] != "ok":
+            raise ValueError(f"compare_dir={compare_dir!r}: {res['note']}")
+        meta = read_json(meta_path)
+        write_json(meta_path, {**meta, "compare_dir": str(compare_dir), "compare": res})
+    return write_report(root)
 
 
 def write_report(root: str | Path) -> Path:
