@@ -246,14 +246,17 @@ def plot_compare(out: str | Path, path: str | Path | None = None) -> Path:
 
 def compare_table(out: str | Path, path: str | Path | None = None) -> str:
     """Markdown table of the final evaluation (the last one every seed reached) per method,
-    mean ± std over seeds; written atomically to ``path`` (default ``out/compare.md``)."""
-    rows = ["| method | seeds | env steps | return / agent | demand satisfied | collisions |",
-            "|---|---|---|---|---|---|"]  # fmt: skip
+    mean ± std over seeds, with the training wall time up to it; written atomically to
+    ``path`` (default ``out/compare.md``)."""
+    rows = ["| method | seeds | env steps | return / agent | demand satisfied | collisions "
+            "| training time (min) |", "|---|---|---|---|---|---|---|"]  # fmt: skip
     for algo, recs in load_runs(out).items():
         cells = []
         for metric in METRICS:
             steps, m, sd = curves(recs, metric)
             cells.append(f"{m[-1]:.3f} ± {sd[-1]:.3f}" if steps else "n/a")
+        steps, m, sd = curves(recs, "wall_s")
+        cells.append(f"{m[-1] / 60:.1f} ± {sd[-1] / 60:.1f}" if steps else "n/a")
         last = curves(recs, METRICS[0])[0]
         n_done = sum(r.get("complete", False) for r in recs)
         seeds = f"{len(recs)}" + ("" if n_done == len(recs) else f" ({n_done} complete)")
