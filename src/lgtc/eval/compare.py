@@ -222,13 +222,14 @@ def curves(records: list[dict], metric: str) -> tuple[list[int], list[float], li
 
 def plot_compare(out: str | Path, path: str | Path | None = None) -> Path:
     """Redraw Fig. 4 from the JSON records only: mean (line) and std (band) over seeds of the
-    return per agent and of the demand satisfied against environment steps."""
+    return per agent, the demand satisfied and the collisions against environment steps."""
     from lgtc.eval.plots import plt, save_figure
 
     runs = load_runs(out)
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
     panels = (("return_per_agent", "episode return per agent"),
-              ("demand_satisfied", "fraction of demand met"))  # fmt: skip
+              ("demand_satisfied", "fraction of demand met"),
+              ("collisions", "colliding pair-steps per episode"))  # fmt: skip
     for ax, (metric, ylabel) in zip(axes, panels):
         for algo, recs in runs.items():
             s, m, sd = curves(recs, metric)
@@ -236,11 +237,17 @@ def plot_compare(out: str | Path, path: str | Path | None = None) -> Path:
             (line,) = ax.plot(s, m, label=label)
             ax.fill_between(s, [a - b for a, b in zip(m, sd)], [a + b for a, b in zip(m, sd)],
                             color=line.get_color(), alpha=0.2)  # fmt: skip
-        ax.set(xlabel="environment steps", ylabel=ylabel)
+        ax.set(xlabel="environment steps (thousands)", ylabel=ylabel)
+        ax.xaxis.set_major_formatter(lambda x, _pos: f"{x / 1000:g}")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=max(len(labels), 1), fontsize=8)
+    fig.subplots_adjust(bottom=0.22, wspace=0.25)
     axes[0].set_title("Return (deterministic policy)")
-    axes[1].set(title="Demand satisfied", ylim=(0, 1.05))
+    axes[1].set_title("Demand satisfied")
+    axes[1].set_ylim(bottom=0.0)
+    axes[2].set_title("Collisions")
+    axes[2].set_ylim(bottom=0.0)
     return save_figure(fig, Path(path) if path else Path(out) / "compare.png")
 
 
