@@ -18,27 +18,10 @@ import argparse
 import json
 import statistics
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
 ALGOS = ("lgtc-ippo", "ippo")
-
-
-def _run(job: tuple[str, int, argparse.Namespace]) -> str:
-    algo, seed, a = job
-    import torch
-
-    from lgtc.algos.config import PPOConfig
-    from lgtc.eval.compare import compare_command
-
-    torch.set_num_threads(1)
-    compare_command(
-        algos=(algo,), seeds=1, first_seed=seed, total_steps=a.total_steps, eval_every=a.eval_every,
-        eval_episodes=a.eval_episodes, out=a.out, ppo=replace(PPOConfig(), lr=a.lr), threads=1,
-        eval_seed=a.eval_seed,
-    )  # fmt: skip
-    return f"{algo} seed {seed}"
 
 
 def main() -> None:
@@ -54,16 +37,17 @@ def main() -> None:
     ap.add_argument("--summary", default="docs/results/learning.json")
     a = ap.parse_args()
 
-    t0 = time.perf_counter()
-    jobs = [(algo, s, a) for s in range(a.seeds) for algo in ALGOS]
-    with ProcessPoolExecutor(max_workers=a.workers) as pool:
-        for done in pool.map(_run, jobs):
-            print(
-                f"[learning] finished {done} ({(time.perf_counter() - t0) / 60:.1f} min)",
-                flush=True,
-            )
-
     import torch
+
+    from lgtc.algos.config import PPOConfig
+    from lgtc.eval.compare import compare_command
+
+    t0 = time.perf_counter()
+    compare_command(
+        algos=ALGOS, seeds=a.seeds, total_steps=a.total_steps, eval_every=a.eval_every,
+        eval_episodes=a.eval_episodes, out=a.out, ppo=replace(PPOConfig(), lr=a.lr), threads=1,
+        eval_seed=a.eval_seed, workers=a.workers,
+    )  # fmt: skip
 
     from lgtc.checkpoint import atomic_write_text
     from lgtc.control.expert import Expert
