@@ -262,7 +262,8 @@ def compare_table(out: str | Path, path: str | Path | None = None) -> str:
         for metric in METRICS:
             steps, m, sd = curves(recs, metric)
             cells.append(f"{m[-1]:.3f} ± {sd[-1]:.3f}" if steps else "n/a")
-        steps, m, sd = curves(recs, "wall_s")
+        timed = all("wall_s" in e for r in recs for e in r["evals"])
+        steps, m, sd = curves(recs, "wall_s") if timed else ([], [], [])
         cells.append(f"{m[-1] / 60:.1f} ± {sd[-1] / 60:.1f}" if steps else "n/a")
         last = curves(recs, METRICS[0])[0]
         n_done = sum(r.get("complete", False) for r in recs)
