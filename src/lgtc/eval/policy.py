@@ -13,6 +13,19 @@ from lgtc.env import Obs, ResourceEnv
 from lgtc.models import Aux, LGTCNet, clip_velocity
 
 
+def step_state(net: LGTCNet, x: torch.Tensor | None, env: ResourceEnv, obs: Obs) -> tuple:
+    """One tick of ``net`` carrying its recurrent team state per environment: ``x`` is made at
+    ``x(0)`` when missing or of another ``[B, N]``, and reset where ``env.steps == 0`` (a fresh
+    episode). Returns ``net(obs, x)``: ``(output, next state [B, N, F], aux)``."""
+    B, N = obs.active.shape
+    if x is None or tuple(x.shape[:2]) != (B, N):
+        x = net.initial_state(B, N, dtype=obs.agent_pos.dtype)
+    fresh = env.steps == 0
+    if fresh.any():
+        x = LGTCNet.reset_state(x, fresh)
+    return net(obs, x)
+
+
 class NetPolicy:
     """Runs a policy ``LGTCNet`` at the environment rate with its recurrent team state.
 
@@ -42,13 +55,7 @@ class NetPolicy:
 
     @torch.no_grad()
     def __call__(self, env: ResourceEnv, obs: Obs) -> torch.Tensor:
-        B, N = obs.active.shape
-        if self.x is None or tuple(self.x.shape[:2]) != (B, N):
-            self.x = self.net.initial_state(B, N, dtype=obs.agent_pos.dtype)
-        fresh = env.steps == 0
-        if fresh.any():
-            self.x = LGTCNet.reset_state(self.x, fresh)
-        out, self.x, self.aux = self.net(obs, self.x)
+        out, self.x, self.aux = step_state(self.net, self.x, env, obs)
         z = out.mean
         if not self.deterministic:
             z = z + out.std * torch.randn(z.shape, generator=self.gen, dtype=z.dtype)

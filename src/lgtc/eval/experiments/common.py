@@ -23,7 +23,7 @@ from lgtc.configio import from_dict
 from lgtc.env import Obs, ResourceEnv
 from lgtc.env.delivery import at_consumer
 from lgtc.env.graph import pairwise_dist
-from lgtc.eval.policy import NetPolicy
+from lgtc.eval.policy import NetPolicy, step_state
 from lgtc.eval.render import Snapshot
 from lgtc.models import LGTCNet
 
@@ -85,13 +85,7 @@ class StateTracker:
 
     @torch.no_grad()
     def __call__(self, env: ResourceEnv, obs: Obs) -> None:
-        B, N = obs.active.shape
-        if self.x is None or tuple(self.x.shape[:2]) != (B, N):
-            self.x = self.net.initial_state(B, N, dtype=obs.agent_pos.dtype)
-        fresh = env.steps == 0
-        if fresh.any():
-            self.x = LGTCNet.reset_state(self.x, fresh)
-        self.out, self.x, _ = self.net(obs, self.x)
+        self.out, self.x, _ = step_state(self.net, self.x, env, obs)
 
 
 class PolicyStateView:
