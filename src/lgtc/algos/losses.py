@@ -9,7 +9,9 @@ from __future__ import annotations
 import torch
 
 
-def _masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+def masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """Mean of ``x`` over the samples where ``mask`` (bool, ``x``'s shape) is true; all of
+    them when ``mask`` is None; 0 when none is."""
     if mask is None:
         return x.mean()
     m = mask.to(x.dtype)
@@ -34,12 +36,12 @@ def clipped_surrogate(
     ratio = log_ratio.exp()
     unclipped = ratio * adv
     clipped = ratio.clamp(1.0 - clip, 1.0 + clip) * adv
-    loss = -_masked_mean(torch.minimum(unclipped, clipped), mask)
+    loss = -masked_mean(torch.minimum(unclipped, clipped), mask)
     with torch.no_grad():
         diag = {
-            "approx_kl": _masked_mean((ratio - 1.0) - log_ratio, mask),
-            "clip_frac": _masked_mean((clipped < unclipped).to(adv.dtype), mask),
-            "ratio_mean": _masked_mean(ratio, mask),
+            "approx_kl": masked_mean((ratio - 1.0) - log_ratio, mask),
+            "clip_frac": masked_mean((clipped < unclipped).to(adv.dtype), mask),
+            "ratio_mean": masked_mean(ratio, mask),
         }
     return loss, diag
 
@@ -53,7 +55,7 @@ def value_loss(
 
     Returns the loss and ``explained_variance`` ``1 - Var[R - V] / Var[R]`` over valid samples.
     """
-    loss = _masked_mean((value - returns).pow(2), mask)
+    loss = masked_mean((value - returns).pow(2), mask)
     with torch.no_grad():
         v, r = (value, returns) if mask is None else (value[mask], returns[mask])
         var_r = r.var(unbiased=False) if r.numel() > 1 else r.new_tensor(0.0)

@@ -51,6 +51,7 @@ import torch.nn.functional as F_
 from torch import nn
 
 from lgtc.algos.config import SAC_ALGOS, TrainConfig
+from lgtc.algos.losses import masked_mean
 from lgtc.algos.mixers import global_state, make_mixer
 from lgtc.algos.ppo import EpisodeStats
 from lgtc.algos.replay import ReplayBatch, ReplayBuffer, team_reward
@@ -142,11 +143,6 @@ class SoftQNet(nn.Module):
 
 
 # ---------------------------------------------------------------------- pure losses
-def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    m = mask.to(x.dtype)
-    return (x * m).sum() / m.sum().clamp_min(1.0)
-
-
 def td_target(
     reward: torch.Tensor,
     terminated: torch.Tensor,
@@ -186,7 +182,7 @@ def actor_loss(
     n = m.sum(-1).clamp_min(1.0)
     loss = ((alpha * (logp * m).sum(-1) - q_tot) / n).mean()
     with torch.no_grad():
-        diag = {"entropy": -_masked_mean(logp, valid)}
+        diag = {"entropy": -masked_mean(logp, valid)}
     return loss, diag
 
 
@@ -194,7 +190,7 @@ def alpha_loss(
     log_alpha: torch.Tensor, logp: torch.Tensor, valid: torch.Tensor, target_entropy: float
 ) -> torch.Tensor:
     """Temperature loss ``-mean[log_alpha (log pi + H_target)]`` over valid agents."""
-    return -_masked_mean(log_alpha * (logp.detach() + target_entropy), valid)
+    return -masked_mean(log_alpha * (logp.detach() + target_entropy), valid)
 
 
 @torch.no_grad()

@@ -181,9 +181,9 @@ def run_config(
     )  # fmt: skip
 
 
-#: Relative cost of one iteration per method (measured: SAC ~4x IPPO per env step), used to
-#: start the longest runs first when runs are spread over worker processes.
-_COST = {"vdn-sac": 4.0, "qmix-sac": 4.5, "lgtc-ippo": 1.4, "momappo": 1.1, "ippo": 1.0}
+#: Relative training time per env step, used to start the longest runs first when runs are
+#: spread over worker processes (measured in docs/results/compare: 4.6 min per IPPO run).
+_COST = {"vdn-sac": 4.7, "qmix-sac": 5.2, "lgtc-ippo": 1.4, "momappo": 1.1, "ippo": 1.0}
 
 
 def _run_job(job: tuple) -> str:
