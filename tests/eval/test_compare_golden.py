@@ -1,0 +1,58 @@
+"""``lgtc experiment compare`` reproduces, bit for bit, the evaluations recorded before the
+refactor of issue 11 (``data/compare_golden.json``, made at the commit it names).
+
+Every setting is spelled out, defaults included, so that a later change of a default does not
+change this run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+from lgtc.algos.config import PPOConfig, SACConfig
+from lgtc.env import EnvConfig
+from lgtc.eval.compare import compare_command
+from lgtc.models import ModelConfig
+
+GOLDEN = Path(__file__).parent / "data" / "compare_golden.json"
+METRICS = ("return_per_agent", "return_per_agent_std", "demand_satisfied",
+           "demand_satisfied_std", "collisions", "collisions_std")  # fmt: skip
+ENV = EnvConfig(n_agents=3, n_consumers=2, n_kinds=2, max_steps=20, kinds_per_consumer=1,
+                consumer_radius=0.3)  # fmt: skip
+MODEL = ModelConfig(
+    dim=2, n_kinds=2, variant="lgtc", feat_dim=16, state_dim=8, encoder_hidden=16, unfolds=1,
+    ode_step=0.5, leak_dominates_coupling=True, hidden=(32,), activation="tanh",
+    consumer_pool="sum", v_max=1.0, log_std_mode="param", log_std_init=-0.5, log_std_min=-5.0,
+    log_std_max=1.0, vector_value_hidden=64, reg_rate_margin=0.1, reg_tau_margin=0.0,
+    reg_sharpness=10.0,
+)  # fmt: skip
+PPO = PPOConfig(
+    num_envs=4, rollout=64, batch_size=4, chunk_len=4, epochs=2, gamma=0.99, lam=0.95, clip=0.2,
+    lr=1e-3, max_grad_norm=0.5, reg_alpha=0.1, ent_coef=0.0, norm_adv=True, target_kl=None,
+)  # fmt: skip
+SAC = SACConfig(
+    buffer_size=100, batch_size=8, grad_steps=1, learning_starts=24, gamma=0.99, lr=2e-4,
+    max_grad_norm=0.5, polyak=0.005, alpha=0.01, auto_alpha=False, target_entropy=None,
+    mix_hidden=(32, 32), mix_hyper_hidden=64,
+)  # fmt: skip
+
+
+def test_compare_is_bit_identical_to_the_recorded_run(tmp_path):
+    torch.set_num_threads(1)
+    runs = compare_command(
+        algos=("lgtc-ippo", "qmix-sac"), seeds=1, total_steps=1600, eval_every=400,
+        eval_episodes=4, out=str(tmp_path), env=ENV, model=MODEL, ppo=PPO, sac=SAC,
+        first_seed=0, eval_seed=100_000, eval_batch=3, threads=1, workers=1,
+    )  # fmt: skip
+    golden = json.loads(GOLDEN.read_text())["evals"]
+    got = {
+        algo: [
+            {"env_steps": e["env_steps"], **{k: e[k] for k in METRICS}} for e in recs[0]["evals"]
+        ]
+        for algo, recs in runs.items()
+    }
+    assert [e["env_steps"] for e in golden["lgtc-ippo"]] == [0, 448, 832, 1216, 1600]
+    assert any(e["demand_satisfied"] > 0 for e in golden["qmix-sac"])  # not a degenerate run
+    assert got == golden  # exact float equality
