@@ -8,7 +8,8 @@ batch first, so that a decentralized model can be evaluated for all agents at on
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, fields, replace
 
 import torch
 
@@ -46,18 +47,29 @@ class Obs:
     def n_consumers(self) -> int:
         return self.consumer_pos.shape[1]
 
+    def map(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> Obs:
+        """``fn`` applied to every batched field (all but ``kind_mode``, which is kept):
+        indexing, reshaping, chunking or moving the whole observation at once."""
+        return replace(self, **{name: fn(getattr(self, name)) for name in BATCHED_FIELDS})
+
+    @staticmethod
+    def stack(seq: Sequence[Obs]) -> Obs:
+        """Observations of consecutive steps, ``[B, ...]`` each, as one ``[T, B, ...]``."""
+        kw = {name: torch.stack([getattr(o, name) for o in seq]) for name in BATCHED_FIELDS}
+        return Obs(**kw, kind_mode=seq[0].kind_mode)
+
     def index(self, idx: torch.Tensor | slice | int) -> Obs:
         """The observation of a subset of environments (the batch dim is kept)."""
         if isinstance(idx, int):
             idx = slice(idx, idx + 1)
-        kw = {}
-        for f in fields(self):
-            v = getattr(self, f.name)
-            kw[f.name] = v if f.name == "kind_mode" else v[idx]
-        return Obs(**kw)
+        return self.map(lambda v: v[idx])
 
     def to(self, device: torch.device | str) -> Obs:
-        return Obs(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
+        return replace(self.map(lambda v: v.to(device)), kind_mode=self.kind_mode.to(device))
+
+
+#: Every field of ``Obs`` with the batch dimension (all but ``kind_mode``).
+BATCHED_FIELDS = tuple(f.name for f in fields(Obs) if f.name != "kind_mode")
 
 
 def flatten_obs(obs: Obs) -> torch.Tensor:

@@ -2,6 +2,7 @@
 policy / value / vector-value networks and the contraction regularizer."""
 
 from lgtc.models.config import ModelConfig
+from lgtc.models.critics import SoftQNet
 from lgtc.models.encoders import AgentEncoder, ConsumerEncoder, KindSetEncoder
 from lgtc.models.graph import GraphFilter, mask_support, normalized_adjacency, out_degree_weight
 from lgtc.models.lgtc_cell import CellOutput, LGTCCell
@@ -24,6 +25,7 @@ __all__ = [
     "LGTCNet",
     "ModelConfig",
     "PolicyOutput",
+    "SoftQNet",
     "clip_velocity",
     "contraction_penalty",
     "contraction_rate",

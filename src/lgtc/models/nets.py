@@ -24,9 +24,9 @@ parameter-derived tensors are then computed once instead of per call (same outpu
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
-from dataclasses import fields
 from typing import NamedTuple
 
 import torch
@@ -40,13 +40,22 @@ from lgtc.models.graph import GraphFilter, mask_support, out_degree_weight
 from lgtc.models.lgtc_cell import LGTCCell
 from lgtc.models.regularizer import contraction_penalty, contraction_rate
 
-HEADS = ("policy", "value", "vector_value")
+HEADS = ("policy", "value", "vector_value", "soft_q")
 _ACT = {"tanh": torch.tanh, "relu": torch.relu, "elu": F_.elu, "silu": F_.silu}
 
 
 class PolicyOutput(NamedTuple):
-    """Diagonal Gaussian over raw velocity samples z; send ``clip_velocity(z)`` to the env and
-    use ``log_prob(z)`` of the raw sample in the PPO ratio."""
+    """Diagonal Gaussian over raw velocity samples ``z``, and the two ways of turning ``z``
+    into an action (the one place where the squash is written):
+
+    - PPO family: ``u = clip_velocity(z)``; the PPO ratio uses ``log_prob(z)``.
+    - SAC actors (``squash``): ``y = v_max tanh(z)`` per dimension into the box, then
+      ``u = clip_velocity(y)``; ``squashed_log_prob(z)`` is ``log pi(y)`` by the change of
+      variables ``log pi(y) = sum_d [log N(z_d) - log v_max - log(1 - tanh(z_d)^2)]`` with
+      ``log(1 - tanh(z)^2) = 2 (log 2 - z - softplus(-2 z))`` (stable for large ``|z|``). The
+      radial clip that follows is not invertible, so ``log pi(y)`` of the pre-clip action is
+      the entropy estimate [choice].
+    """
 
     mean: torch.Tensor
     """[B, N, n]."""
@@ -67,6 +76,33 @@ class PolicyOutput(NamedTuple):
     def entropy(self) -> torch.Tensor:
         """``[B, N]``."""
         return self.distribution().entropy().sum(dim=-1)
+
+    def sample(self, noise: torch.Tensor) -> torch.Tensor:
+        """The reparameterized raw sample ``z = mean + std noise``."""
+        return self.mean + self.std * noise
+
+    def action(
+        self, v_max: float, squash: bool = False, noise: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """The velocity sent to the environment: of the mean (``noise=None``, deterministic)
+        or of ``sample(noise)``, squashed by ``v_max tanh`` first if ``squash``."""
+        z = self.mean if noise is None else self.sample(noise)
+        return clip_velocity(v_max * torch.tanh(z) if squash else z, v_max)
+
+    def squashed_log_prob(self, z: torch.Tensor, v_max: float) -> torch.Tensor:
+        """``log pi(v_max tanh z)``, ``[B, N, n] -> [B, N]`` (see the class docstring)."""
+        logp = self.log_prob(z)
+        log_dtanh = 2.0 * (math.log(2.0) - z - F_.softplus(-2.0 * z))
+        return logp - (log_dtanh + math.log(v_max)).sum(-1)
+
+    def squashed_sample(
+        self, noise: torch.Tensor, v_max: float
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reparameterized SAC action and its log-probability: ``(clip_velocity(v_max tanh z)
+        [B, N, n], log pi(v_max tanh z) [B, N])`` with ``z = sample(noise)``."""
+        z = self.sample(noise)
+        logp = self.squashed_log_prob(z, v_max)  # before the action: autograd sums in this order
+        return clip_velocity(v_max * torch.tanh(z), v_max), logp
 
 
 class Aux(NamedTuple):
@@ -110,29 +146,23 @@ def clip_velocity(z: torch.Tensor, v_max: float) -> torch.Tensor:
     return z / torch.clamp(norm / vm, min=1.0)
 
 
-def _flat_time(obs: Obs) -> tuple[Obs, int, int]:
-    """Obs with fields ``[T, B, ...]`` -> fields ``[T*B, ...]`` (kind_mode kept)."""
-    T, B = obs.agent_pos.shape[:2]
-    kw = {}
-    for fl in fields(obs):
-        v = getattr(obs, fl.name)
-        kw[fl.name] = v if fl.name == "kind_mode" else v.reshape(T * B, *v.shape[2:])
-    return Obs(**kw), T, B
-
-
 class LGTCNet(nn.Module):
-    """Policy, value or vector-value network of SPEC §5.
+    """Policy, value or vector-value network (paper §III.B, Eq. 4-6; docs/semantics.md §5).
 
     Args:
         cfg: architecture.
-        head: 'policy' (PolicyOutput), 'value' (``[B, N]``) or 'vector_value' (``[B, N, M]``,
-            one value per consumer, any M: an MLP on the pair (trunk_i, Phi_m)).
+        head: 'policy' (PolicyOutput), 'value' (``[B, N]``), 'vector_value' (``[B, N, M]``,
+            one value per consumer, any M: an MLP on the pair (trunk_i, Phi_m)) or 'soft_q'
+            (``[B, N]``, the action appended to ``y``: the SAC critic,
+            ``lgtc.models.critics.SoftQNet``; consensus-free variant only).
     """
 
     def __init__(self, cfg: ModelConfig, head: str = "policy") -> None:
         super().__init__()
         if head not in HEADS:
             raise ValueError(f"head={head!r} is invalid: accepted values are {HEADS}")
+        if head == "soft_q" and cfg.has_state:
+            raise ValueError("head='soft_q' is consensus-free: it needs variant='ippo'")
         self.cfg, self.head = cfg, head
         G, H = cfg.feat_dim, cfg.encoder_hidden
         self.consumer_enc = ConsumerEncoder(cfg.dim, cfg.n_kinds, H, G)
@@ -148,11 +178,12 @@ class LGTCNet(nn.Module):
         self._act = _ACT[cfg.activation]
         gain = nn.init.calculate_gain("relu" if cfg.activation != "tanh" else "tanh")
         self.trunk = nn.ModuleList()
-        width = cfg.output_dim
+        width = cfg.output_dim + (cfg.dim if head == "soft_q" else 0)  # soft_q: y and a / v_max
         for h in cfg.hidden:
             lin = nn.Linear(width, h)
-            nn.init.orthogonal_(lin.weight, gain)
-            nn.init.zeros_(lin.bias)
+            if head != "soft_q":  # [choice] the SAC critic keeps torch's default init
+                nn.init.orthogonal_(lin.weight, gain)
+                nn.init.zeros_(lin.bias)
             self.trunk.append(lin)
             width = h
         if head == "policy":
@@ -169,6 +200,8 @@ class LGTCNet(nn.Module):
             self.value = nn.Linear(width, 1)
             nn.init.orthogonal_(self.value.weight, 1.0)
             nn.init.zeros_(self.value.bias)
+        elif head == "soft_q":
+            self.out = nn.Linear(width, 1)
         else:
             hv = cfg.vector_value_hidden
             self.pair_agent = nn.Linear(width, hv)
@@ -227,7 +260,7 @@ class LGTCNet(nn.Module):
             )
         active = obs.active
         a = active.to(obs.S.dtype)
-        S = obs.S * a.unsqueeze(-1) * a.unsqueeze(-2)  # mask_support
+        S = mask_support(obs.S, active)
         mode = obs.kind_mode.to(a.dtype)  # once for both encoders
         phi = self.consumer_enc.encode(
             obs.consumer_pos, obs.consumer_radius, obs.consumer_demand, mode
@@ -246,9 +279,13 @@ class LGTCNet(nn.Module):
         xi_sel = torch.gather(xi, -1, sel.unsqueeze(-1))
         return xi, sel, xi_sel * phi_sel  # (Xi o Phi)_argmax, [B, N, G]
 
-    def readout(self, enc: Encoded, y_state: list[torch.Tensor]):
-        """Final MLP and head on ``y = [*y_state, Delta, p]``."""
-        h = torch.cat([*y_state, enc.delta, enc.pos], dim=-1)
+    def readout(
+        self, enc: Encoded, y_state: list[torch.Tensor], action: torch.Tensor | None = None
+    ):
+        """Final MLP and head on ``y = [*y_state, Delta, p]`` (the 'soft_q' head: on
+        ``[y, action / v_max]``)."""
+        extra = [] if action is None else [action / self.cfg.v_max]
+        h = torch.cat([*y_state, enc.delta, enc.pos, *extra], dim=-1)
         for lin in self.trunk:
             h = self._act(F_.linear(h, lin.weight, lin.bias))
         if self.head == "policy":
@@ -261,6 +298,8 @@ class LGTCNet(nn.Module):
             return PolicyOutput(mean, log_std)
         if self.head == "value":
             return self.value(h).squeeze(-1) * enc.act.squeeze(-1)
+        if self.head == "soft_q":
+            return self.out(h).squeeze(-1) * enc.act.squeeze(-1)
         z = self.pair_agent(h).unsqueeze(-2) + self.pair_consumer(enc.phi).unsqueeze(-3)
         return self.pair_out(torch.tanh(z)).squeeze(-1) * enc.act  # [B, N, M]
 
@@ -311,8 +350,8 @@ class LGTCNet(nn.Module):
             ``(out, x_last, aux)`` with every tensor of ``out``/``aux`` shaped ``[T, B, ...]``;
             equal to calling ``forward`` step by step (with ``reset_state`` on resets).
         """
-        flat, T, B = _flat_time(obs)
-        enc = self.encode(flat)
+        T, B = obs.agent_pos.shape[:2]
+        enc = self.encode(obs.map(lambda v: v.reshape(T * B, *v.shape[2:])))
         N = enc.active.shape[-1]
         x = self._check_state(x0, B, N, enc.phi)
         if self.cell is None:
