@@ -18,7 +18,6 @@ import argparse
 import json
 import statistics
 import time
-from dataclasses import replace
 from pathlib import Path
 
 ALGOS = ("lgtc-ippo", "ippo")
@@ -39,21 +38,22 @@ def main() -> None:
 
     import torch
 
-    from lgtc.algos.config import PPOConfig
-    from lgtc.eval.compare import compare_command
+    from lgtc.algos import PPOConfig, RunConfig
+    from lgtc.eval.experiments.compare import CompareArgs, run_compare
 
     t0 = time.perf_counter()
-    compare_command(
-        algos=ALGOS, seeds=a.seeds, total_steps=a.total_steps, eval_every=a.eval_every,
-        eval_episodes=a.eval_episodes, out=a.out, ppo=replace(PPOConfig(), lr=a.lr), threads=1,
-        eval_seed=a.eval_seed, workers=a.workers,
+    args = CompareArgs(
+        algos=ALGOS, seeds=a.seeds, run=RunConfig(total_steps=a.total_steps),
+        eval_every=a.eval_every, eval_episodes=a.eval_episodes, ppo=PPOConfig(lr=a.lr),
+        threads=1, eval_seed=a.eval_seed, workers=a.workers,
     )  # fmt: skip
+    run_compare(args, a.out)
 
     from lgtc.checkpoint import atomic_write_text
     from lgtc.control.expert import Expert
-    from lgtc.control.rollout import run_episodes
     from lgtc.env import EnvConfig
-    from lgtc.eval.compare import compare_table, load_runs, plot_compare
+    from lgtc.eval.experiments.compare import compare_table, load_runs, plot_compare
+    from lgtc.eval.rollout import run_episodes
 
     torch.set_num_threads(1)
     cfg = EnvConfig()

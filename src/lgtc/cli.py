@@ -3,31 +3,83 @@ and ``lgtc experiment {compare,scaling,clustering,discharge,report,replot} --hel
 
 from __future__ import annotations
 
+import sys
 from typing import Annotated
 
 import tyro
 
 from lgtc.algos.config import TrainConfig
+from lgtc.algos.registry import ALGOS, TRAINERS
+
+#: Flags ``train --resume`` accepts besides itself (a resumed run keeps its own config).
+_RESUME_FLAGS = ("--resume", "--extend-to", "--extend_to")
 
 
 def train_command(
-    cfg: Annotated[TrainConfig, tyro.conf.arg(name="")], resume: str | None = None
+    cfg: Annotated[TrainConfig, tyro.conf.arg(name="")],
+    resume: str | None = None,
+    extend_to: int | None = None,
 ) -> None:
-    """Train any method (lgtc-ippo, ippo, momappo, vdn-sac, qmix-sac). Every config field is a flag (``--env.n-agents``,
-    ``--ppo.total-steps``, ``--model.unfolds``...). ``--resume RUN_DIR`` continues a run from
-    its latest checkpoint with the run's own config (other flags are then ignored)."""
+    """Train any method (lgtc-ippo, ippo, momappo, vdn-sac, qmix-sac). Every config field is a
+    flag (``--env.n-agents``, ``--run.total-steps``, ``--model.unfolds``...); the flags of
+    ``--ppo.*`` are for the PPO methods and ``--sac.*`` for the SAC ones.
+
+    ``--resume RUN_DIR`` continues a run from its latest checkpoint with the run's own config
+    (any other flag is then an error), bit for bit; ``--extend-to STEPS`` with it first raises
+    the run's ``total_steps`` to STEPS, to extend a finished run."""
     from lgtc.algos.runner import train
 
-    tr = train(None if resume else cfg, resume=resume)
+    tr = train(None if resume else cfg, resume=resume, extend_to=extend_to)
     print(
-        f"done: {tr.update_idx} updates, {tr.env_steps} env steps; run in {resume or cfg.run_dir}"
+        f"done: {tr.iteration} iterations, {tr.env_steps} env steps; run in {resume or cfg.run_dir}"
     )
+
+
+def _flag_names(args: list[str]) -> list[str]:
+    return [a.split("=", 1)[0] for a in args if a.startswith("--")]
+
+
+def check_train_flags(args: list[str]) -> str | None:
+    """Why ``lgtc train ARGS`` must be refused before it runs, or None: a flag given with
+    ``--resume`` (the run keeps its own config), ``--extend-to`` without ``--resume``, or a
+    flag of the config section that the chosen method does not read (``--ppo.lr`` on a SAC
+    run would be silently ignored)."""
+    flags = _flag_names(args)
+    if "--help" in flags or "-h" in args:
+        return None
+    if "--resume" in flags:
+        other = [f for f in flags if f not in _RESUME_FLAGS]
+        if other:
+            return (
+                f"{other[0]} cannot be given with --resume: a resumed run keeps its own config "
+                "(only --extend-to STEPS may be added)"
+            )
+        return None
+    if any(f in ("--extend-to", "--extend_to") for f in flags):
+        return "--extend-to extends a finished run: give it with --resume RUN_DIR"
+    algo = TrainConfig.algo  # the default
+    for i, a in enumerate(args):
+        if a.startswith("--algo="):
+            algo = a.split("=", 1)[1]
+        elif a == "--algo" and i + 1 < len(args):
+            algo = args[i + 1]
+    if algo not in ALGOS:
+        return None  # tyro / TrainConfig report the bad value
+    used = ALGOS[algo].trainer
+    for f in flags:
+        section = f[2:].split(".", 1)[0]
+        if "." in f and section in TRAINERS and section != used:
+            return (
+                f"{f} is a setting of the {section} methods; algo {algo} trains with {used} "
+                f"(its settings are --{used}.*)"
+            )
+    return None
 
 
 def experiment_main(argv: list[str]) -> None:
     """``lgtc experiment {compare,scaling,clustering,discharge,report,replot}``."""
-    from lgtc.eval.compare import compare_command
     from lgtc.eval.experiments.clustering import clustering_command
+    from lgtc.eval.experiments.compare import compare_command
     from lgtc.eval.experiments.discharge import discharge_command
     from lgtc.eval.experiments.reproduce import replot_command, report_command
     from lgtc.eval.experiments.scaling import scaling_command
@@ -47,14 +99,13 @@ def experiment_main(argv: list[str]) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    import sys
-
     args = sys.argv[1:] if argv is None else argv
     if args[:1] == ["experiment"]:
         experiment_main(args[1:])
         return
-    from lgtc.control.commands import expert_command
-    from lgtc.eval.commands import demo_command, eval_command, render_command
+    if args[:1] == ["train"] and (why := check_train_flags(args[1:])):
+        raise SystemExit(f"lgtc train: error: {why}")
+    from lgtc.eval.commands import demo_command, eval_command, expert_command, render_command
     from lgtc.eval.experiments.reproduce import reproduce_command
 
     tyro.extras.subcommand_cli_from_dict(

@@ -9,30 +9,17 @@ from pathlib import Path
 import pytest
 import torch
 
-from lgtc.algos.config import PPOConfig, SACConfig, TrainConfig
+from lgtc.algos import ALGOS
 from lgtc.algos.runner import load_trainer, save_trainer, train
 from lgtc.checkpoint import CheckpointError, load_checkpoint, resolve_checkpoint
-from lgtc.env import EnvConfig
-from lgtc.models import ModelConfig
-
-
-def tiny(run_dir: Path, algo: str = "lgtc-ippo", total: int = 3 * 64) -> TrainConfig:
-    return TrainConfig(
-        algo=algo,
-        env=EnvConfig(n_agents=3, n_consumers=2, n_kinds=2, max_steps=12, kinds_per_consumer=1),
-        model=ModelConfig(n_kinds=2, feat_dim=16, state_dim=8, encoder_hidden=16, hidden=(32,)),
-        ppo=PPOConfig(total_steps=total, num_envs=4, rollout=64, batch_size=4, chunk_len=4, epochs=2),
-        sac=SACConfig(buffer_size=100, batch_size=8, learning_starts=24),  # vdn-sac, qmix-sac
-        seed=3, run_dir=str(run_dir), checkpoint_every=1, tensorboard=False, progress=False,
-    )  # fmt: skip
 
 
 def params(tr) -> list[torch.Tensor]:
     return [p.detach().clone() for p in [*tr.policy.parameters(), *tr.value.parameters()]]
 
 
-def test_checkpoint_round_trip(tmp_path):
-    tr = train(tiny(tmp_path / "a", total=64))
+def test_checkpoint_round_trip(tmp_path, tiny_config):
+    tr = train(tiny_config(tmp_path / "a", total=64))
     ck = save_trainer(tr, tmp_path / "b", wall_s=1.0)
     tr2, meta = load_trainer(ck)
     assert meta["update"] == 1 and meta["env_steps"] == 64
@@ -43,27 +30,25 @@ def test_checkpoint_round_trip(tmp_path):
     assert all(torch.equal(s1[k]["exp_avg"], s2[k]["exp_avg"]) for k in s1)
 
 
-@pytest.mark.parametrize("algo", ["lgtc-ippo", "ippo", "momappo", "vdn-sac", "qmix-sac"])
-def test_killed_and_resumed_run_matches_uninterrupted(tmp_path, algo):
-    full = train(tiny(tmp_path / "full", algo))
-    # "Kill" after the first update: keep only the first checkpoint, then resume.
+@pytest.mark.parametrize("algo", list(ALGOS))
+def test_killed_and_resumed_run_matches_uninterrupted(tmp_path, tiny_config, algo):
+    full = train(tiny_config(tmp_path / "full", algo))
+    # "Kill" after the first iteration: a run of one iteration, extended and resumed.
     part_dir = tmp_path / "part"
-    train(tiny(part_dir, algo, total=64))
-    cfg = json.loads((part_dir / "config.json").read_text())
-    cfg["ppo"]["total_steps"] = 3 * 64
-    ck = resolve_checkpoint(part_dir)
-    meta = json.loads((ck / "meta.json").read_text())
-    meta["config"]["ppo"]["total_steps"] = 3 * 64  # the run was meant to go on
-    (ck / "meta.json").write_text(json.dumps(meta))
-    resumed = train(resume=part_dir)
-    assert resumed.update_idx == 3
+    train(tiny_config(part_dir, algo, total=64))
+    meta_before = (resolve_checkpoint(part_dir) / "meta.json").read_text()
+    resumed = train(resume=part_dir, extend_to=3 * 64)
+    assert resumed.iteration == 3 and resumed.cfg.run.total_steps == 3 * 64
     assert all(torch.equal(a, b) for a, b in zip(params(full), params(resumed)))
     rows = (part_dir / "progress.csv").read_text().strip().splitlines()
-    assert len(rows) == 1 + 3  # header + one row per update, none duplicated
+    assert len(rows) == 1 + 3  # header + one row per iteration, none duplicated
+    assert (part_dir / "checkpoints" / "step_0000000001" / "meta.json").read_text() == meta_before
+    stored = json.loads((part_dir / "config.json").read_text())
+    assert stored["run"]["total_steps"] == 3 * 64  # the new budget is the run's config
 
 
-def test_loading_executes_no_code(tmp_path):
-    tr = train(tiny(tmp_path / "a", total=64))
+def test_loading_executes_no_code(tmp_path, tiny_config):
+    tr = train(tiny_config(tmp_path / "a", total=64))
     ck = resolve_checkpoint(tmp_path / "a")
     # A pickle payload in place of the tensors must be rejected, not executed.
     marker = tmp_path / "pwned"
@@ -79,8 +64,8 @@ def test_loading_executes_no_code(tmp_path):
     del tr
 
 
-def test_truncated_or_missing_checkpoint_gives_clear_error(tmp_path):
-    train(tiny(tmp_path / "a", total=64))
+def test_truncated_or_missing_checkpoint_gives_clear_error(tmp_path, tiny_config):
+    train(tiny_config(tmp_path / "a", total=64))
     ck = resolve_checkpoint(tmp_path / "a")
     data = (ck / "tensors.safetensors").read_bytes()
     (ck / "tensors.safetensors").write_bytes(data[: len(data) // 2])

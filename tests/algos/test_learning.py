@@ -5,11 +5,11 @@ from __future__ import annotations
 import pytest
 import torch
 
-from lgtc.algos.config import PPOConfig, TrainConfig
+from lgtc.algos import PPOConfig, RunConfig, TrainConfig
 from lgtc.algos.runner import train
-from lgtc.control.rollout import run_episodes
 from lgtc.env import EnvConfig
 from lgtc.eval.policy import NetPolicy
+from lgtc.eval.rollout import run_episodes
 from lgtc.models import ModelConfig, clip_velocity
 
 ENV = EnvConfig(n_agents=2, n_consumers=1, n_kinds=2, max_steps=50)
@@ -25,11 +25,11 @@ def random_policy(gen: torch.Generator):
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["lgtc-ippo", "ippo"])
 def test_small_run_beats_random_policy(tmp_path, algo):
-    torch.set_num_threads(1)
     cfg = TrainConfig(
         algo=algo, env=ENV,
         model=ModelConfig(n_kinds=2, feat_dim=32, state_dim=16, encoder_hidden=32, hidden=(64, 64)),
-        ppo=PPOConfig(num_envs=16, rollout=800, batch_size=16, chunk_len=10, lr=1e-3, total_steps=800 * 25),
+        run=RunConfig(num_envs=16, iteration_steps=800, total_steps=800 * 25),
+        ppo=PPOConfig(batch_size=16, chunk_len=10, lr=1e-3),
         seed=1, run_dir=str(tmp_path / algo), checkpoint_every=100, tensorboard=False, progress=False,
     )  # fmt: skip
     tr = train(cfg)

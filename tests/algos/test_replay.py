@@ -7,7 +7,8 @@ from dataclasses import fields
 import pytest
 import torch
 
-from lgtc.algos.replay import ReplayBuffer, team_reward
+from lgtc.algos.registry import team_reward
+from lgtc.algos.replay import ReplayBuffer
 from lgtc.algos.sac import td_target
 from lgtc.env import EnvConfig, Obs, ResourceEnv
 

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import math
 
-import pytest
 import torch
 
 from lgtc.env import EnvConfig, ResourceEnv
 from lgtc.env.scenario import Scene
+from lgtc.eval.rollout import Step, run_steps
 
 F64 = torch.float64
 
@@ -67,23 +67,14 @@ def min_pair_distance(pos: torch.Tensor, active: torch.Tensor | None = None) -> 
 
 
 def rollout(env: ResourceEnv, policy, steps: int | None = None) -> dict:
-    """Run ``policy`` for ``steps`` (default: the episode); track safety and speeds."""
+    """Run ``policy`` for ``steps`` (default: the episode) with ``run_steps``; track safety
+    and speeds."""
     steps = env.cfg.max_steps if steps is None else steps
-    obs = env.observe()
-    dmin, vmax, info = math.inf, 0.0, {}
-    for _ in range(steps):
-        u = policy(env, obs)
-        vmax = max(vmax, float(u.norm(dim=-1).max()))
-        obs, _, _, _, info = env.step(u)
-        dmin = min(dmin, min_pair_distance(env.pos, env.active))
-    return {"dmin": dmin, "vmax": vmax, "info": info}
+    seen = {"dmin": math.inf, "vmax": 0.0}
 
+    def on_step(s: Step) -> None:
+        seen["vmax"] = max(seen["vmax"], float(s.action.norm(dim=-1).max()))
+        seen["dmin"] = min(seen["dmin"], min_pair_distance(s.env.pos, s.env.active))
 
-@pytest.fixture(autouse=True)
-def single_thread():
-    """Run a test with one torch thread: on small tensors, OpenMP's 2-thread overhead on a
-    busy machine costs milliseconds per op (e.g. ``torch.triu`` in ``env.step``)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+    _, _, info = run_steps(env, policy, steps, on_step)
+    return {**seen, "info": info}

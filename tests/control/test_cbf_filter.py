@@ -6,15 +6,7 @@ import numpy as np
 import pytest
 import qpsolvers
 import torch
-from ctl_helpers import (  # noqa: F401  (single_thread: autouse fixture)
-    F64,
-    circle,
-    make_env,
-    min_pair_distance,
-    rollout,
-    separated,
-    single_thread,
-)
+from ctl_helpers import F64, circle, make_env, min_pair_distance, rollout, separated
 
 from lgtc.control import CBFConfig, CBFFilter, NearestDemandHeuristic, SafePolicy
 from lgtc.control.cbf import project

@@ -6,20 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from ctl_helpers import (  # noqa: F401  (single_thread: autouse fixture)
-    F64,
-    circle,
-    make_env,
-    matched_scene,
-    rollout,
-    separated,
-    single_thread,
-)
+from ctl_helpers import F64, circle, make_env, matched_scene, rollout, separated
 
-from lgtc.control import Expert, ExpertConfig, NearestDemandHeuristic, run_episodes
+from lgtc.control import Expert, ExpertConfig, NearestDemandHeuristic
 from lgtc.control.slots import capacity, slot_offsets
 from lgtc.env import EnvConfig, ResourceEnv
 from lgtc.env.scenario import Scene
+from lgtc.eval.rollout import Step, run_episodes, run_steps
 
 CORNERS = [[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]]
 
@@ -103,14 +96,16 @@ def test_random_dense_resets_never_collide():
     d0 = (env.pos.unsqueeze(2) - env.pos.unsqueeze(1)).norm(dim=-1).masked_fill(eye, 9.0)
     assert (d0 >= cfg.collision_eps).all()
     assert (d0 < 3 * cfg.collision_eps).any()  # dense: the check is not vacuous
-    expert, obs = Expert(cfg), env.observe()
-    closest = 9.0
-    for _ in range(cfg.max_steps):
-        obs, *_ = env.step(expert(env, obs))
-        d = (env.pos.unsqueeze(2) - env.pos.unsqueeze(1)).norm(dim=-1).masked_fill(eye, 9.0)
-        closest = min(closest, d.min().item())
-        assert (d >= cfg.collision_eps).all()
-    assert closest < 2 * cfg.collision_eps  # agents did get close
+    dists: list[torch.Tensor] = []
+
+    def on_step(s: Step) -> None:
+        p = s.env.pos
+        dists.append((p.unsqueeze(2) - p.unsqueeze(1)).norm(dim=-1).masked_fill(eye, 9.0))
+
+    run_steps(env, Expert(cfg), cfg.max_steps, on_step)
+    d = torch.stack(dists)
+    assert len(dists) == cfg.max_steps and (d >= cfg.collision_eps).all()
+    assert d.min().item() < 2 * cfg.collision_eps  # agents did get close
 
 
 def test_beats_the_heuristic_on_the_default_task():

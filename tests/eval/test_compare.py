@@ -1,37 +1,48 @@
-"""``compare``: every method end to end at tiny scale, files, resume, segments = one run."""
+"""``compare``: every method end to end at tiny scale, files, resume, evaluation through the
+training hook = one uninterrupted run."""
 
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 import torch
 
 import lgtc.algos.runner as runner
-from lgtc.algos.config import PPOConfig, SACConfig
+from lgtc.algos import ALGOS, PPOConfig, RunConfig, SACConfig
 from lgtc.checkpoint import load_checkpoint
 from lgtc.env import EnvConfig
-from lgtc.eval.compare import ALL_ALGOS, compare_command, run_config
+from lgtc.eval.experiments.compare import CompareArgs, compare_command, eval_points, run_compare
 from lgtc.models import ModelConfig
 
-KW = {
-    "env": EnvConfig(n_agents=3, n_consumers=2, n_kinds=2, max_steps=12, kinds_per_consumer=1),
-    "model": ModelConfig(n_kinds=2, feat_dim=16, state_dim=8, encoder_hidden=16, hidden=(32,)),
-    "ppo": PPOConfig(num_envs=4, rollout=64, batch_size=4, chunk_len=4, epochs=2),
-    "sac": SACConfig(buffer_size=100, batch_size=8, learning_starts=24),
-    "eval_episodes": 3, "eval_batch": 3, "eval_every": 64, "seeds": 1,
-}  # fmt: skip
+ARGS = CompareArgs(
+    env=EnvConfig(n_agents=3, n_consumers=2, n_kinds=2, max_steps=12, kinds_per_consumer=1),
+    model=ModelConfig(n_kinds=2, feat_dim=16, state_dim=8, encoder_hidden=16, hidden=(32,)),
+    run=RunConfig(total_steps=128, num_envs=4, iteration_steps=64),
+    ppo=PPOConfig(batch_size=4, chunk_len=4, epochs=2),
+    sac=SACConfig(buffer_size=100, batch_size=8, learning_starts=24),
+    eval_episodes=3, eval_batch=3, eval_every=64, seeds=1,
+)  # fmt: skip
+
+
+def _untimed(evals: list[dict]) -> list[dict]:
+    return [{k: v for k, v in e.items() if not k.endswith("_s")} for e in evals]
+
+
+def with_steps(args: CompareArgs, total: int, **kw) -> CompareArgs:
+    return replace(args, run=replace(args.run, total_steps=total), **kw)
 
 
 @pytest.fixture(scope="module")
 def out(tmp_path_factory):
     root = tmp_path_factory.mktemp("compare")
-    compare_command(total_steps=128, out=str(root), **KW)
+    compare_command(ARGS, out=str(root))
     return root
 
 
 def test_every_method_runs_and_writes_its_files(out):
-    for algo in ALL_ALGOS:
+    for algo in ALGOS:
         rec = json.loads((out / "runs" / f"{algo}_s0.json").read_text())
         assert rec["complete"] and [e["env_steps"] for e in rec["evals"]] == [0, 64, 128]
         for e in rec["evals"]:
@@ -39,17 +50,23 @@ def test_every_method_runs_and_writes_its_files(out):
         assert len(list((out / "train" / f"{algo}_s0" / "checkpoints").glob("step_*"))) == 1
     assert (out / "compare.png").stat().st_size > 0
     table = (out / "compare.md").read_text().strip().splitlines()
-    assert len(table) == 2 + len(ALL_ALGOS) and "QMIX-SAC" in table[-1] and "± " in table[-1]
+    assert len(table) == 2 + len(ALGOS) and "QMIX-SAC" in table[-1] and "± " in table[-1]
 
 
 @pytest.mark.parametrize("algo", ["vdn-sac", "lgtc-ippo"])
-def test_segmented_training_is_the_uninterrupted_run(out, tmp_path, algo):
-    cfg = run_config(algo, 0, 128, tmp_path / algo, KW["env"], KW["model"], KW["ppo"], KW["sac"])
+def test_evaluating_during_training_leaves_the_run_as_it_would_be(out, tmp_path, algo):
+    cfg = ARGS.train_config(algo, 0, tmp_path / algo)
     runner.train(cfg)
     a, _ = load_checkpoint(out / "train" / f"{algo}_s0")
     b, _ = load_checkpoint(tmp_path / algo)
     assert a.keys() == b.keys()
     assert [k for k in a if not torch.equal(a[k], b[k])] == []
+
+
+def test_eval_points_are_the_ends_of_iterations():
+    assert eval_points(1600, 400, 64) == [448, 832, 1216, 1600]
+    assert eval_points(128, 64, 64) == [64, 128]
+    assert eval_points(100, 30, 64) == [64, 128]  # several multiples in one iteration: once
 
 
 def test_rerun_skips_complete_runs_and_redraws_from_json_only(out, monkeypatch):
@@ -58,28 +75,34 @@ def test_rerun_skips_complete_runs_and_redraws_from_json_only(out, monkeypatch):
 
     monkeypatch.setattr(runner, "train", no_training)
     (out / "compare.png").unlink()
-    compare_command(total_steps=128, out=str(out), **KW)
+    compare_command(ARGS, out=str(out))
     assert (out / "compare.png").exists()
     with pytest.raises(ValueError, match="other settings"):
-        compare_command(total_steps=128, out=str(out), **{**KW, "eval_episodes": 4})
+        compare_command(replace(ARGS, eval_episodes=4), out=str(out))
 
 
-def test_a_larger_budget_extends_the_runs(out):
+def test_a_larger_budget_extends_the_runs_without_editing_checkpoints(out):
+    ck = out / "train" / "ippo_s0" / "checkpoints"
+    latest = (ck / "latest").read_text().strip()
+    meta_before = (ck / latest / "meta.json").read_text()
     before = json.loads((out / "runs" / "ippo_s0.json").read_text())["evals"]
-    compare_command(algos=("ippo",), total_steps=192, out=str(out), **KW)
+    run_compare(with_steps(ARGS, 192, algos=("ippo",), keep_checkpoints=True), out)
     after = json.loads((out / "runs" / "ippo_s0.json").read_text())["evals"]
     assert [e["env_steps"] for e in after] == [0, 64, 128, 192]
-    strip = [{k: v for k, v in e.items() if not k.endswith("_s")} for e in before]
-    assert [{k: v for k, v in e.items() if not k.endswith("_s")} for e in after[:3]] == strip
+    assert _untimed(after[:3]) == _untimed(before)
+    assert (ck / latest / "meta.json").read_text() == meta_before  # no checkpoint edited
+    config = json.loads((out / "train" / "ippo_s0" / "config.json").read_text())
+    assert config["run"]["total_steps"] == 192
 
 
 def test_workers_give_the_same_runs_as_one_process(out, tmp_path):
     algos = ("ippo", "vdn-sac")
-    compare_command(algos=algos, total_steps=128, out=str(tmp_path), workers=2, **KW)
+    compare_command(replace(ARGS, algos=algos, workers=2), out=str(tmp_path))
     for algo in algos:
         a = json.loads((out / "runs" / f"{algo}_s0.json").read_text())["evals"][:3]
         b = json.loads((tmp_path / "runs" / f"{algo}_s0.json").read_text())["evals"]
-        strip = lambda es: [{k: v for k, v in e.items() if not k.endswith("_s")} for e in es]  # noqa: E731
-        assert strip(a) == strip(b)
+        assert _untimed(a) == _untimed(b)
     with pytest.raises(ValueError, match="workers"):
-        compare_command(algos=algos, total_steps=128, out=str(tmp_path), workers=0, **KW)
+        replace(ARGS, algos=algos, workers=0)
+    with pytest.raises(ValueError, match="algos"):
+        replace(ARGS, algos=("ppo",))

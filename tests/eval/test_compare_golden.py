@@ -11,9 +11,9 @@ from pathlib import Path
 
 import torch
 
-from lgtc.algos.config import PPOConfig, SACConfig
+from lgtc.algos import PPOConfig, RunConfig, SACConfig
 from lgtc.env import EnvConfig
-from lgtc.eval.compare import compare_command
+from lgtc.eval.experiments.compare import CompareArgs, run_compare
 from lgtc.models import ModelConfig
 
 GOLDEN = Path(__file__).parent / "data" / "compare_golden.json"
@@ -28,8 +28,9 @@ MODEL = ModelConfig(
     log_std_max=1.0, vector_value_hidden=64, reg_rate_margin=0.1, reg_tau_margin=0.0,
     reg_sharpness=10.0,
 )  # fmt: skip
+RUN = RunConfig(total_steps=1600, num_envs=4, iteration_steps=64)
 PPO = PPOConfig(
-    num_envs=4, rollout=64, batch_size=4, chunk_len=4, epochs=2, gamma=0.99, lam=0.95, clip=0.2,
+    batch_size=4, chunk_len=4, epochs=2, gamma=0.99, lam=0.95, clip=0.2,
     lr=1e-3, max_grad_norm=0.5, reg_alpha=0.1, ent_coef=0.0, norm_adv=True, target_kl=None,
 )  # fmt: skip
 SAC = SACConfig(
@@ -41,11 +42,12 @@ SAC = SACConfig(
 
 def test_compare_is_bit_identical_to_the_recorded_run(tmp_path):
     torch.set_num_threads(1)
-    runs = compare_command(
-        algos=("lgtc-ippo", "qmix-sac"), seeds=1, total_steps=1600, eval_every=400,
-        eval_episodes=4, out=str(tmp_path), env=ENV, model=MODEL, ppo=PPO, sac=SAC,
-        first_seed=0, eval_seed=100_000, eval_batch=3, threads=1, workers=1,
+    args = CompareArgs(
+        algos=("lgtc-ippo", "qmix-sac"), seeds=1, first_seed=0, eval_every=400, eval_episodes=4,
+        eval_seed=100_000, eval_batch=3, env=ENV, model=MODEL, run=RUN, ppo=PPO, sac=SAC,
+        threads=1, workers=1, keep_checkpoints=False,
     )  # fmt: skip
+    runs = run_compare(args, tmp_path)
     golden = json.loads(GOLDEN.read_text())["evals"]
     got = {
         algo: [

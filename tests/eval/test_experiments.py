@@ -3,31 +3,29 @@
 from __future__ import annotations
 
 import json
-import sys
-import types
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from lgtc.algos.config import PPOConfig, TrainConfig
+from lgtc.algos import PPOConfig, RunConfig, TrainConfig
 from lgtc.algos.runner import make_trainer, save_trainer
-from lgtc.env import EnvConfig, ResourceEnv
-from lgtc.eval.experiments.clustering import clustering_command, plot_clustering
+from lgtc.env import EnvConfig
+from lgtc.eval.experiments import compare as compare_module
+from lgtc.eval.experiments.clustering import ClusteringArgs, clustering_command, plot_clustering
 from lgtc.eval.experiments.common import (
     PolicyStateView,
     StateTracker,
-    load_networks,
     read_json,
     record,
     snapshot_from_dict,
 )
-from lgtc.eval.experiments.discharge import discharge_command, run_discharge
+from lgtc.eval.experiments.discharge import DischargeArgs, discharge_command, run_discharge
 from lgtc.eval.experiments.discharge_plots import plot_discharge
 from lgtc.eval.experiments.reproduce import Budget, replot_command, report_command, run_reproduce
-from lgtc.eval.experiments.scaling import plot_scaling, scaling_command
-from lgtc.eval.policy import NetPolicy
+from lgtc.eval.experiments.scaling import ScalingArgs, plot_scaling, scaling_command
+from lgtc.eval.policy import NetPolicy, load_networks
 from lgtc.models import ModelConfig
 
 TINY_DISCHARGE = {"drain_time_s": 0.5, "duration_s": 1.5, "hold_s": 0.1, "after_s": 0.2}
@@ -38,7 +36,8 @@ def _tiny_checkpoint(root: Path, algo: str) -> Path:
         algo=algo,
         env=EnvConfig(n_agents=3, n_consumers=2, n_kinds=2, max_steps=12, kinds_per_consumer=1),
         model=ModelConfig(n_kinds=2, feat_dim=16, state_dim=8, encoder_hidden=16, hidden=(32,)),
-        ppo=PPOConfig(total_steps=64, num_envs=4, rollout=64, batch_size=4, chunk_len=4, epochs=1),
+        run=RunConfig(total_steps=64, num_envs=4, iteration_steps=64),
+        ppo=PPOConfig(batch_size=4, chunk_len=4, epochs=1),
         seed=3, run_dir=str(root), tensorboard=False, progress=False,
     )  # fmt: skip
     save_trainer(make_trainer(cfg), root, wall_s=0.0)  # untrained, same checkpoint format
@@ -68,20 +67,18 @@ def test_load_networks_builds_value_net(ckpt, ckpt_ippo):
 
 def test_trackers_see_the_policy_observations(ckpt):
     nets = load_networks(ckpt)
-    env = ResourceEnv(nets.cfg.env, batch_size=1, seed=5)
     pol = NetPolicy(nets.policy)
     trackers = {"view": PolicyStateView(pol), "again": StateTracker(nets.policy)}
     trackers["value"] = StateTracker(nets.value)
-    tr = record(env, pol, 12, trackers, snapshot_steps=(0, 12))
+    tr = record(nets.cfg.env, pol, 12, seed=5, trackers=trackers, snapshot_steps=(0, 12))
     assert tr.states["view"].shape == (12, 3, 8) and set(tr.snapshots) == {0, 12}
     np.testing.assert_allclose(tr.states["view"], tr.states["again"], atol=1e-6)
     assert np.abs(tr.states["value"]).max() > 0 and np.abs(tr.states["value"]).max() <= 1
 
 
 def test_scaling_end_to_end_and_replot(ckpt, tmp_path):
-    path = scaling_command(
-        str(ckpt), agents=(3, 4), consumers=(1, 2), trials=2, batch_size=2, out=str(tmp_path)
-    )
+    args = ScalingArgs(agents=(3, 4), consumers=(1, 2), trials=2, batch_size=2)
+    path = scaling_command(str(ckpt), args, out=str(tmp_path))
     d = read_json(path, "scaling")
     for sweep, key, vals in (("agents", "n_agents", [3, 4]), ("consumers", "n_consumers", [1, 2])):
         s = d["sweeps"][sweep]
@@ -95,20 +92,22 @@ def test_scaling_end_to_end_and_replot(ckpt, tmp_path):
         (tmp_path / f).unlink()
     files = plot_scaling(path)  # from the JSON alone
     assert len(files) == 2 and all(_nonempty(f) for f in files)
-    again = read_json(scaling_command(str(ckpt), (3,), (2,), 2, out=str(tmp_path / "b")))
+    args = ScalingArgs(agents=(3,), consumers=(2,), trials=2)
+    again = read_json(scaling_command(str(ckpt), args, out=str(tmp_path / "b")))
     first = d["sweeps"]["agents"]["methods"]["expert"][0]["per_episode"]
     assert again["sweeps"]["agents"]["methods"]["expert"][0]["per_episode"] == first  # seeded
 
 
 def test_scaling_rejects_bad_sizes(ckpt, tmp_path):
     with pytest.raises(ValueError, match="agents"):
-        scaling_command(str(ckpt), agents=(), trials=1, out=str(tmp_path))
+        ScalingArgs(agents=(), trials=1)
     with pytest.raises(ValueError, match="n_agents"):  # N < M at the fixed N of the M sweep
-        scaling_command(str(ckpt), agents=(3,), consumers=(20,), trials=1, out=str(tmp_path))
+        args = ScalingArgs(agents=(3,), consumers=(20,), trials=1)
+        scaling_command(str(ckpt), args, out=str(tmp_path))
 
 
 def test_clustering_end_to_end(ckpt, tmp_path):
-    path = clustering_command(str(ckpt), seed=1, reward_window=4, out=str(tmp_path))
+    path = clustering_command(str(ckpt), ClusteringArgs(seed=1, reward_window=4), out=str(tmp_path))
     d = read_json(path, "clustering")
     N = d["n_agents"]
     assert len(d["groups"]) == N and d["n_groups"] == len(set(d["groups"]))
@@ -131,7 +130,7 @@ def test_clustering_without_state_skips_state_plot(ckpt_ippo, tmp_path):
 
 
 def test_discharge_event_at_scheduled_time_and_replot(ckpt, tmp_path):
-    path = discharge_command(str(ckpt), seed=2, out=str(tmp_path), **TINY_DISCHARGE)
+    path = discharge_command(str(ckpt), DischargeArgs(seed=2, **TINY_DISCHARGE), out=str(tmp_path))
     d = read_json(path, "discharge")
     s = d["drain_step"]
     assert s == 10 and d["steps"] == 30 and d["battery_kind"] == 1 and d["kind_modes"] == [0, 1]
@@ -166,16 +165,19 @@ def test_discharge_event_at_scheduled_time_and_replot(ckpt, tmp_path):
 
 
 def test_discharge_given_agent_and_validation(ckpt_ippo, tmp_path):
-    d = run_discharge(str(ckpt_ippo), drain_agent=4, cbf=False, expert=False, **TINY_DISCHARGE)
+    args = DischargeArgs(drain_agent=4, cbf=False, expert=False, **TINY_DISCHARGE)
+    d = run_discharge(str(ckpt_ippo), args)
     r = d["runs"]["ippo"]
     assert r["drained_agent"] == 4 and r["rule"] == "given"
     assert "value_projection_ones" not in r and "no LGTC state" in d["state_note"]
     with pytest.raises(ValueError, match="drain_time_s"):
-        run_discharge(str(ckpt_ippo), drain_time_s=2.0, duration_s=1.0)
+        run_discharge(str(ckpt_ippo), DischargeArgs(drain_time_s=2.0, duration_s=1.0))
     with pytest.raises(ValueError, match="supply"):
-        run_discharge(str(ckpt_ippo), supply=2.0, **TINY_DISCHARGE)
+        run_discharge(str(ckpt_ippo), DischargeArgs(supply=2.0, **TINY_DISCHARGE))
     with pytest.raises(ValueError, match="battery_kind"):
-        run_discharge(str(ckpt_ippo), battery_kind=5, **TINY_DISCHARGE)
+        run_discharge(str(ckpt_ippo), DischargeArgs(battery_kind=5, **TINY_DISCHARGE))
+    with pytest.raises(ValueError, match="hold_s"):
+        DischargeArgs(hold_s=-1.0)
 
 
 def test_reproduce_writes_report(ckpt, tmp_path, monkeypatch):
@@ -183,7 +185,6 @@ def test_reproduce_writes_report(ckpt, tmp_path, monkeypatch):
     compare = tmp_path / "compare_runs"
     (compare / "runs").mkdir(parents=True)
     (compare / "runs" / "ippo_s0.json").write_text(json.dumps({"algo": "ippo"}))
-    fake = types.ModuleType("lgtc.eval.compare")  # stands for the real module's API
 
     def plot_compare(out: str, path: str | None = None) -> Path:
         from lgtc.eval.plots import bar_chart
@@ -194,10 +195,10 @@ def test_reproduce_writes_report(ckpt, tmp_path, monkeypatch):
     def compare_table(out: str, path: str | None = None) -> str:
         return "| method | seeds |\n|---|---|\n| IPPO | 1 |\n"
 
-    fake.plot_compare = plot_compare  # type: ignore[attr-defined]
-    fake.compare_table = compare_table  # type: ignore[attr-defined]
-    monkeypatch.setitem(sys.modules, "lgtc.eval.compare", fake)
-    report = run_reproduce(str(ckpt), budget, tmp_path / "rep", compare_dir=compare)
+    with monkeypatch.context() as m:  # stand-ins for the comparison's figure and table
+        m.setattr(compare_module, "plot_compare", plot_compare)
+        m.setattr(compare_module, "compare_table", compare_table)
+        report = run_reproduce(str(ckpt), budget, tmp_path / "rep", compare_dir=compare)
     text = report.read_text()
     for needle in ("Paper Fig. 5", "Paper Fig. 3", "Paper Figs. 6-7", "Paper Fig. 4",
                    "scaling/scaling_return.png", "discharge/discharge_states.png",
@@ -205,13 +206,10 @@ def test_reproduce_writes_report(ckpt, tmp_path, monkeypatch):
         assert needle in text, needle
     for link in (line.split("](")[1].rstrip(")") for line in text.splitlines() if "![" in line):
         assert (tmp_path / "rep" / link).is_file(), link
-    monkeypatch.delitem(sys.modules, "lgtc.eval.compare")
     report = run_reproduce(str(ckpt), budget, tmp_path / "rep2", compare_dir=tmp_path / "none")
     assert "Not included: no compare results" in report.read_text()
     # the report of rep2 redrawn with a comparison that ran on its own (the real module)
-    from lgtc.eval.compare import FORMAT
-
-    rec = {"format": FORMAT, "algo": "ippo", "complete": True, "evals": [
+    rec = {"format": compare_module.FORMAT, "algo": "ippo", "complete": True, "evals": [
         {"env_steps": s, "return_per_agent": r, "demand_satisfied": d, "collisions": 0.0}
         for s, r, d in ((0, 0.1, 0.2), (64, 0.5, 0.375))]}  # fmt: skip
     (compare / "runs" / "ippo_s0.json").write_text(json.dumps(rec))

@@ -7,36 +7,20 @@ at the chunk's first step (detached), with backpropagation through time inside t
 the state reset to ``x(0)`` where an episode starts inside a chunk. This is the stored-state
 scheme of recurrent PPO: the start-of-chunk states are slightly stale after the first epoch,
 which PPO's clipping tolerates; longer chunks reduce the staleness at a higher cost.
+
+The tensors of a ``Rollout`` move together: ``map`` applies one function to all of them (the
+observation's fields included), ``chunks`` cuts the time axis into sequences and ``select``
+picks sequences.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 
 import torch
 
 from lgtc.env.obs import Obs
-
-
-def stack_obs(seq: list[Obs]) -> Obs:
-    """Stack a list of ``Obs`` (batch ``[B, ...]``) into ``[T, B, ...]`` fields."""
-    kw = {}
-    for f in fields(Obs):
-        if f.name == "kind_mode":
-            kw[f.name] = seq[0].kind_mode
-        else:
-            kw[f.name] = torch.stack([getattr(o, f.name) for o in seq])
-    return Obs(**kw)
-
-
-def obs_at(obs: Obs, t: int) -> Obs:
-    """Time slice ``t`` of a time-stacked ``Obs``."""
-    return Obs(
-        **{
-            f.name: (getattr(obs, f.name) if f.name == "kind_mode" else getattr(obs, f.name)[t])
-            for f in fields(Obs)
-        }
-    )
 
 
 def to_chunks(x: torch.Tensor, chunk_len: int) -> torch.Tensor:
@@ -48,44 +32,43 @@ def to_chunks(x: torch.Tensor, chunk_len: int) -> torch.Tensor:
     return y.transpose(0, 1).reshape(chunk_len, C * B, *x.shape[2:])
 
 
-def select_seqs(obs: Obs, idx: torch.Tensor) -> Obs:
-    """Sequences ``idx`` of a chunked ``Obs`` (fields ``[L, C B, ...]``)."""
-    return Obs(
-        **{
-            f.name: (
-                getattr(obs, f.name) if f.name == "kind_mode" else getattr(obs, f.name)[:, idx]
-            )
-            for f in fields(Obs)
-        }
-    )
-
-
-def chunk_obs(obs: Obs, chunk_len: int) -> Obs:
-    return Obs(
-        **{
-            f.name: (
-                getattr(obs, f.name)
-                if f.name == "kind_mode"
-                else to_chunks(getattr(obs, f.name), chunk_len)
-            )
-            for f in fields(Obs)
-        }
-    )
-
-
-@dataclass
+@dataclass(frozen=True)
 class Rollout:
-    """One rollout, time first: ``T`` steps of ``B`` environments of ``N`` agents."""
+    """One rollout, time first: ``T`` steps of ``B`` environments of ``N`` agents (after
+    ``chunks``: ``L`` steps of ``C B`` sequences)."""
 
     obs: Obs  # fields [T, B, ...]
     actions: torch.Tensor  # [T, B, N, n] raw Gaussian samples (before the velocity clip)
     logp: torch.Tensor  # [T, B, N]
     values: torch.Tensor  # [T, B, N] per-agent V(s_t) (MOMAPPO: the weighted vector critic)
     next_values: torch.Tensor  # [T, B, N] V of the observation after each step
-    rewards: torch.Tensor  # [T, B, N]
+    rewards: torch.Tensor  # [T, B, N] the rewards learned from (the method's own or the team's)
     terminated: torch.Tensor  # [T, B] bool
     truncated: torch.Tensor  # [T, B] bool
     first: torch.Tensor  # [T, B] bool, step starts an episode (state reset before it)
     valid: torch.Tensor  # [T, B, N] bool, agent active at the step
-    x_pi: torch.Tensor | None  # [T, B, N, F] policy state before each step
-    x_v: torch.Tensor | None  # [T, B, N, F] value state before each step
+    x_pi: torch.Tensor  # [T, B, N, F] policy state before each step
+    x_v: torch.Tensor  # [T, B, N, F] value state before each step
+    advantages: torch.Tensor | None = None  # [T, B, N] once computed (``PPOTrainer.update``)
+    returns: torch.Tensor | None = None  # [T, B, N] value targets, likewise
+
+    def map(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> Rollout:
+        """``fn`` applied to every tensor (those of ``obs`` too; ``None`` stays ``None``)."""
+        kw = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            kw[f.name] = v.map(fn) if isinstance(v, Obs) else (None if v is None else fn(v))
+        return Rollout(**kw)
+
+    def chunks(self, chunk_len: int) -> Rollout:
+        """The rollout as ``C B`` sequences of ``chunk_len`` steps (``to_chunks``)."""
+        return self.map(lambda t: to_chunks(t, chunk_len))
+
+    def select(self, idx: torch.Tensor) -> Rollout:
+        """Sequences ``idx`` of a chunked rollout (its second dimension)."""
+        return self.map(lambda t: t[:, idx])
+
+    @property
+    def n_seqs(self) -> int:
+        """Sequences (the second dimension: environments, or chunks after ``chunks``)."""
+        return self.first.shape[1]

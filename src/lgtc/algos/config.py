@@ -1,34 +1,74 @@
-"""Configuration of training: the PPO family and the SAC baselines (paper §III.C, §IV, Table I)."""
+"""Configuration of training: the run, the PPO family and the SAC baselines (paper §III.C,
+§IV, Table I).
+
+``TrainConfig`` holds one section per concern: ``run`` (length and batching, read by every
+trainer), ``ppo`` (read by the 'ppo' trainer only) and ``sac`` (read by the 'sac' trainer
+only); which trainer a method uses is its row of ``lgtc.algos.registry.ALGOS``.
+``load_train_config`` is the one place where stored configs are read (and older layouts
+upgraded).
+"""
 
 from __future__ import annotations
 
+import copy
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Any
 
+from lgtc.algos.registry import ALGOS, AlgoSpec
+from lgtc.configio import from_dict
 from lgtc.env.config import EnvConfig
 from lgtc.models.config import ModelConfig
 from lgtc.validation import is_int as _is_int
 from lgtc.validation import is_number as _real
 from lgtc.validation import requirer
 
-ALGOS = ("lgtc-ippo", "ippo", "momappo", "vdn-sac", "qmix-sac")
-SAC_ALGOS = ("vdn-sac", "qmix-sac")
-
-
+_require_run = requirer("RunConfig")
 _require = requirer("PPOConfig")
 _require_sac = requirer("SACConfig")
+_require_train = requirer("TrainConfig")
 
 
 @dataclass(frozen=True)
-class PPOConfig:
-    """IPPO hyper-parameters; defaults are Table I's where the paper gives them."""
+class RunConfig:
+    """Length and batching of a run, the same for every trainer."""
 
     total_steps: int = 1_000_000
     """Training budget in environment transitions (one transition = one env step of one env)."""
     num_envs: int = 32
-    """B, environments stepped together during the rollout."""
-    rollout: int = 6144
-    """Transitions collected per update, over all environments (Table I: 6144)."""
+    """B, environments stepped together."""
+    iteration_steps: int = 6144
+    """Transitions per iteration, over all environments: one logged row, the unit of
+    checkpoints and of ``train``'s ``on_iteration`` hook. For PPO it is the rollout of one
+    update (Table I: 6144)."""
+
+    def __post_init__(self) -> None:
+        for name in ("total_steps", "num_envs", "iteration_steps"):
+            v = getattr(self, name)
+            _require_run(_is_int(v) and v >= 1, name, "an integer >= 1", v)
+        _require_run(
+            self.iteration_steps % self.num_envs == 0,
+            "iteration_steps",
+            f"a multiple of num_envs={self.num_envs}",
+            self.iteration_steps,
+        )
+
+    @property
+    def steps_per_env(self) -> int:
+        """Steps of each environment in one iteration."""
+        return self.iteration_steps // self.num_envs
+
+    @property
+    def n_iterations(self) -> int:
+        """Iterations needed to reach ``total_steps`` (the last may overshoot by less than one)."""
+        return -(-self.total_steps // self.iteration_steps)
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """IPPO hyper-parameters; defaults are Table I's where the paper gives them. The rollout
+    of an update is ``RunConfig.iteration_steps`` transitions."""
+
     batch_size: int = 64
     """Sequence chunks per minibatch (Table I: 64); each chunk is ``chunk_len`` steps of one
     environment with all its agents."""
@@ -47,7 +87,7 @@ class PPOConfig:
     max_grad_norm: float = 0.5
     """Gradient-norm clip, applied to each network separately."""
     reg_alpha: float = 0.1
-    """alpha of the contractivity regularizer alpha * Pi (LGTC-IPPO only)."""
+    """alpha of the contractivity regularizer alpha * Pi (methods with ``regularizer``)."""
     ent_coef: float = 0.0
     """Entropy bonus coefficient (Table I: none for the PPO family)."""
     norm_adv: bool = True
@@ -56,26 +96,9 @@ class PPOConfig:
     """If set, stop an update's epochs early once the approximate KL exceeds it."""
 
     def __post_init__(self) -> None:
-        for name in ("total_steps", "num_envs", "rollout", "batch_size", "chunk_len", "epochs"):
+        for name in ("batch_size", "chunk_len", "epochs"):
             v = getattr(self, name)
-            _require(
-                isinstance(v, int) and not isinstance(v, bool) and v >= 1,
-                name,
-                "an integer >= 1",
-                v,
-            )
-        _require(
-            self.rollout % self.num_envs == 0,
-            "rollout",
-            f"a multiple of num_envs={self.num_envs}",
-            self.rollout,
-        )
-        _require(
-            self.rollout_len % self.chunk_len == 0,
-            "chunk_len",
-            f"a divisor of rollout / num_envs = {self.rollout_len}",
-            self.chunk_len,
-        )
+            _require(_is_int(v) and v >= 1, name, "an integer >= 1", v)
         for name in ("gamma", "lam"):
             v = getattr(self, name)
             _require(math.isfinite(v) and 0 <= v <= 1, name, "a number in [0, 1]", v)
@@ -92,30 +115,11 @@ class PPOConfig:
             self.target_kl,
         )
 
-    @property
-    def rollout_len(self) -> int:
-        """Steps per environment in one rollout."""
-        return self.rollout // self.num_envs
-
-    @property
-    def n_chunks(self) -> int:
-        """Sequence chunks per rollout."""
-        return self.rollout // self.chunk_len
-
-    @property
-    def n_updates(self) -> int:
-        """Updates needed to reach ``total_steps`` (the last may overshoot by < one rollout)."""
-        return -(-self.total_steps // self.rollout)
-
 
 @dataclass(frozen=True)
 class SACConfig:
-    """VDN-SAC / QMIX-SAC hyper-parameters (paper §IV, Table I's VDN/QMIX column).
-
-    The run length, the number of environments and the iteration size (transitions per
-    ``iterate()``, i.e. per logged row and checkpoint unit) are ``TrainConfig.ppo``'s
-    ``total_steps``, ``num_envs`` and ``rollout``: the runner reads them for every algorithm.
-    """
+    """VDN-SAC / QMIX-SAC hyper-parameters (paper §IV, Table I's VDN/QMIX column). The run
+    length and the number of environments are ``RunConfig``'s."""
 
     buffer_size: int = 20_000
     """Replay capacity in transitions; one transition is one env step of one environment with
@@ -201,26 +205,29 @@ class SACConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """A training run: algorithm, task, network and PPO settings."""
+    """A training run: method, task, network, run length and the method's hyper-parameters."""
 
     algo: str = "lgtc-ippo"
-    """'lgtc-ippo' (LGTC network + regularizer), 'ippo' (consensus-free network), 'momappo'
-    (consensus-free network with a vector critic, one value per consumer), 'vdn-sac' or
-    'qmix-sac' (consensus-free tanh-squashed actor, per-agent soft Q mixed by a sum or QMIX)."""
+    """The method, a key of ``lgtc.algos.registry.ALGOS``: 'lgtc-ippo' (LGTC network +
+    regularizer), 'ippo' (consensus-free network), 'momappo' (consensus-free network with a
+    vector critic, one value per consumer), 'vdn-sac' or 'qmix-sac' (consensus-free
+    tanh-squashed actor, per-agent soft Q mixed by a sum or QMIX)."""
     env: EnvConfig = field(default_factory=EnvConfig)
     """The task."""
     model: ModelConfig = field(default_factory=ModelConfig)
-    """Network architecture; its ``variant`` is set from ``algo`` (see ``model_config``)."""
+    """Network architecture; its ``variant`` is the method's (see ``model_config``)."""
+    run: RunConfig = field(default_factory=RunConfig)
+    """Run length, number of environments and iteration size (every method)."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
-    """PPO hyper-parameters (for the SAC algorithms: only total_steps, num_envs, rollout)."""
+    """PPO hyper-parameters (read by the 'ppo' trainer: lgtc-ippo, ippo, momappo)."""
     sac: SACConfig = field(default_factory=SACConfig)
-    """SAC hyper-parameters (vdn-sac, qmix-sac only)."""
+    """SAC hyper-parameters (read by the 'sac' trainer: vdn-sac, qmix-sac)."""
     seed: int = 0
     """Seed of parameters, environments and action sampling."""
     run_dir: str = "runs/lgtc-ippo"
     """Output directory: logs, checkpoints, config."""
     checkpoint_every: int = 10
-    """Write a checkpoint every this many updates (and at the end)."""
+    """Write a checkpoint every this many iterations (and at the end)."""
     threads: int = 0
     """torch intra-op threads (0: leave torch's default)."""
     tensorboard: bool = True
@@ -228,48 +235,75 @@ class TrainConfig:
     progress: bool = True
     """Show a progress bar."""
     max_minutes: float | None = None
-    """Wall-clock cap: stop after the update that crosses it (with a checkpoint); None: none."""
+    """Wall-clock cap: stop after the iteration that crosses it (with a checkpoint); None: none."""
 
     def __post_init__(self) -> None:
-        if self.algo not in ALGOS:
-            raise ValueError(
-                f"TrainConfig.algo={self.algo!r} is invalid: accepted values are {ALGOS}"
-            )
-        if not isinstance(self.checkpoint_every, int) or self.checkpoint_every < 1:
-            raise ValueError(
-                f"TrainConfig.checkpoint_every={self.checkpoint_every!r} is invalid: accepted values are integers >= 1"
-            )
-        if not isinstance(self.threads, int) or self.threads < 0:
-            raise ValueError(
-                f"TrainConfig.threads={self.threads!r} is invalid: accepted values are integers >= 0"
-            )
-        if self.max_minutes is not None and not (
-            math.isfinite(self.max_minutes) and self.max_minutes > 0
-        ):
-            raise ValueError(
-                f"TrainConfig.max_minutes={self.max_minutes!r} is invalid: accepted values are None or a number > 0"
-            )
-        if not isinstance(self.sac, SACConfig):
-            raise ValueError(
-                f"TrainConfig.sac={self.sac!r} is invalid: accepted values are a SACConfig"
-            )
+        _require_train(self.algo in ALGOS, "algo", f"one of {tuple(ALGOS)}", self.algo)
+        for name, cls in (("run", RunConfig), ("ppo", PPOConfig), ("sac", SACConfig)):
+            v = getattr(self, name)
+            _require_train(isinstance(v, cls), name, f"a {cls.__name__}", v)
+        _require_train(
+            _is_int(self.checkpoint_every) and self.checkpoint_every >= 1,
+            "checkpoint_every",
+            "integers >= 1",
+            self.checkpoint_every,
+        )
+        _require_train(
+            _is_int(self.threads) and self.threads >= 0, "threads", "integers >= 0", self.threads
+        )
+        _require_train(
+            self.max_minutes is None or (_real(self.max_minutes) and self.max_minutes > 0),
+            "max_minutes",
+            "None or a number > 0",
+            self.max_minutes,
+        )
         if self.model.dim != self.env.dim or self.model.n_kinds != self.env.n_kinds:
             raise ValueError(
                 f"TrainConfig.model (dim={self.model.dim}, n_kinds={self.model.n_kinds}) must match "
                 f"env (dim={self.env.dim}, n_kinds={self.env.n_kinds})"
             )
+        if self.spec.trainer == "ppo":  # BPTT chunks tile each environment's rollout
+            _require_train(
+                self.run.steps_per_env % self.ppo.chunk_len == 0,
+                "ppo.chunk_len",
+                f"a divisor of run.iteration_steps / run.num_envs = {self.run.steps_per_env}",
+                self.ppo.chunk_len,
+            )
 
     @property
-    def tanh_squash(self) -> bool:
-        """Whether the policy's action is ``clip_velocity(v_max tanh(z))`` (SAC) rather than
-        ``clip_velocity(z)`` (PPO family)."""
-        return self.algo in SAC_ALGOS
+    def spec(self) -> AlgoSpec:
+        """The method's row of ``ALGOS``."""
+        return ALGOS[self.algo]
 
     @property
     def model_config(self) -> ModelConfig:
-        """The network config with the variant the algorithm needs ('lgtc' for lgtc-ippo,
-        the consensus-free 'ippo' for every baseline, the SAC actor included)."""
-        from dataclasses import replace
+        """The network config with the method's variant and the task's speed limit."""
+        return replace(self.model, variant=self.spec.variant, v_max=self.env.v_max)
 
-        variant = "lgtc" if self.algo == "lgtc-ippo" else "ippo"
-        return replace(self.model, variant=variant, v_max=self.env.v_max)
+
+#: Fields of ``RunConfig`` that configs written before it existed held in ``ppo``.
+_OLD_RUN_FIELDS = {
+    "total_steps": "total_steps",
+    "num_envs": "num_envs",
+    "rollout": "iteration_steps",
+}
+
+
+def upgrade_config_dict(d: dict[str, Any]) -> dict[str, Any]:
+    """A stored ``TrainConfig`` dict in the current layout (a copy; the input is unchanged).
+
+    Configs written before ``RunConfig`` (issue 11) kept the run length in the PPO section:
+    ``ppo.total_steps``, ``ppo.num_envs`` and ``ppo.rollout`` become ``run.total_steps``,
+    ``run.num_envs`` and ``run.iteration_steps``. Current dicts are returned as they are.
+    """
+    d = copy.deepcopy(d)
+    if "run" not in d and isinstance(d.get("ppo"), dict):
+        ppo = d["ppo"]
+        d["run"] = {new: ppo.pop(old) for old, new in _OLD_RUN_FIELDS.items() if old in ppo}
+    return d
+
+
+def load_train_config(d: dict[str, Any]) -> TrainConfig:
+    """The ``TrainConfig`` of a stored dict (``config.json``, a checkpoint's ``meta["config"]``,
+    a comparison record), upgraded by ``upgrade_config_dict``."""
+    return from_dict(TrainConfig, upgrade_config_dict(d))

@@ -6,8 +6,8 @@ actions ``[N, n]`` sent to the environment, the team reward, the next observatio
 reset), ``terminated`` and ``truncated`` (kept apart) and the valid mask (``obs.active``).
 
 [choice] Team reward ``r = (1/N) sum_i rw_i`` over all ``N`` agents (disabled agents' ``rw_i``
-are 0): the paper's TD target regresses ``rw(s, a)``, a team reward, and the mean keeps the
-scale of the per-agent return that every method reports.
+are 0; ``lgtc.algos.registry.team_reward``): the paper's TD target regresses ``rw(s, a)``, a
+team reward, and the mean keeps the scale of the per-agent return that every method reports.
 
 A truncation (``max_steps`` reached) bootstraps from the stored next observation; only a
 termination cuts the bootstrap (``lgtc.algos.sac.td_target`` uses ``terminated`` alone).
@@ -20,13 +20,12 @@ resumed run samples exactly what an uninterrupted one would.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import torch
 
+from lgtc.env.obs import BATCHED_FIELDS as _OBS
 from lgtc.env.obs import Obs
-
-_OBS = tuple(f.name for f in fields(Obs) if f.name != "kind_mode")
 
 
 @dataclass(frozen=True)
@@ -45,11 +44,6 @@ class ReplayBatch:
     """[b] bool, episode cut by the time limit (bootstrapped from ``next_obs``)."""
     valid: torch.Tensor
     """[b, N] bool, agent active at the step (``obs.active``)."""
-
-
-def team_reward(reward: torch.Tensor) -> torch.Tensor:
-    """``[B, N] -> [B]``: the mean over the N agents of ``rw_i`` (see the module docstring)."""
-    return reward.mean(-1)
 
 
 class ReplayBuffer:

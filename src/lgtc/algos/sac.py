@@ -2,22 +2,13 @@
 
 Actor: ``LGTCNet(cfg, "policy")`` of the consensus-free 'ippo' variant, parameters shared by
 the agents; its Gaussian ``N(mean, std)`` is over a pre-squash ``z`` and the action is
-``u = clip_velocity(v_max tanh(z))`` (per-dimension tanh into the box ``[-v_max, v_max]^n``,
-then the radial clip to the ball ``|u| <= v_max`` the environment requires).
+``u = clip_velocity(v_max tanh(z))`` with the log-probability of the squash's change of
+variables (``PolicyOutput.squashed_sample``, where that maths lives). The critics see the
+action ``u`` actually sent to the environment, and the actor's gradient flows through the
+clip.
 
-Log-probability (change of variables of the squash ``y = v_max tanh(z)``)::
-
-    log pi(y) = sum_d [ log N(z_d; mean_d, std_d) - log v_max - log(1 - tanh(z_d)^2) ],
-    log(1 - tanh(z)^2) = 2 (log 2 - z - softplus(-2 z))        (stable for large |z|).
-
-The radial clip that follows is not invertible (it maps the box's corners onto the sphere),
-so ``log pi(y)`` of the squashed, pre-clip action is the entropy estimate [choice]; the
-critics see the action ``u`` actually sent to the environment, and the actor's gradient flows
-through the clip.
-
-Critics: twin per-agent soft ``Q_i(z_i, a_i)`` (``SoftQNet``), parameters shared across agents,
-built on the same consensus-free encoders as the actor (DeepSets encoders, the Psi graph filter,
-attention on the current input), with ``a_i / v_max`` appended to ``y`` before the final MLP.
+Critics: twin per-agent soft ``Q_i(z_i, a_i)`` (``lgtc.models.critics.SoftQNet``), parameters
+shared across agents; the mixer is the method's (``AlgoSpec.mixer``: a sum or QMIX).
 
 Targets and losses (one gradient step = a critic step, an actor step, then the polyak update):
 
@@ -32,114 +23,31 @@ Targets and losses (one gradient step = a critic step, an actor step, then the p
   ``alpha log pi_i - Q_i``; for QMIX the centralized mixer does the credit assignment.
 - Targets: ``theta_t <- (1 - tau) theta_t + tau theta`` after every gradient step (tau 0.005).
 
-Schedule: each ``iterate()`` steps the ``num_envs`` environments ``rollout / num_envs`` times
-(``TrainConfig.ppo.rollout`` transitions, the runner's unit); after each batched step, once the
-buffer holds ``learning_starts`` transitions, it makes ``sac.grad_steps`` gradient steps (Table
-I's "1 epoch": one gradient step per batched env step, i.e. per ``num_envs`` transitions).
+Schedule: ``collect`` is one batched step of the ``run.num_envs`` environments (the runner
+calls it ``run.steps_per_env`` times per iteration); each is followed by ``update``: once the
+buffer holds ``learning_starts`` transitions, ``sac.grad_steps`` gradient steps (Table I's "1
+epoch": one gradient step per batched env step, i.e. per ``num_envs`` transitions).
 """
 
 from __future__ import annotations
 
 import copy
 import math
-import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 
 import torch
-import torch.nn.functional as F_
 from torch import nn
 
-from lgtc.algos.config import SAC_ALGOS, TrainConfig
+from lgtc.algos.config import TrainConfig
 from lgtc.algos.losses import masked_mean
 from lgtc.algos.mixers import global_state, make_mixer
-from lgtc.algos.ppo import EpisodeStats
-from lgtc.algos.replay import ReplayBatch, ReplayBuffer, team_reward
+from lgtc.algos.registry import team_reward
+from lgtc.algos.replay import ReplayBatch, ReplayBuffer
+from lgtc.algos.trainer import EpisodeStats
 from lgtc.checkpoint import optimizer_from_flat, optimizer_to_flat, prefixed, unprefixed
-from lgtc.env import Obs, ResourceEnv
-from lgtc.models import (
-    AgentEncoder,
-    ConsumerEncoder,
-    GraphFilter,
-    LGTCNet,
-    ModelConfig,
-    PolicyOutput,
-    clip_velocity,
-)
-
-_ACT = {"tanh": torch.tanh, "relu": torch.relu, "elu": F_.elu, "silu": F_.silu}
-
-
-# ---------------------------------------------------------------------- squashed Gaussian
-def squash_log_det(z: torch.Tensor, v_max: float) -> torch.Tensor:
-    """``sum_d log |d y_d / d z_d|`` of ``y = v_max tanh(z)``: ``[..., n] -> [...]``."""
-    log_dtanh = 2.0 * (math.log(2.0) - z - F_.softplus(-2.0 * z))
-    return (log_dtanh + math.log(v_max)).sum(-1)
-
-
-def squashed_sample(
-    pout: PolicyOutput, noise: torch.Tensor, v_max: float
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Reparameterized action and its log-probability.
-
-    ``z = mean + std noise``; returns ``(clip_velocity(v_max tanh z) [..., n],
-    log pi(v_max tanh z) [...])`` (see the module docstring for the correction).
-    """
-    z = pout.mean + pout.std * noise
-    logp = pout.log_prob(z) - squash_log_det(z, v_max)
-    return clip_velocity(v_max * torch.tanh(z), v_max), logp
-
-
-def deterministic_action(pout: PolicyOutput, v_max: float) -> torch.Tensor:
-    """The evaluation action ``clip_velocity(v_max tanh(mean))``."""
-    return clip_velocity(v_max * torch.tanh(pout.mean), v_max)
-
-
-# ---------------------------------------------------------------------- critic
-class SoftQNet(nn.Module):
-    """Per-agent soft ``Q_i(z_i, a_i)``, ``(obs [B, N, ...], a [B, N, n]) -> [B, N]``.
-
-    The consensus-free trunk of ``LGTCNet``'s 'ippo' variant: ``Phi``, ``Delta = sum_k S^k Psi
-    B_k + sum_m Phi_m + b_u``, attention ``Xi = softmax(tanh(Delta + b_x) Phi^T)``, then the
-    final MLP (``cfg.hidden``) on ``[(Xi o Phi)_argmax, Delta, p, a / v_max]`` and a linear
-    output. Disabled agents neither send nor receive and get ``Q_i = 0``.
-    """
-
-    def __init__(self, cfg: ModelConfig) -> None:
-        super().__init__()
-        self.cfg = cfg
-        G, H = cfg.feat_dim, cfg.encoder_hidden
-        self.consumer_enc = ConsumerEncoder(cfg.dim, cfg.n_kinds, H, G)
-        self.agent_enc = AgentEncoder(cfg.dim, cfg.n_kinds, H, G)
-        self.psi_filter = GraphFilter(G, G)
-        self.b_x = nn.Parameter(torch.zeros(G))
-        self._act = _ACT[cfg.activation]
-        self.trunk = nn.ModuleList()
-        width = 2 * G + 2 * cfg.dim
-        for h in cfg.hidden:
-            self.trunk.append(nn.Linear(width, h))
-            width = h
-        self.out = nn.Linear(width, 1)
-
-    def forward(self, obs: Obs, action: torch.Tensor) -> torch.Tensor:
-        a = obs.active.to(obs.S.dtype)
-        S = obs.S * a.unsqueeze(-1) * a.unsqueeze(-2)
-        mode = obs.kind_mode.to(a.dtype)
-        phi = self.consumer_enc.encode(
-            obs.consumer_pos, obs.consumer_radius, obs.consumer_demand, mode
-        )
-        psi = self.agent_enc.encode(obs.agent_pos, obs.agent_supply, mode)
-        pooled = phi.sum(1, True) if self.cfg.consumer_pool == "sum" else phi.mean(1, True)
-        delta = self.psi_filter(S, psi) + pooled
-        logits = torch.bmm(torch.tanh(delta + self.b_x), phi.transpose(-1, -2))  # [B, N, M]
-        xi, sel = torch.softmax(logits, -1), logits.argmax(-1, keepdim=True)
-        phi_sel = torch.gather(phi, 1, sel.expand(-1, -1, phi.shape[-1]))
-        h = torch.cat(
-            [torch.gather(xi, -1, sel) * phi_sel, delta, obs.agent_pos, action / self.cfg.v_max], -1
-        )
-        for lin in self.trunk:
-            h = self._act(lin(h))
-        return self.out(h).squeeze(-1) * a
+from lgtc.env import ResourceEnv
+from lgtc.models import LGTCNet, SoftQNet
 
 
 # ---------------------------------------------------------------------- pure losses
@@ -217,27 +125,32 @@ def _no_param_grad(module: nn.Module) -> Iterator[None]:
 
 # ---------------------------------------------------------------------- trainer
 class SACTrainer:
-    """The runner's trainer interface (like ``PPOTrainer``) for 'vdn-sac' and 'qmix-sac'.
+    """The ``Trainer`` of the 'sac' methods (``lgtc.algos.registry``): vdn-sac, qmix-sac.
 
     Owns the environments, the actor (``policy``), the twin critics and the mixer (``value``,
     a ``ModuleDict`` q1/q2/mixer), their targets (``target``), the optimizers, the replay
     buffer and every RNG of the run.
     """
 
+    log_fields = (
+        "q_loss", "actor_loss", "alpha", "q_mean", "target_mean", "td_abs", "entropy",
+        "action_std", "grad_norm_policy", "grad_norm_value", "grad_steps", "buffer_size",
+    )  # fmt: skip
+
     def __init__(self, cfg: TrainConfig) -> None:
-        if cfg.algo not in SAC_ALGOS:
-            raise ValueError(f"SACTrainer trains {SAC_ALGOS}, got algo={cfg.algo!r}")
+        spec = cfg.spec
+        if spec.trainer != "sac" or spec.mixer is None:
+            raise ValueError(f"SACTrainer trains the 'sac' methods, got algo={cfg.algo!r}")
         self.cfg = cfg
-        s, p = cfg.sac, cfg.ppo
+        s = cfg.sac
         torch.manual_seed(cfg.seed)
         mcfg = cfg.model_config
         self.policy = LGTCNet(mcfg, "policy")
-        kind = "vdn" if cfg.algo == "vdn-sac" else "qmix"
         self.value = nn.ModuleDict(
             {
                 "q1": SoftQNet(mcfg),
                 "q2": SoftQNet(mcfg),
-                "mixer": make_mixer(kind, cfg.env, s.mix_hidden, s.mix_hyper_hidden),
+                "mixer": make_mixer(spec.mixer, cfg.env, s.mix_hidden, s.mix_hyper_hidden),
             }
         )
         self.target = copy.deepcopy(self.value).requires_grad_(False)
@@ -251,14 +164,14 @@ class SACTrainer:
         self.target_entropy = (
             -float(cfg.env.dim) if s.target_entropy is None else float(s.target_entropy)
         )
-        self.env = ResourceEnv(cfg.env, batch_size=p.num_envs, seed=cfg.seed)
+        self.env = ResourceEnv(cfg.env, batch_size=cfg.run.num_envs, seed=cfg.seed)
         self.gen = torch.Generator().manual_seed(cfg.seed + 7919)
         self.obs = self.env.observe()
         self.replay = ReplayBuffer(s.buffer_size, self.obs, cfg.env.dim)
-        self.update_idx = 0
+        self.iteration = 0
         self.env_steps = 0
         self.grad_steps = 0
-        self.stats = EpisodeStats(p.num_envs)
+        self.stats = EpisodeStats(cfg.run.num_envs)
 
     @property
     def alpha(self) -> torch.Tensor:
@@ -271,7 +184,7 @@ class SACTrainer:
             opts["alpha_opt"] = self.alpha_opt
         return opts
 
-    def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict]:
+    def state_dict(self) -> tuple[dict[str, torch.Tensor], dict]:
         """Weights (the actor under ``policy.``), targets, Adam moments, the replay buffer's
         contents, the environments' state and the RNG states: an exact resume."""
         t = {
@@ -282,8 +195,7 @@ class SACTrainer:
             **prefixed("replay", self.replay.state_tensors()),
             "trainer.gen": self.gen.get_state(),
             "trainer.torch_rng": torch.get_rng_state(),
-            "trainer.ep_ret": self.stats.ret,
-            "trainer.ep_terms": self.stats.terms,
+            **prefixed("trainer", self.stats.state_tensors()),
             "trainer.log_alpha": self.log_alpha.detach().clone(),
             "trainer.grad_steps": torch.tensor(self.grad_steps),
         }
@@ -293,7 +205,7 @@ class SACTrainer:
             t.update(prefixed(name, ot))
         return t, meta
 
-    def load_state_tensors(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+    def load_state_dict(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
         self.policy.load_state_dict(unprefixed("policy", tensors))
         self.value.load_state_dict(unprefixed("critic", tensors))
         self.target.load_state_dict(unprefixed("target", tensors))
@@ -303,8 +215,7 @@ class SACTrainer:
         self.replay.load_state_tensors(unprefixed("replay", tensors))
         self.gen.set_state(tensors["trainer.gen"])
         torch.set_rng_state(tensors["trainer.torch_rng"])
-        self.stats.ret = tensors["trainer.ep_ret"].clone()
-        self.stats.terms = tensors["trainer.ep_terms"].clone()
+        self.stats.load_state_tensors(unprefixed("trainer", tensors))
         with torch.no_grad():
             self.log_alpha.copy_(tensors["trainer.log_alpha"])
         self.grad_steps = int(tensors["trainer.grad_steps"])
@@ -314,12 +225,15 @@ class SACTrainer:
     def _noise(self, like: torch.Tensor) -> torch.Tensor:
         return torch.randn(like.shape, generator=self.gen, dtype=like.dtype)
 
+    def status(self) -> dict[str, float]:
+        return {"grad_steps": float(self.grad_steps), "buffer_size": float(len(self.replay))}
+
     @torch.no_grad()
-    def env_step(self) -> torch.Tensor:
+    def collect(self) -> torch.Tensor:
         """Sample actions, step every environment, store the transitions; ``[B]`` team reward."""
         env, obs = self.env, self.obs
         pout = self.policy(obs)[0]
-        u, _ = squashed_sample(pout, self._noise(pout.mean), self.cfg.env.v_max)
+        u, _ = pout.squashed_sample(self._noise(pout.mean), self.cfg.env.v_max)
         nxt, r, term, trunc, info = env.step(u)
         rt = team_reward(r)
         self.replay.add(obs, u, rt, nxt, term, trunc)
@@ -333,14 +247,26 @@ class SACTrainer:
         return rt
 
     # ------------------------------------------------------------------ learning
-    def update(self, batch: ReplayBatch) -> dict[str, float]:
+    def update(self, data: object = None) -> dict[str, float]:
+        """After a batched step: ``sac.grad_steps`` gradient steps on replayed batches once the
+        buffer holds ``learning_starts`` transitions (nothing before); their mean figures."""
+        s = self.cfg.sac
+        if len(self.replay) < max(s.learning_starts, 1):
+            return {}
+        acc: dict[str, list[float]] = {}
+        for _ in range(s.grad_steps):
+            for k, v in self.gradient_step(self.replay.sample(s.batch_size, self.gen)).items():
+                acc.setdefault(k, []).append(v)
+        return {k: sum(v) / len(v) for k, v in acc.items()}
+
+    def gradient_step(self, batch: ReplayBatch) -> dict[str, float]:
         """One gradient step: critics (+ mixer), actor, temperature (if tuned), targets."""
         s, v_max = self.cfg.sac, self.cfg.env.v_max
         obs, nobs, alpha = batch.obs, batch.next_obs, self.alpha
         st, st_next = global_state(obs), global_state(nobs)
         with torch.no_grad():
             pn = self.policy(nobs)[0]
-            a_n, logp_n = squashed_sample(pn, self._noise(pn.mean), v_max)
+            a_n, logp_n = pn.squashed_sample(self._noise(pn.mean), v_max)
             tq = self.target
             q_n = torch.minimum(tq["q1"](nobs, a_n), tq["q2"](nobs, a_n))
             nmask = nobs.active
@@ -357,7 +283,7 @@ class SACTrainer:
         self.critic_opt.step()
 
         pout = self.policy(obs)[0]
-        a_pi, logp = squashed_sample(pout, self._noise(pout.mean), v_max)
+        a_pi, logp = pout.squashed_sample(self._noise(pout.mean), v_max)
         with _no_param_grad(self.value):
             q_pi = torch.minimum(self.value["q1"](obs, a_pi), self.value["q2"](obs, a_pi))
             q_tot_pi = mix(q_pi, st, batch.valid)
@@ -380,34 +306,3 @@ class SACTrainer:
             "grad_norm_value": gn_q.item(), "grad_norm_policy": gn_pi.item(),
             "action_std": pout.std.mean().item(),
         }  # fmt: skip
-
-    def iterate(self) -> dict[str, float]:
-        """``ppo.rollout`` transitions (``rollout / num_envs`` batched env steps), each batched
-        step followed by ``sac.grad_steps`` gradient steps once learning has started."""
-        s = self.cfg.sac
-        t0 = time.perf_counter()
-        t_env = t_upd = 0.0
-        rews: list[torch.Tensor] = []
-        acc: dict[str, list[float]] = {}
-        for _ in range(self.cfg.ppo.rollout_len):
-            ta = time.perf_counter()
-            rews.append(self.env_step())
-            tb = time.perf_counter()
-            if len(self.replay) >= max(s.learning_starts, 1):
-                for _ in range(s.grad_steps):
-                    d = self.update(self.replay.sample(s.batch_size, self.gen))
-                    for k, v in d.items():
-                        acc.setdefault(k, []).append(v)
-            t_env, t_upd = t_env + tb - ta, t_upd + time.perf_counter() - tb
-        self.update_idx += 1
-        logs = {k: sum(v) / len(v) for k, v in acc.items()}
-        if logs:
-            logs.update(policy_loss=logs["actor_loss"], value_loss=logs["q_loss"])
-        logs.update(self.stats.pop())
-        logs.update(
-            update=float(self.update_idx), env_steps=float(self.env_steps),
-            grad_steps=float(self.grad_steps), buffer_size=float(len(self.replay)),
-            mean_reward=torch.stack(rews).mean().item(), rollout_s=t_env, update_s=t_upd,
-            steps_per_s=self.cfg.ppo.rollout / max(time.perf_counter() - t0, 1e-9),
-        )  # fmt: skip
-        return logs

@@ -1,10 +1,10 @@
 """Controllers: the centralized expert (paper §IV), the decentralized CBF safety filter
-(paper §V), a scripted heuristic baseline, and a generic rollout / metrics helper."""
+(paper §V) and a scripted heuristic baseline. Each is a ``lgtc.env.Policy``; rollouts and
+metrics are ``lgtc.eval.rollout``'s."""
 
 from lgtc.control.cbf import CBFConfig, CBFFilter, CBFResult, SafePolicy
 from lgtc.control.expert import Expert, ExpertConfig
 from lgtc.control.heuristic import HeuristicConfig, NearestDemandHeuristic
-from lgtc.control.rollout import run_episodes
 
 __all__ = [
     "CBFConfig",
@@ -15,5 +15,4 @@ __all__ = [
     "HeuristicConfig",
     "NearestDemandHeuristic",
     "SafePolicy",
-    "run_episodes",
 ]

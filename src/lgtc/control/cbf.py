@@ -41,7 +41,6 @@ hundreds of agents on a CPU.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -49,9 +48,9 @@ import torch
 
 from lgtc.control.common import is_number, pruning_radius, require
 from lgtc.env.config import EnvConfig
+from lgtc.env.core import Policy, ResourceEnv
 from lgtc.env.obs import Obs
 
-Policy = Callable[..., torch.Tensor]
 _TINY = 1e-18
 
 
@@ -414,6 +413,6 @@ class SafePolicy:
             raise ValueError(f"policy={policy!r} is invalid: accepted values are callables")
         self.policy, self.cbf = policy, cbf
 
-    def __call__(self, env: object, obs: Obs) -> torch.Tensor:
+    def __call__(self, env: ResourceEnv, obs: Obs) -> torch.Tensor:
         u_ref = self.policy(env, obs)
         return self.cbf.filter(obs.agent_pos, u_ref, obs.S, obs.active)

@@ -14,6 +14,7 @@ Outstanding demand ``de(t)``: ``rem`` on instantaneous kinds; on persistent kind
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -24,6 +25,11 @@ from lgtc.env.graph import pairwise_dist, support_matrix
 from lgtc.env.obs import Obs
 from lgtc.env.rewards import SATISFIED_TOL, TERMS, Transition, reward_terms
 from lgtc.env.scenario import Scene, sample_scene
+
+#: A policy: ``(env, obs) -> actions [B, N, n]`` (the trained network, the expert, the
+#: heuristic, a safety-filtered policy). The environment is passed for policies that use
+#: more than the observation (the centralized expert) or track episode starts.
+Policy = Callable[["ResourceEnv", Obs], torch.Tensor]
 
 
 class ResourceEnv:

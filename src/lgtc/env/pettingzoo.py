@@ -97,7 +97,7 @@ class ResourceParallelEnv(ParallelEnv):
     ``"active"``, and the team's running ``"demand_satisfied"`` and step ``"collisions"``.
 
     ``render_mode="rgb_array"``: ``render()`` returns an ``[H, W, 3]`` uint8 frame
-    (:mod:`lgtc.eval.render`).
+    (:mod:`lgtc.env.render`).
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -231,7 +231,7 @@ class ResourceParallelEnv(ParallelEnv):
         if self.render_mode is None:
             gymnasium.logger.warn("render() called with render_mode=None: nothing rendered")
             return None
-        from lgtc.eval.render import Snapshot, render_frame
+        from lgtc.env.render import Snapshot, render_frame
 
         return render_frame(Snapshot.from_env(self.env, 0))
 

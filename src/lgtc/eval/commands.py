@@ -1,4 +1,4 @@
-"""The ``lgtc eval``, ``lgtc render`` and ``lgtc demo`` commands."""
+"""The ``lgtc eval``, ``lgtc render``, ``lgtc expert`` and ``lgtc demo`` commands."""
 
 from __future__ import annotations
 
@@ -10,10 +10,11 @@ from pathlib import Path
 import torch
 from tyro.conf import Positional
 
-from lgtc.algos.config import PPOConfig, TrainConfig
+from lgtc.algos.config import PPOConfig, RunConfig, TrainConfig
 from lgtc.checkpoint import atomic_write_text
-from lgtc.env import EnvConfig
+from lgtc.env import EnvConfig, Policy
 from lgtc.eval.policy import NetPolicy, policy_from_checkpoint
+from lgtc.eval.rollout import run_episodes
 
 
 def _task(cfg: EnvConfig, n_agents: int | None, n_consumers: int | None) -> EnvConfig:
@@ -26,11 +27,9 @@ def _task(cfg: EnvConfig, n_agents: int | None, n_consumers: int | None) -> EnvC
 
 
 def compare(
-    env_cfg: EnvConfig, policies: dict, episodes: int, seed: int, batch_size: int
+    env_cfg: EnvConfig, policies: dict[str, Policy], episodes: int, seed: int, batch_size: int
 ) -> dict[str, dict]:
     """Every policy on the same seeded episodes; metrics per policy (see ``run_episodes``)."""
-    from lgtc.control.rollout import run_episodes
-
     return {
         name: run_episodes(env_cfg, pol, episodes, seed, batch_size)
         for name, pol in policies.items()
@@ -47,11 +46,11 @@ def _print_table(results: dict[str, dict]) -> None:
         )
 
 
-def _baselines(env_cfg: EnvConfig) -> dict:
+def _baselines(env_cfg: EnvConfig, avoid: bool = True) -> dict[str, Policy]:
     from lgtc.control.expert import Expert
     from lgtc.control.heuristic import NearestDemandHeuristic
 
-    return {"expert": Expert(env_cfg), "heuristic": NearestDemandHeuristic(env_cfg)}
+    return {"expert": Expert(env_cfg, avoid=avoid), "heuristic": NearestDemandHeuristic(env_cfg)}
 
 
 def eval_command(
@@ -97,13 +96,78 @@ def render_command(
     n_consumers: int | None = None,
 ) -> str:
     """Write an animation (GIF or MP4, by suffix) of one episode of a checkpoint's policy."""
-    from lgtc.eval.render import record_episode
+    from lgtc.eval.animation import record_episode
 
     policy, cfg = policy_from_checkpoint(checkpoint)
     env_cfg = _task(cfg.env, n_agents, n_consumers)
     record_episode(env_cfg, policy, seed, output)
     print(f"wrote {output}")
     return output
+
+
+_ROWS = (
+    ("return / agent", "return_per_agent"),
+    ("demand satisfied", "demand_satisfied"),
+    ("collisions / episode", "collisions"),
+)
+
+
+def expert_command(
+    n_agents: int = 10,
+    n_consumers: int = 4,
+    episodes: int = 100,
+    seed: int = 0,
+    batch_size: int = 25,
+    avoid: bool = True,
+    animation: str | None = None,
+) -> dict:
+    """Evaluate the centralized expert and the greedy heuristic on the same episodes.
+
+    Runs both policies on the default task (with the given team sizes) for ``episodes``
+    episodes, seeded identically, and prints the mean (and std over episodes) of the return
+    per agent, the demand satisfied and the collisions per episode of each.
+
+    Args:
+        n_agents: N, number of agents.
+        n_consumers: M, number of consumers (N >= M).
+        episodes: Number of evaluation episodes per policy.
+        seed: Seed of the first batch of episodes (batch k uses seed + k).
+        batch_size: Episodes simulated in parallel.
+        avoid: Centralized collision avoidance (joint CBF-QP) in the expert.
+        animation: If set, a .gif or .mp4 path: an animation of the expert's first episode.
+
+    Returns:
+        ``{"expert": metrics, "heuristic": metrics, "config": {...}}`` with the metrics dicts
+        of ``lgtc.eval.rollout.run_episodes`` (without the per-episode lists).
+    """
+    env_cfg = EnvConfig(n_agents=n_agents, n_consumers=n_consumers)
+    policies = _baselines(env_cfg, avoid)
+    results: dict = compare(env_cfg, policies, episodes, seed, batch_size)
+    for m in results.values():
+        m.pop("per_episode")
+    print(
+        f"N={n_agents} M={n_consumers}, {episodes} episodes of {env_cfg.max_steps} steps, "
+        f"seed {seed}, avoidance {'on' if avoid else 'off'}"
+    )
+    print(f"{'':22s}{'expert':>22s}{'heuristic':>22s}")
+    for label, key in _ROWS:
+        cells = [f"{r[key]:10.4f} ± {r[key + '_std']:<8.4f}" for r in results.values()]
+        print(f"{label:22s}" + "".join(f"{c:>22s}" for c in cells))
+    print(f"{'wall time (s)':22s}" + "".join(f"{r['wall_s']:>22.1f}" for r in results.values()))
+    if animation is not None:
+        from lgtc.eval.animation import record_episode
+
+        rec = record_episode(env_cfg, policies["expert"], seed=seed, path=animation)
+        print(
+            f"animation: {rec.path} ({rec.frames} frames, demand satisfied "
+            f"{rec.demand_satisfied:.3f})"
+        )
+        results["animation"] = str(rec.path)
+    results["config"] = {
+        "n_agents": n_agents, "n_consumers": n_consumers, "episodes": episodes, "seed": seed,
+        "batch_size": batch_size, "avoid": avoid,
+    }  # fmt: skip
+    return results
 
 
 def demo_command(
@@ -131,15 +195,15 @@ def demo_command(
         lr: Adam learning rate; Table I's 2e-4 learns too slowly for a 15-minute CPU budget.
     """
     from lgtc.algos.runner import train
+    from lgtc.eval.animation import record_episode
     from lgtc.eval.plots import bar_chart, learning_curve
-    from lgtc.eval.render import record_episode
 
     torch.set_num_threads(threads)
     folder = Path(out) / time.strftime("demo-%Y%m%d-%H%M%S")
     folder.mkdir(parents=True, exist_ok=False)
     cfg = TrainConfig(
         run_dir=str(folder / "run"), seed=seed, max_minutes=minutes, threads=threads,
-        ppo=PPOConfig(total_steps=total_steps, lr=lr),
+        run=RunConfig(total_steps=total_steps), ppo=PPOConfig(lr=lr),
     )  # fmt: skip
     print(
         f"[demo] training LGTC-IPPO for up to {minutes} min / {total_steps} steps -> {folder / 'run'}"

@@ -1,16 +1,17 @@
-"""A trained network as a policy callable ``(env, obs) -> actions`` for rollouts and rendering."""
+"""Trained networks from a checkpoint, and a policy network as a ``Policy`` callable
+``(env, obs) -> actions`` for rollouts and rendering."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
-from lgtc.algos.config import TrainConfig
-from lgtc.checkpoint import load_checkpoint, unprefixed
-from lgtc.configio import from_dict
+from lgtc.algos.config import TrainConfig, load_train_config
+from lgtc.checkpoint import load_checkpoint, resolve_checkpoint, unprefixed
 from lgtc.env import Obs, ResourceEnv
-from lgtc.models import Aux, LGTCNet, clip_velocity
+from lgtc.models import Aux, LGTCNet
 
 
 def step_state(net: LGTCNet, x: torch.Tensor | None, env: ResourceEnv, obs: Obs) -> tuple:
@@ -31,8 +32,8 @@ class NetPolicy:
 
     The state of environment ``b`` is reset to ``x(0)`` whenever ``env.steps[b] == 0`` (a
     fresh episode), so one object serves consecutive episodes. ``deterministic`` uses the
-    Gaussian mean; otherwise samples with ``generator``. ``squash`` applies ``v_max tanh``
-    (SAC actors) before the radial clip. Works for any N, M (same weights).
+    Gaussian mean; otherwise samples with ``generator``. ``squash``: the method's actions are
+    tanh-squashed (``PolicyOutput.action``). Works for any N, M (same weights).
     """
 
     def __init__(
@@ -56,24 +57,66 @@ class NetPolicy:
     @torch.no_grad()
     def __call__(self, env: ResourceEnv, obs: Obs) -> torch.Tensor:
         out, self.x, self.aux = step_state(self.net, self.x, env, obs)
-        z = out.mean
+        noise = None
         if not self.deterministic:
-            z = z + out.std * torch.randn(z.shape, generator=self.gen, dtype=z.dtype)
-        if self.squash:  # SAC actors are tanh-squashed Gaussians
-            z = self.net.cfg.v_max * torch.tanh(z)
-        return clip_velocity(z, self.net.cfg.v_max)
+            noise = torch.randn(out.mean.shape, generator=self.gen, dtype=out.mean.dtype)
+        return out.action(self.net.cfg.v_max, self.squash, noise)
+
+    @staticmethod
+    def of(net: LGTCNet, cfg: TrainConfig) -> NetPolicy:
+        """The deterministic policy of a run's policy network (squashed for SAC runs)."""
+        return NetPolicy(net, squash=cfg.spec.squash)
 
 
-def policy_from_checkpoint(path: str | Path) -> tuple[NetPolicy, TrainConfig]:
-    """The deterministic ``NetPolicy`` of a checkpoint (squashed for SAC runs) and its config."""
-    net, cfg = load_policy(path)
-    return NetPolicy(net, squash=cfg.tanh_squash), cfg
+@dataclass(frozen=True)
+class Networks:
+    """The networks of a checkpoint and its run config."""
+
+    policy: LGTCNet
+    value: LGTCNet | None
+    """The value network (the method's ``value_head``: 'value', or 'vector_value' for
+    MOMAPPO); None if the checkpoint stores none (the SAC methods store critics)."""
+    cfg: TrainConfig
+    path: str
+    """The resolved checkpoint directory."""
+
+    @property
+    def label(self) -> str:
+        """Method name for tables and legends (the run's algorithm, e.g. 'lgtc-ippo')."""
+        return self.cfg.algo
+
+    @property
+    def has_state(self) -> bool:
+        """Whether the networks carry a recurrent LGTC state (False for 'ippo' / 'momappo')."""
+        return self.cfg.model_config.state_features > 0
+
+    def net_policy(self) -> NetPolicy:
+        """The deterministic policy (squashed for SAC runs)."""
+        return NetPolicy.of(self.policy, self.cfg)
+
+
+def load_networks(checkpoint: str | Path) -> Networks:
+    """Policy and value networks of a checkpoint (a run directory or a checkpoint directory),
+    built from the run's config; no code is executed (safetensors + JSON)."""
+    tensors, meta = load_checkpoint(checkpoint)
+    cfg = load_train_config(meta["config"])
+    policy = LGTCNet(cfg.model_config, "policy")
+    policy.load_state_dict(unprefixed("policy", tensors))
+    vt, value = unprefixed("value", tensors), None
+    if vt and cfg.spec.value_head in ("value", "vector_value"):
+        value = LGTCNet(cfg.model_config, cfg.spec.value_head)
+        value.load_state_dict(vt)
+        value.eval()
+    return Networks(policy.eval(), value, cfg, str(resolve_checkpoint(checkpoint)))
 
 
 def load_policy(path: str | Path) -> tuple[LGTCNet, TrainConfig]:
     """The policy network and the run's config from a checkpoint (no code is executed)."""
-    tensors, meta = load_checkpoint(path)
-    cfg = from_dict(TrainConfig, meta["config"])
-    net = LGTCNet(cfg.model_config, "policy")
-    net.load_state_dict(unprefixed("policy", tensors))
-    return net, cfg
+    nets = load_networks(path)
+    return nets.policy, nets.cfg
+
+
+def policy_from_checkpoint(path: str | Path) -> tuple[NetPolicy, TrainConfig]:
+    """The deterministic ``NetPolicy`` of a checkpoint (squashed for SAC runs) and its config."""
+    nets = load_networks(path)
+    return nets.net_policy(), nets.cfg

@@ -21,18 +21,18 @@ says so in ``state_note``.
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+import tyro
 from tyro.conf import Positional
 
-from lgtc.env import ResourceEnv
 from lgtc.eval.experiments.common import (
     PolicyStateView,
     StateTracker,
     Tracker,
-    load_networks,
     nan_array,
     read_json,
     record,
@@ -48,7 +48,8 @@ from lgtc.eval.experiments.metrics import (
     ones_direction,
     principal_direction,
 )
-from lgtc.eval.policy import NetPolicy
+from lgtc.eval.policy import load_networks
+from lgtc.validation import is_int, requirer
 
 EXPERIMENT = "clustering"
 NO_STATE = "the {algo} networks carry no LGTC state (state_features = 0): state plot skipped"
@@ -60,34 +61,51 @@ def _groups(pos: np.ndarray, cpos: np.ndarray, active: np.ndarray) -> list[int]:
     return np.where(active, d.argmin(-1), -1).tolist()
 
 
-def run_clustering(
-    checkpoint: str,
-    seed: int = 0,
-    n_agents: int | None = None,
-    n_consumers: int | None = None,
-    reward_window: int = 20,
-) -> dict:
-    """Run the episode and return the results dict (see ``clustering_command``)."""
-    if not isinstance(reward_window, int) or reward_window < 1:
-        raise ValueError(
-            f"reward_window={reward_window!r} is invalid: accepted values are integers >= 1"
+_require = requirer("ClusteringArgs")
+
+
+@dataclass(frozen=True)
+class ClusteringArgs:
+    """The clustering episode."""
+
+    seed: int = 0
+    """Seed of the episode."""
+    n_agents: int | None = None
+    """N of the episode (default: the training task's)."""
+    n_consumers: int | None = None
+    """M of the episode (default: the training task's)."""
+    reward_window: int = 20
+    """Steps at the end of the episode over which each agent's reward is averaged (20 steps
+    = 1 s at 20 Hz; at most the episode's length)."""
+
+    def __post_init__(self) -> None:
+        _require(is_int(self.seed), "seed", "integers", self.seed)
+        _require(
+            is_int(self.reward_window) and self.reward_window >= 1,
+            "reward_window",
+            "integers >= 1",
+            self.reward_window,
         )
+
+
+def run_clustering(checkpoint: str, args: ClusteringArgs = ClusteringArgs()) -> dict:
+    """Run the episode and return the results dict (see ``clustering_command``)."""
     nets = load_networks(checkpoint)
-    kw = {k: v for k, v in (("n_agents", n_agents), ("n_consumers", n_consumers)) if v is not None}
+    sizes = (("n_agents", args.n_agents), ("n_consumers", args.n_consumers))
+    kw = {k: v for k, v in sizes if v is not None}
     env_cfg = replace(nets.cfg.env, **kw) if kw else nets.cfg.env
-    reward_window = min(reward_window, env_cfg.max_steps)  # a short episode: all of it
-    env = ResourceEnv(env_cfg, batch_size=1, seed=seed)
-    env.reset(seed=seed)
-    policy = NetPolicy(nets.policy, squash=nets.cfg.tanh_squash)
+    reward_window = min(args.reward_window, env_cfg.max_steps)  # a short episode: all of it
+    seed = args.seed
+    policy = nets.net_policy()
     trackers: dict[str, Tracker] = {}
     if nets.has_state and nets.value is not None:
         trackers["value"] = StateTracker(nets.value)
     if nets.has_state:
         trackers["policy"] = PolicyStateView(policy)
     T = env_cfg.max_steps
-    tr = record(env, policy, T, trackers, snapshot_steps=(0, T))
+    tr = record(env_cfg, policy, T, seed, trackers=trackers, snapshot_steps=(0, T))
 
-    cpos = env.consumer_pos[0].double().numpy()
+    cpos = tr.consumer_pos
     active = tr.active[-1]
     groups = _groups(tr.pos[-1], cpos, active)
     k = len({g for g in groups if g >= 0})
@@ -105,8 +123,8 @@ def run_clustering(
         "steps": T,
         "reward_window": reward_window,
         "consumer_pos": cpos,
-        "consumer_radius": env.radius[0].double().numpy(),
-        "demand0": env.demand0[0].double().numpy(),
+        "consumer_radius": tr.consumer_radius,
+        "demand0": tr.demand0,
         "final_pos": tr.pos[-1],
         "active": active,
         "groups": groups,
@@ -137,10 +155,7 @@ def run_clustering(
 
 def clustering_command(
     checkpoint: Positional[str],
-    seed: int = 0,
-    n_agents: int | None = None,
-    n_consumers: int | None = None,
-    reward_window: int = 20,
+    args: Annotated[ClusteringArgs, tyro.conf.arg(name="")] = ClusteringArgs(),
     out: str = "docs/results/clustering",
 ) -> Path:
     """Paper Fig. 3: one episode where agents split into groups; agents coloured by their
@@ -154,14 +169,10 @@ def clustering_command(
 
     Args:
         checkpoint: a run directory (its latest checkpoint) or a checkpoint directory.
-        seed: seed of the episode.
-        n_agents: N of the episode (default: the training task's).
-        n_consumers: M of the episode (default: the training task's).
-        reward_window: steps at the end of the episode over which each agent's reward is
-            averaged (20 steps = 1 s at 20 Hz; at most the episode's length).
+        args: the episode.
         out: output folder.
     """
-    res = run_clustering(checkpoint, seed, n_agents, n_consumers, reward_window)
+    res = run_clustering(checkpoint, args)
     path = write_json(Path(out) / "results.json", res)
     plot_clustering(path)
     msg = f"ARI(reward clusters, groups) = {res['ari_reward']:.3f}"

@@ -1,5 +1,6 @@
-"""Shared pieces of the paper's experiments: networks from a checkpoint, a value-network state
-tracker, a recording rollout, JSON and snapshot (de)serialization.
+"""Shared pieces of the paper's experiments: a value-network state tracker, a recorded
+episode (``record``: one ``run_episodes`` episode with an ``on_step`` recorder), JSON and
+snapshot (de)serialization.
 
 Results are JSON files written atomically (``write_json``); every figure is redrawn from them
 alone, so a plotting function never needs the checkpoint or a rerun.
@@ -9,7 +10,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -17,62 +18,18 @@ from typing import Any
 import numpy as np
 import torch
 
-from lgtc.algos.config import TrainConfig
-from lgtc.checkpoint import atomic_write_text, load_checkpoint, resolve_checkpoint, unprefixed
-from lgtc.configio import from_dict
-from lgtc.env import Obs, ResourceEnv
+from lgtc.checkpoint import atomic_write_text
+from lgtc.env import SATISFIED_TOL, EnvConfig, Obs, Policy, ResourceEnv
 from lgtc.env.delivery import at_consumer
 from lgtc.env.graph import pairwise_dist
+from lgtc.env.render import Snapshot
+from lgtc.env.scenario import Scene
 from lgtc.eval.policy import NetPolicy, step_state
-from lgtc.eval.render import Snapshot
+from lgtc.eval.rollout import Step, run_episodes
 from lgtc.models import LGTCNet
 
-Policy = Callable[[ResourceEnv, Obs], torch.Tensor]
-SATISFIED_TOL = 1e-9
 
-
-# ---------------------------------------------------------------------- networks
-@dataclass(frozen=True)
-class Networks:
-    """The two networks of a checkpoint (SPEC §5) and its run config."""
-
-    policy: LGTCNet
-    value: LGTCNet | None
-    """The value network ('value', or 'vector_value' for MOMAPPO); None if not stored."""
-    cfg: TrainConfig
-    path: str
-    """The resolved checkpoint directory."""
-
-    @property
-    def label(self) -> str:
-        """Method name for tables and legends (the run's algorithm, e.g. 'lgtc-ippo')."""
-        return self.cfg.algo
-
-    @property
-    def has_state(self) -> bool:
-        """Whether the networks carry a recurrent LGTC state (False for 'ippo' / 'momappo')."""
-        return self.cfg.model_config.state_features > 0
-
-
-def load_networks(checkpoint: str | Path) -> Networks:
-    """Policy and value networks of a checkpoint (a run directory or a checkpoint directory).
-
-    The value network is built with ``LGTCNet(cfg.model_config, head)`` from the ``value.*``
-    tensors; no code is executed (safetensors + JSON).
-    """
-    tensors, meta = load_checkpoint(checkpoint)
-    cfg = from_dict(TrainConfig, meta["config"])
-    policy = LGTCNet(cfg.model_config, "policy")
-    policy.load_state_dict(unprefixed("policy", tensors))
-    vt = unprefixed("value", tensors)
-    value = None
-    if vt:
-        value = LGTCNet(cfg.model_config, "vector_value" if cfg.algo == "momappo" else "value")
-        value.load_state_dict(vt)
-        value.eval()
-    return Networks(policy.eval(), value, cfg, str(resolve_checkpoint(checkpoint)))
-
-
+# ---------------------------------------------------------------------- state trackers
 class StateTracker:
     """Runs a network on the same observations as the policy, carrying its recurrent state
     ``x`` like ``NetPolicy`` does (reset where ``env.steps == 0``). Call it with
@@ -106,7 +63,7 @@ class PolicyStateView:
 Tracker = StateTracker | PolicyStateView
 
 
-# ---------------------------------------------------------------------- rollouts
+# ---------------------------------------------------------------------- recorded episodes
 def coverage(env: ResourceEnv) -> tuple[torch.Tensor, torch.Tensor]:
     """``(needs [B, M], covered [B, M])`` now: the consumer still has demand to allocate
     (``env.requirement()``: open instantaneous demand or any persistent demand), and an active
@@ -119,7 +76,7 @@ def coverage(env: ResourceEnv) -> tuple[torch.Tensor, torch.Tensor]:
 
 @dataclass
 class Trace:
-    """What :func:`record` saw in environment 0, one row per step ``k`` (after the step)."""
+    """What :func:`record` saw in its one environment, one row per step ``k`` (after it)."""
 
     reward: np.ndarray  # [T, N]
     pos: np.ndarray  # [T, N, n]
@@ -131,6 +88,9 @@ class Trace:
     collisions: np.ndarray  # [T]
     states: dict[str, np.ndarray]  # name -> [T, N, F] state after observing step k's input
     snapshots: dict[int, Snapshot]  # env.steps -> picture
+    consumer_pos: np.ndarray  # [M, n] (fixed over the episode)
+    consumer_radius: np.ndarray  # [M]
+    demand0: np.ndarray  # [M, K] initial demand
 
     @property
     def all_covered(self) -> np.ndarray:
@@ -138,42 +98,61 @@ class Trace:
         return (self.covered | ~self.needs).all(-1)
 
 
+def _np(t: torch.Tensor) -> np.ndarray:
+    return t.detach().cpu().numpy().copy()
+
+
 def record(
-    env: ResourceEnv,
+    env_cfg: EnvConfig,
     policy: Policy,
     steps: int,
+    seed: int = 0,
+    scene: Scene | None = None,
     trackers: dict[str, Tracker] | None = None,
     snapshot_steps: Iterable[int] = (),
 ) -> Trace:
-    """Run ``steps`` steps of ``policy`` from the env's current state (environment 0 is
-    recorded) under ``torch.no_grad``. ``trackers`` run on the same observations after the
-    policy, before each step; their states are recorded. ``snapshot_steps``: values of ``env.steps`` at which a
-    :class:`Snapshot` is taken (before that step; ``steps`` itself for the last state)."""
+    """One episode of ``steps`` steps (``run_episodes`` with one environment seeded ``seed``,
+    started from ``scene`` if given), recorded. ``trackers`` run on the same observations
+    after the policy, before each step; their states are recorded. ``snapshot_steps``: values
+    of ``env.steps`` at which a :class:`Snapshot` is taken (before that step; ``steps`` itself
+    for the last state)."""
     trackers = trackers or {}
     snap_at = set(snapshot_steps)
     rows: dict[str, list] = {k: [] for k in ("r", "p", "a", "n", "c", "as", "ds", "co")}
     states: dict[str, list] = {k: [] for k in trackers}
     snaps: dict[int, Snapshot] = {}
-    obs = env.observe()
-    with torch.no_grad():
-        for _ in range(steps):
-            if int(env.steps[0]) in snap_at:
-                snaps[int(env.steps[0])] = Snapshot.from_env(env, 0)
-            action = policy(env, obs)
-            for name, tr in trackers.items():
-                tr(env, obs)
-                assert tr.x is not None
-                states[name].append(tr.x[0].double().cpu().numpy().copy())
-            obs, reward, _, _, info = env.step(action)
-            needs, cov = coverage(env)
-            for key, val in (
-                ("r", reward[0]), ("p", env.pos[0]), ("a", env.active[0]), ("n", needs[0]),
-                ("c", cov[0]), ("as", env.assignment[0]), ("ds", info["demand_satisfied"][0]),
-                ("co", info["collisions"][0]),
-            ):  # fmt: skip
-                rows[key].append(val.detach().cpu().numpy().copy())
-    if int(env.steps[0]) in snap_at:
-        snaps[int(env.steps[0])] = Snapshot.from_env(env, 0)
+    static: dict[str, np.ndarray] = {}
+
+    def tracked(env: ResourceEnv, obs: Obs) -> torch.Tensor:
+        action = policy(env, obs)
+        for tr in trackers.values():
+            tr(env, obs)
+        return action
+
+    def on_reset(env: ResourceEnv) -> None:
+        if scene is not None:
+            env.set_scene(scene)
+        static.update(cpos=_np(env.consumer_pos[0]), rad=_np(env.radius[0]),
+                      dem=_np(env.demand0[0]))  # fmt: skip
+        if 0 in snap_at:
+            snaps[0] = Snapshot.from_env(env, 0)
+
+    def on_step(s: Step) -> None:
+        env = s.env
+        for name, tr in trackers.items():
+            assert tr.x is not None
+            states[name].append(tr.x[0].double().cpu().numpy().copy())
+        needs, cov = coverage(env)
+        for key, val in (
+            ("r", s.reward[0]), ("p", env.pos[0]), ("a", env.active[0]), ("n", needs[0]),
+            ("c", cov[0]), ("as", env.assignment[0]), ("ds", s.info["demand_satisfied"][0]),
+            ("co", s.info["collisions"][0]),
+        ):  # fmt: skip
+            rows[key].append(_np(val))
+        if int(env.steps[0]) in snap_at:
+            snaps[int(env.steps[0])] = Snapshot.from_env(env, 0)
+
+    run_episodes(env_cfg, tracked, 1, seed, 1, steps=steps, on_reset=on_reset, on_step=on_step)
     return Trace(
         reward=np.asarray(rows["r"], dtype=np.float64),
         pos=np.asarray(rows["p"], dtype=np.float64),
@@ -185,6 +164,9 @@ def record(
         collisions=np.asarray(rows["co"], dtype=np.int64),
         states={k: np.asarray(v, dtype=np.float64) for k, v in states.items()},
         snapshots=snaps,
+        consumer_pos=static["cpos"].astype(np.float64),
+        consumer_radius=static["rad"].astype(np.float64),
+        demand0=static["dem"].astype(np.float64),
     )
 
 

@@ -25,25 +25,24 @@ outstanding demand has an active agent inside its area again, for at least ``hol
 from __future__ import annotations
 
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 import torch
+import tyro
 from tyro.conf import Positional
 
 from lgtc.control.cbf import CBFConfig, CBFFilter, SafePolicy
 from lgtc.control.expert import Expert
-from lgtc.env import PERSISTENT, EnvConfig, ResourceEnv
+from lgtc.env import PERSISTENT, EnvConfig, Policy
 from lgtc.env.scenario import Scene, sample_scene
 from lgtc.eval.experiments.common import (
-    Networks,
-    Policy,
     PolicyStateView,
     StateTracker,
     Trace,
     Tracker,
-    load_networks,
     record,
     snapshot_to_dict,
     write_json,
@@ -54,9 +53,51 @@ from lgtc.eval.experiments.metrics import (
     principal_direction,
     reallocation_time,
 )
-from lgtc.eval.policy import NetPolicy
+from lgtc.eval.policy import NetPolicy, Networks, load_networks
+from lgtc.validation import is_int, is_number, requirer
 
 EXPERIMENT = "discharge"
+_require = requirer("DischargeArgs")
+
+
+@dataclass(frozen=True)
+class DischargeArgs:
+    """The discharging scenario."""
+
+    seed: int = 0
+    """Seed of the positions."""
+    drain_time_s: float = 50.0
+    """Time of the drain (s); 50 s in the paper."""
+    duration_s: float = 95.0
+    """Episode length (s); 95 s = 1900 steps at 20 Hz."""
+    cbf: bool = True
+    """Filter the policy's commands with the decentralized CBF (SafePolicy)."""
+    drain_agent: int | None = None
+    """The agent to drain (default: the rule of the module docstring)."""
+    battery_kind: int | None = None
+    """Kind used as the battery (default: the first persistent kind)."""
+    n_agents: int = 5
+    """N of the scenario."""
+    n_consumers: int = 3
+    """M of the scenario."""
+    demand: float = 1.0
+    """Battery demanded by each consumer."""
+    supply: float = 0.6
+    """Battery carried by each agent (N * supply <= M * demand)."""
+    hold_s: float = 1.0
+    """Coverage must hold this long to count as re-covered."""
+    after_s: float = 2.0
+    """The "just after" snapshot is taken this long after the drain."""
+    expert: bool = True
+    """Also run the centralized expert on the same scenario."""
+
+    def __post_init__(self) -> None:
+        for name in ("drain_time_s", "duration_s", "hold_s", "after_s"):
+            v = getattr(self, name)
+            _require(is_number(v) and v >= 0, name, "finite numbers >= 0", v)
+        for name in ("n_agents", "n_consumers"):
+            v = getattr(self, name)
+            _require(is_int(v) and v >= 1, name, "integers >= 1", v)
 
 
 def battery_kind_of(train_env: EnvConfig, battery_kind: int | None) -> int:
@@ -140,9 +181,7 @@ def _served(pos: np.ndarray, consumer_pos: np.ndarray, active: np.ndarray) -> li
 def _run(
     cfg: EnvConfig, scene: Scene, make_policy, nets: Networks | None, steps: int,
     snapshot_steps: tuple[int, ...] = (),
-) -> tuple[Trace, ResourceEnv]:  # fmt: skip
-    env = ResourceEnv(cfg, batch_size=1, seed=0)
-    env.set_scene(scene)
+) -> Trace:  # fmt: skip
     policy = make_policy(cfg)
     trackers: dict[str, Tracker] = {}
     if nets is not None and nets.has_state:
@@ -151,7 +190,7 @@ def _run(
         inner = policy.policy if isinstance(policy, SafePolicy) else policy
         if isinstance(inner, NetPolicy):
             trackers["policy"] = PolicyStateView(inner)
-    return record(env, policy, steps, trackers, snapshot_steps), env
+    return record(cfg, policy, steps, 0, scene, trackers, snapshot_steps)
 
 
 def run_method(train_env: EnvConfig, args: dict, make_policy, nets: Networks | None) -> dict:
@@ -161,18 +200,17 @@ def run_method(train_env: EnvConfig, args: dict, make_policy, nets: Networks | N
     probe_cfg = discharge_task(train_env, N, M, T, battery, None)
     scene = discharge_scene(probe_cfg, **args["scene"])
     agent, rule = args["drain_agent"], "given"
-    probe, penv = _run(probe_cfg, scene, make_policy, None, s)
+    probe = _run(probe_cfg, scene, make_policy, None, s)
     if agent is None:
         agent, rule = pick_drained_agent(
-            probe.pos[-1], probe.active[-1], penv.consumer_pos[0].double().numpy(),
-            penv.radius[0].double().numpy(),
-        )  # fmt: skip
+            probe.pos[-1], probe.active[-1], probe.consumer_pos, probe.consumer_radius
+        )
     if not 0 <= agent < N:
         raise ValueError(f"drain_agent={agent!r} is invalid: accepted values are in [0, {N})")
     cfg = discharge_task(train_env, N, M, T, battery, (s, agent))
     shots = (s, min(s + args["after_steps"], T), T)
-    tr, env = _run(cfg, scene, make_policy, nets, T, shots)
-    cpos = env.consumer_pos[0].double().numpy()
+    tr = _run(cfg, scene, make_policy, nets, T, shots)
+    cpos = tr.consumer_pos
     covered = tr.all_covered
     realloc = reallocation_time(covered.tolist(), s, cfg.dt, args["hold_steps"])
     out = {
@@ -205,45 +243,40 @@ def run_method(train_env: EnvConfig, args: dict, make_policy, nets: Networks | N
 
 
 def run_discharge(
-    checkpoint: str, seed: int = 0, drain_time_s: float = 50.0, duration_s: float = 95.0,
-    cbf: bool = True, drain_agent: int | None = None, battery_kind: int | None = None,
-    n_agents: int = 5, n_consumers: int = 3, demand: float = 1.0, supply: float = 0.6,
-    hold_s: float = 1.0, after_s: float = 2.0, expert: bool = True, verbose: bool = True,
-) -> dict:  # fmt: skip
+    checkpoint: str, args: DischargeArgs = DischargeArgs(), verbose: bool = True
+) -> dict:
     """Run the scenario for the policy (and the expert); the results dict."""
+    a = args
     nets = load_networks(checkpoint)
     train_env = nets.cfg.env
     dt = train_env.dt
-    for name, v in (("drain_time_s", drain_time_s), ("duration_s", duration_s),
-                    ("hold_s", hold_s), ("after_s", after_s)):  # fmt: skip
-        if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
-            raise ValueError(f"{name}={v!r} is invalid: accepted values are finite numbers >= 0")
+    drain_time_s, duration_s, n_agents, n_consumers = a.drain_time_s, a.duration_s, a.n_agents, a.n_consumers  # fmt: skip
     T, s = round(duration_s / dt), round(drain_time_s / dt)
     if not 1 <= s < T:
         raise ValueError(
             f"drain_time_s={drain_time_s} is invalid: accepted values are in "
             f"[dt={dt}, duration_s={duration_s}) (one step at least before the drain)"
         )
-    battery = battery_kind_of(train_env, battery_kind)
-    args = {
+    battery = battery_kind_of(train_env, a.battery_kind)
+    run = {
         "n_agents": n_agents, "n_consumers": n_consumers, "steps": T, "drain_step": s,
-        "battery": battery, "drain_agent": drain_agent, "after_steps": round(after_s / dt),
-        "hold_steps": max(1, round(hold_s / dt)),
-        "scene": {"seed": seed, "battery": battery, "demand": demand, "supply": supply},
+        "battery": battery, "drain_agent": a.drain_agent, "after_steps": round(a.after_s / dt),
+        "hold_steps": max(1, round(a.hold_s / dt)),
+        "scene": {"seed": a.seed, "battery": battery, "demand": a.demand, "supply": a.supply},
     }  # fmt: skip
 
     def make_net(cfg: EnvConfig) -> Policy:
-        pol = NetPolicy(nets.policy, squash=nets.cfg.tanh_squash)
-        return SafePolicy(pol, CBFFilter(CBFConfig.from_env(cfg))) if cbf else pol
+        pol = nets.net_policy()
+        return SafePolicy(pol, CBFFilter(CBFConfig.from_env(cfg))) if a.cbf else pol
 
     methods = {nets.label: (make_net, nets)}
-    if expert:
+    if a.expert:
         methods["expert"] = (Expert, None)
     t0 = time.perf_counter()
     runs = {}
     for name, (make, n) in methods.items():
         t1 = time.perf_counter()
-        runs[name] = run_method(train_env, args, make, n)
+        runs[name] = run_method(train_env, run, make, n)
         runs[name]["wall_s"] = time.perf_counter() - t1
         if verbose:
             r = runs[name]
@@ -260,21 +293,21 @@ def run_discharge(
         "experiment": EXPERIMENT,
         "checkpoint": nets.path,
         "method": nets.label,
-        "seed": seed,
+        "seed": a.seed,
         "dt": dt,
         "steps": T,
         "drain_step": s,
         "drain_time_s": s * dt,
         "duration_s": T * dt,
-        "hold_s": args["hold_steps"] * dt,
-        "cbf": cbf,
+        "hold_s": run["hold_steps"] * dt,
+        "cbf": a.cbf,
         "n_agents": n_agents,
         "n_consumers": n_consumers,
         "n_kinds": train_env.n_kinds,
         "battery_kind": battery,
         "kind_modes": discharge_task(train_env, n_agents, n_consumers, T, battery, None).kind_modes,
-        "demand": demand,
-        "supply": supply,
+        "demand": a.demand,
+        "supply": a.supply,
         "state_note": None
         if nets.has_state
         else f"the {nets.label} networks carry no LGTC "
@@ -286,15 +319,7 @@ def run_discharge(
 
 def discharge_command(
     checkpoint: Positional[str],
-    seed: int = 0,
-    drain_time_s: float = 50.0,
-    duration_s: float = 95.0,
-    cbf: bool = True,
-    drain_agent: int | None = None,
-    battery_kind: int | None = None,
-    hold_s: float = 1.0,
-    after_s: float = 2.0,
-    expert: bool = True,
+    args: Annotated[DischargeArgs, tyro.conf.arg(name="")] = DischargeArgs(),
     out: str = "docs/results/discharge",
 ) -> Path:
     """Paper Figs. 6-7: 5 agents, 3 consumers, one persistent battery each; at
@@ -308,19 +333,10 @@ def discharge_command(
 
     Args:
         checkpoint: a run directory (its latest checkpoint) or a checkpoint directory.
-        seed: seed of the positions.
-        drain_time_s: time of the drain (s); 50 s in the paper.
-        duration_s: episode length (s); 95 s = 1900 steps at 20 Hz.
-        cbf: filter the policy's commands with the decentralized CBF (SafePolicy).
-        drain_agent: the agent to drain (default: the rule of the module docstring).
-        battery_kind: kind used as the battery (default: the first persistent kind).
-        hold_s: coverage must hold this long to count as re-covered.
-        after_s: the "just after" snapshot is taken this long after the drain.
-        expert: also run the centralized expert on the same scenario.
+        args: the scenario.
         out: output folder.
     """
-    res = run_discharge(checkpoint, seed, drain_time_s, duration_s, cbf, drain_agent,
-                        battery_kind, hold_s=hold_s, after_s=after_s, expert=expert)  # fmt: skip
+    res = run_discharge(checkpoint, args)
     path = write_json(Path(out) / "results.json", res)
     from lgtc.eval.experiments.discharge_plots import plot_discharge
 

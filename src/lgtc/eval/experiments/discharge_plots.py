@@ -21,8 +21,8 @@ def plot_discharge(results: str | Path, out: str | Path | None = None) -> list[P
     the drain marked; uncovered consumers over time for every method) and
     ``discharge_snapshots.png`` (the policy run before the drain, just after, at the end)
     into ``out`` (default: the JSON's folder)."""
+    from lgtc.env.render import draw
     from lgtc.eval.plots import plt, save_figure
-    from lgtc.eval.render import draw
 
     d = read_json(results, EXPERIMENT)
     folder = Path(out) if out is not None else Path(results).parent

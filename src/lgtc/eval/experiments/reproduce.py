@@ -2,14 +2,13 @@
 learning comparison if its results exist; then a single Markdown report.
 
 Layout of ``out``: ``scaling/``, ``clustering/``, ``discharge/`` (each ``results.json`` and
-its PNGs), ``compare/`` (figures of ``lgtc.eval.compare`` when available), ``reproduce.json``
+its PNGs), ``compare/`` (figures of ``lgtc.eval.experiments.compare`` when available), ``reproduce.json``
 (budget, timings, notes) and ``report.md``. ``write_report`` rebuilds the report from these
 JSON files alone.
 """
 
 from __future__ import annotations
 
-import importlib
 import os
 import platform
 import time
@@ -77,40 +76,36 @@ QUICK = Budget(
 def _compare(budget: Budget, compare_dir: str | Path, out: Path, train: bool) -> dict:
     """Train (or reuse) the learning comparison at the budget's size, then draw it."""
     if train:
-        from lgtc.eval.compare import compare_command
+        from lgtc.algos import RunConfig
+        from lgtc.eval.experiments.compare import CompareArgs, run_compare
 
-        compare_command(
-            seeds=budget.compare_seeds, total_steps=budget.compare_steps,
+        args = CompareArgs(
+            seeds=budget.compare_seeds, run=RunConfig(total_steps=budget.compare_steps),
             eval_every=budget.compare_eval_every, eval_episodes=budget.compare_eval_episodes,
-            out=str(compare_dir), threads=max(1, torch.get_num_threads()),
+            threads=max(1, torch.get_num_threads()),
         )  # fmt: skip
+        run_compare(args, compare_dir)
     return run_compare_plots(compare_dir, out)
 
 
 def run_compare_plots(compare_dir: str | Path, out: str | Path) -> dict:
     """Redraw the learning comparison (paper Fig. 4) from ``compare_dir`` (the folder of
-    ``lgtc experiment compare``: ``runs/*.json``) with ``lgtc.eval.compare.plot_compare(folder,
-    png)`` and ``compare_table(folder, md)``, into ``out``. Returns ``{"status", "note",
-    "figures", "table"}``; never raises (a missing module or folder, or a failure, becomes a
+    ``lgtc experiment compare``: ``runs/*.json``) with ``plot_compare(folder, png)`` and
+    ``compare_table(folder, md)`` of ``lgtc.eval.experiments.compare``, into ``out``. Returns ``{"status", "note",
+    "figures", "table"}``; never raises (a missing folder, or a failure, becomes a
     note)."""
     folder, out = Path(compare_dir), Path(out)
     res: dict = {"status": "missing", "note": "", "figures": [], "table": None}
     if not folder.is_dir() or not any(folder.rglob("*.json")):
         return {**res, "note": f"no compare results (JSON) under {folder}"}
+    from lgtc.eval.experiments.compare import compare_table, plot_compare
+
     try:
-        mod = importlib.import_module("lgtc.eval.compare")
-    except ModuleNotFoundError:
-        return {**res, "note": "module lgtc.eval.compare does not exist"}
-    plot, table = getattr(mod, "plot_compare", None), getattr(mod, "compare_table", None)
-    if not callable(plot):
-        return {**res, "note": "lgtc.eval.compare has no plot_compare(folder, path)"}
-    try:
-        fig = plot(str(folder), str(out / "compare.png"))
-        text = table(str(folder), str(out / "compare.md")) if callable(table) else None
-    except Exception as e:  # a broken plotter must not lose the other experiments
-        return {**res, "status": "error", "note": f"lgtc.eval.compare failed: {type(e).__name__}: {e}"}  # fmt: skip
-    return {"status": "ok", "note": f"drawn by lgtc.eval.compare.plot_compare from {folder}",
-            "figures": [str(fig)], "table": text}  # fmt: skip
+        fig = plot_compare(str(folder), str(out / "compare.png"))
+        text = compare_table(str(folder), str(out / "compare.md"))
+    except Exception as e:  # a broken comparison must not lose the other experiments
+        return {**res, "status": "error", "note": f"the comparison's figures failed: {type(e).__name__}: {e}"}  # fmt: skip
+    return {"status": "ok", "note": f"drawn from {folder}", "figures": [str(fig)], "table": text}
 
 
 def reproduce_command(
@@ -126,7 +121,7 @@ def reproduce_command(
 
     Runs the scaling sweep against the expert (Fig. 5), the reward / state clustering episode
     (Fig. 3) and the discharging scenario (Figs. 6-7), includes the learning comparison
-    (Fig. 4) when ``compare_dir`` holds results and ``lgtc.eval.compare`` exists, and writes
+    (Fig. 4) when ``compare_dir`` holds results, and writes
     ``out/report.md`` with every figure (relative links) and table, each captioned with the
     paper's corresponding result. Returns the report's path.
 
@@ -158,19 +153,22 @@ def run_reproduce(
     train_compare: bool = False,
 ) -> Path:
     """``reproduce_command`` with an explicit :class:`Budget`; returns the report's path."""
-    from lgtc.eval.experiments.clustering import clustering_command
-    from lgtc.eval.experiments.discharge import discharge_command
-    from lgtc.eval.experiments.scaling import scaling_command
+    from lgtc.eval.experiments.clustering import ClusteringArgs, clustering_command
+    from lgtc.eval.experiments.discharge import DischargeArgs, discharge_command
+    from lgtc.eval.experiments.scaling import ScalingArgs, scaling_command
 
     root = Path(out)
+    scaling = ScalingArgs(agents=budget.agents, consumers=budget.consumers, trials=budget.trials,
+                          seed=seed)  # fmt: skip
+    discharge = DischargeArgs(seed=seed, drain_time_s=budget.drain_time_s,
+                              duration_s=budget.duration_s)  # fmt: skip
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     steps = (
-        ("scaling", lambda: scaling_command(checkpoint, budget.agents, budget.consumers,
-                                            budget.trials, seed, out=str(root / "scaling"))),
-        ("clustering", lambda: clustering_command(checkpoint, seed, out=str(root / "clustering"))),
-        ("discharge", lambda: discharge_command(checkpoint, seed, budget.drain_time_s,
-                                                budget.duration_s, out=str(root / "discharge"))),
+        ("scaling", lambda: scaling_command(checkpoint, scaling, out=str(root / "scaling"))),
+        ("clustering", lambda: clustering_command(checkpoint, ClusteringArgs(seed=seed),
+                                                  out=str(root / "clustering"))),
+        ("discharge", lambda: discharge_command(checkpoint, discharge, out=str(root / "discharge"))),
         ("compare", lambda: _compare(budget, compare_dir, root / "compare", train_compare)),
     )  # fmt: skip
     compare: dict = {}

@@ -11,110 +11,106 @@ assignment was proven optimal is recorded (``assign_optimal_fraction``; 1.0 expe
 from __future__ import annotations
 
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
-import torch
+import tyro
 from tyro.conf import Positional
 
 from lgtc.control.expert import Expert
-from lgtc.control.rollout import batch_seeds
-from lgtc.env import EnvConfig, ResourceEnv
-from lgtc.eval.experiments.common import Policy, load_networks, mean_std, read_json, write_json
-from lgtc.eval.policy import NetPolicy
+from lgtc.env import EnvConfig, Policy, ResourceEnv
+from lgtc.eval.experiments.common import read_json, write_json
+from lgtc.eval.policy import load_networks
+from lgtc.eval.rollout import Step, run_episodes
+from lgtc.validation import is_int, requirer
 
 EXPERIMENT = "scaling"
 METRICS = ("return_per_agent", "demand_satisfied", "collisions")
+_require = requirer("ScalingArgs")
+
+
+@dataclass(frozen=True)
+class ScalingArgs:
+    """The two sweeps of the scaling experiment."""
+
+    agents: tuple[int, ...] = (5, 10, 20, 30, 40, 50)
+    """Values of N for the first sweep (M fixed at ``fixed_consumers``)."""
+    consumers: tuple[int, ...] = (2, 4, 6, 8, 10)
+    """Values of M for the second sweep (N fixed at ``fixed_agents``)."""
+    trials: int = 10
+    """Episodes per size and method."""
+    seed: int = 0
+    """Seed of the episodes (batch k uses seed + k)."""
+    batch_size: int = 10
+    """Environments stepped together."""
+    fixed_agents: int | None = None
+    """N of the M sweep (default: the training task's, 10 in the paper)."""
+    fixed_consumers: int | None = None
+    """M of the N sweep (default: the training task's, 4 in the paper)."""
+    expert: bool = True
+    """Also run the centralized expert at every size."""
+
+    def __post_init__(self) -> None:
+        for name in ("agents", "consumers"):
+            v = getattr(self, name)
+            _require(
+                isinstance(v, tuple) and len(v) > 0 and all(is_int(x) and x >= 1 for x in v),
+                name,
+                "non-empty tuples of integers >= 1",
+                v,
+            )
+        for name in ("trials", "batch_size"):
+            v = getattr(self, name)
+            _require(is_int(v) and v >= 1, name, "integers >= 1", v)
 
 
 def evaluate(env_cfg: EnvConfig, policy: Policy, trials: int, seed: int, batch_size: int) -> dict:
-    """``trials`` episodes of ``policy`` (``batch_size`` at a time, batch ``k`` seeded
-    ``seed + k`` as in ``run_episodes``, so every method sees the same scenes).
+    """``trials`` episodes of ``policy`` (``run_episodes``: batch ``k`` seeded ``seed + k``, so
+    every method sees the same scenes): its metrics, and ``assign_optimal_fraction``, the
+    fraction of (episode, reset or step) pairs whose Eq. QP assignment was proven optimal."""
+    count = {"optimal": 0, "checks": 0}
 
-    Returns the mean and std over episodes of ``return_per_agent`` (summed over steps, mean
-    over agents), ``demand_satisfied`` (at the last step) and ``collisions``, the per-episode
-    lists, ``assign_optimal_fraction`` (over the reset and every step of every episode) and
-    ``wall_s``.
-    """
-    per: dict[str, list[float]] = {k: [] for k in METRICS}
-    optimal, checks = 0, 0
-    t0 = time.perf_counter()
-    with torch.no_grad():
-        for env_seed, b in batch_seeds(seed, trials, batch_size):
-            env = ResourceEnv(env_cfg, batch_size=b, seed=env_seed)
-            obs = env.reset(seed=env_seed)
-            optimal, checks = optimal + int(env.assign_optimal.sum()), checks + b
-            ret = torch.zeros(b, env_cfg.n_agents, dtype=torch.float64)
-            coll = torch.zeros(b, dtype=torch.float64)
-            info: dict = {}
-            for _ in range(env_cfg.max_steps):
-                obs, reward, _, _, info = env.step(policy(env, obs))
-                ret += reward.double()
-                coll += info["collisions"].double()
-                optimal += int(info["assign_optimal"].sum())
-                checks += b
-            per["return_per_agent"] += ret.mean(-1).tolist()
-            per["demand_satisfied"] += info["demand_satisfied"].double().tolist()
-            per["collisions"] += coll.tolist()
-    out: dict = {}
-    for k, v in per.items():
-        out[k], out[f"{k}_std"] = mean_std(v)
-    out["assign_optimal_fraction"] = optimal / max(checks, 1)
-    out["episodes"] = trials
-    out["wall_s"] = time.perf_counter() - t0
-    out["per_episode"] = per
+    def on_reset(env: ResourceEnv) -> None:
+        count["optimal"] += int(env.assign_optimal.sum())
+        count["checks"] += env.B
+
+    def on_step(s: Step) -> None:
+        count["optimal"] += int(s.info["assign_optimal"].sum())
+        count["checks"] += s.env.B
+
+    out = run_episodes(
+        env_cfg, policy, trials, seed, batch_size, on_reset=on_reset, on_step=on_step
+    )
+    out["assign_optimal_fraction"] = count["optimal"] / max(count["checks"], 1)
     return out
 
 
-def _sizes(name: str, values: tuple[int, ...]) -> tuple[int, ...]:
-    vals = tuple(values)
-    if not vals or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in vals):
-        raise ValueError(f"{name}={values!r} is invalid: accepted values are integers >= 1")
-    return vals
-
-
-def run_scaling(
-    checkpoint: str,
-    agents: tuple[int, ...] = (5, 10, 20, 30, 40, 50),
-    consumers: tuple[int, ...] = (2, 4, 6, 8, 10),
-    trials: int = 10,
-    seed: int = 0,
-    batch_size: int = 10,
-    fixed_agents: int | None = None,
-    fixed_consumers: int | None = None,
-    expert: bool = True,
-    verbose: bool = True,
-) -> dict:
+def run_scaling(checkpoint: str, args: ScalingArgs = ScalingArgs(), verbose: bool = True) -> dict:
     """Run the two sweeps and return the results dict (see ``scaling_command``)."""
-    agents, consumers = _sizes("agents", agents), _sizes("consumers", consumers)
-    for name, v in (("trials", trials), ("batch_size", batch_size)):
-        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-            raise ValueError(f"{name}={v!r} is invalid: accepted values are integers >= 1")
     nets = load_networks(checkpoint)
     base = nets.cfg.env
-    fixed_agents = base.n_agents if fixed_agents is None else fixed_agents
-    fixed_consumers = base.n_consumers if fixed_consumers is None else fixed_consumers
+    fixed_agents = base.n_agents if args.fixed_agents is None else args.fixed_agents
+    fixed_consumers = base.n_consumers if args.fixed_consumers is None else args.fixed_consumers
     sweeps = {
-        "agents": [(n, fixed_consumers) for n in agents],
-        "consumers": [(fixed_agents, m) for m in consumers],
+        "agents": [(n, fixed_consumers) for n in args.agents],
+        "consumers": [(fixed_agents, m) for m in args.consumers],
     }
     t0 = time.perf_counter()
     results: dict = {}
     for sweep, sizes in sweeps.items():
-        rows: dict[str, list[dict]] = {nets.label: [], **({"expert": []} if expert else {})}
+        rows: dict[str, list[dict]] = {nets.label: [], **({"expert": []} if args.expert else {})}
         for n, m in sizes:
             try:
                 env_cfg = replace(base, n_agents=n, n_consumers=m)
             except ValueError as e:
                 raise ValueError(f"{sweep} sweep at n_agents={n}, n_consumers={m}: {e}") from e
-            methods: dict[str, Policy] = {
-                nets.label: NetPolicy(nets.policy, squash=nets.cfg.tanh_squash)
-            }
-            if expert:
+            methods: dict[str, Policy] = {nets.label: nets.net_policy()}
+            if args.expert:
                 methods["expert"] = Expert(env_cfg)
             for name, pol in methods.items():
-                r = evaluate(env_cfg, pol, trials, seed, batch_size)
+                r = evaluate(env_cfg, pol, args.trials, args.seed, args.batch_size)
                 rows[name].append({"n_agents": n, "n_consumers": m, **r})
                 if verbose:
                     print(
@@ -126,7 +122,7 @@ def run_scaling(
                     )
         results[sweep] = {
             "x": "n_agents" if sweep == "agents" else "n_consumers",
-            "values": list(agents if sweep == "agents" else consumers),
+            "values": list(args.agents if sweep == "agents" else args.consumers),
             "fixed": {"n_consumers": fixed_consumers}
             if sweep == "agents"
             else {"n_agents": fixed_agents},
@@ -145,8 +141,8 @@ def run_scaling(
         "train_task": {"n_agents": base.n_agents, "n_consumers": base.n_consumers},
         "max_steps": base.max_steps,
         "assign_solver": base.assign_solver,
-        "seed": seed,
-        "trials": trials,
+        "seed": args.seed,
+        "trials": args.trials,
         "sweeps": results,
         "assign_optimal_fraction_min": min(exact) if exact else None,
         "wall_s": time.perf_counter() - t0,
@@ -155,13 +151,7 @@ def run_scaling(
 
 def scaling_command(
     checkpoint: Positional[str],
-    agents: tuple[int, ...] = (5, 10, 20, 30, 40, 50),
-    consumers: tuple[int, ...] = (2, 4, 6, 8, 10),
-    trials: int = 10,
-    seed: int = 0,
-    batch_size: int = 10,
-    fixed_agents: int | None = None,
-    fixed_consumers: int | None = None,
+    args: Annotated[ScalingArgs, tyro.conf.arg(name="")] = ScalingArgs(),
     out: str = "docs/results/scaling",
 ) -> Path:
     """Paper Fig. 5: the checkpoint's policy (deterministic) against the centralized expert as
@@ -174,18 +164,10 @@ def scaling_command(
 
     Args:
         checkpoint: a run directory (its latest checkpoint) or a checkpoint directory.
-        agents: values of N for the first sweep (M fixed at ``fixed_consumers``).
-        consumers: values of M for the second sweep (N fixed at ``fixed_agents``).
-        trials: episodes per size and method.
-        seed: seed of the episodes (batch k uses seed + k).
-        batch_size: environments stepped together.
-        fixed_agents: N of the M sweep (default: the training task's, 10 in the paper).
-        fixed_consumers: M of the N sweep (default: the training task's, 4 in the paper).
+        args: the sweeps.
         out: output folder.
     """
-    res = run_scaling(
-        checkpoint, agents, consumers, trials, seed, batch_size, fixed_agents, fixed_consumers
-    )
+    res = run_scaling(checkpoint, args)
     path = write_json(Path(out) / "results.json", res)
     plot_scaling(path)
     print(f"[scaling] wrote {path} ({res['wall_s']:.0f} s)")

@@ -1,14 +1,12 @@
-"""The greedy heuristic, the rollout / metrics helper and the CLI command."""
+"""The greedy heuristic: where it sends agents, and that it stays on a persistent demand."""
 
 from __future__ import annotations
 
 import pytest
 import torch
-from ctl_helpers import F64, make_env, single_thread  # noqa: F401  (autouse fixture)
+from ctl_helpers import F64, make_env
 
-from lgtc.control import NearestDemandHeuristic, run_episodes
-from lgtc.control.commands import expert_command
-from lgtc.control.rollout import batch_seeds
+from lgtc.control import NearestDemandHeuristic
 from lgtc.env import EnvConfig
 from lgtc.env.scenario import Scene
 
@@ -52,30 +50,3 @@ def test_heuristic_stays_on_a_persistent_demand_it_covers():
         env.step(h(env, env.observe()))
     assert float(env.outstanding[0, 1, 1]) == pytest.approx(0.0)  # it did not leave
     assert float(env.remaining[0, 0, 0]) == pytest.approx(0.1)  # agent 0 delivered 0.5
-
-
-def test_run_episodes_metrics_and_determinism():
-    cfg = EnvConfig(max_steps=30)
-    h = NearestDemandHeuristic(cfg)
-    a = run_episodes(cfg, h, episodes=5, seed=3, batch_size=2)
-    b = run_episodes(cfg, h, episodes=5, seed=3, batch_size=2)
-    for key in ("return_per_agent", "demand_satisfied", "collisions"):
-        assert a[key] == b[key] and f"{key}_std" in a
-        assert len(a["per_episode"][key]) == 5
-    assert 0 <= a["demand_satisfied"] <= 1
-    assert batch_seeds(3, 5, 2) == [(3, 2), (4, 2), (5, 1)]
-    with pytest.raises(ValueError, match="episodes"):
-        run_episodes(cfg, h, episodes=0)
-    with pytest.raises(ValueError, match="batch_size"):
-        run_episodes(cfg, h, episodes=2, batch_size=0)
-    with pytest.raises(ValueError, match="policy"):
-        run_episodes(cfg, "expert", episodes=2)
-
-
-def test_expert_command_runs_both_policies(capsys):
-    out = expert_command(n_agents=6, n_consumers=3, episodes=2, batch_size=2)
-    assert set(out) >= {"expert", "heuristic", "config"}
-    assert out["expert"]["episodes"] == 2
-    assert "demand satisfied" in capsys.readouterr().out
-    with pytest.raises(ValueError, match="episodes"):
-        expert_command(episodes=0)

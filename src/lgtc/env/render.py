@@ -4,8 +4,8 @@ A :class:`Snapshot` copies what the picture needs from one environment of a batc
 :class:`~lgtc.env.core.ResourceEnv` (numpy, so it outlives the env). :func:`draw` paints it on
 an ``Axes``; :func:`render_frame` returns an RGB array with the Agg canvas (no display, no
 pyplot state); :func:`write_episode` writes frames to ``.gif`` (imageio / Pillow) or ``.mp4``
-(imageio-ffmpeg, H.264), atomically. :func:`record_episode` runs one episode with any policy
-callable and writes its animation. In 3-D (``dim = 3``) the view is the x-y projection.
+(imageio-ffmpeg, H.264), atomically (``lgtc.eval.animation.record_episode`` runs an episode and
+writes its animation). In 3-D (``dim = 3``) the view is the x-y projection.
 
 Legend of the picture: agents are dots in the colour of the kind they carry most of, with
 small bars of their supply per kind (outline: initial supply, filled: current); consumers are
@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import os
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,10 +34,9 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Rectangle
 
 from lgtc.checkpoint import publish
-from lgtc.env.config import PERSISTENT, EnvConfig
+from lgtc.env.config import PERSISTENT
 from lgtc.env.core import ResourceEnv
 from lgtc.env.graph import support_matrix
-from lgtc.env.obs import Obs
 
 #: One colour per resource kind (cycled); no red, which marks consumers.
 KIND_COLORS = (
@@ -364,56 +363,3 @@ def _write_mp4(frames, tmp: str, fps: int) -> None:
     finally:
         if writer is not None:
             writer.close()
-
-
-@dataclass(frozen=True)
-class EpisodeRecord:
-    """What :func:`record_episode` wrote and measured."""
-
-    path: Path
-    frames: int
-    steps: int
-    demand_satisfied: float
-    mean_return: float  # per agent, summed over the episode
-
-
-Policy = Callable[[ResourceEnv, Obs], torch.Tensor]
-
-
-def record_episode(
-    env_cfg: EnvConfig,
-    policy: Policy,
-    seed: int,
-    path: str | os.PathLike,
-    env_index: int = 0,
-    batch_size: int = 1,
-    every: int = 2,
-    fps: int = 10,
-    dpi: int = 80,
-) -> EpisodeRecord:
-    """Run one episode (``ResourceEnv(env_cfg, batch_size, seed=seed)``) with
-    ``policy(env, obs) -> actions[B, N, n]`` (under ``torch.no_grad``) and write the animation
-    of environment ``env_index`` to ``path`` (``.gif`` / ``.mp4``): the first state, every
-    ``every``-th step and the last step, at ``fps`` frames per second."""
-    if Path(path).suffix.lower() not in SUFFIXES:
-        raise ValueError(
-            f"path suffix {Path(path).suffix!r} is invalid: accepted values are {SUFFIXES}"
-        )
-    if not (isinstance(every, int) and every >= 1):
-        raise ValueError(f"every={every!r} is invalid: accepted values are integers >= 1")
-    env = ResourceEnv(env_cfg, batch_size=batch_size, seed=seed)
-    obs = env.reset(seed=seed)
-    snaps = [Snapshot.from_env(env, env_index)]
-    ret = torch.zeros(env.cfg.n_agents, dtype=torch.float64)
-    done = False
-    with torch.no_grad():
-        while not done:
-            obs, rew, _, trunc, _ = env.step(policy(env, obs))
-            ret += rew[env_index].double()
-            done = bool(trunc[env_index])
-            if done or int(env.steps[env_index]) % every == 0:
-                snaps.append(Snapshot.from_env(env, env_index))
-    out = write_episode(snaps, path, fps=fps, dpi=dpi)
-    return EpisodeRecord(
-        out, len(snaps), int(env.steps[env_index]), snaps[-1].demand_satisfied, float(ret.mean())
-    )

@@ -1,4 +1,4 @@
-"""Rendering: frames, animations (GIF / MP4), atomic writes and the episode recorder."""
+"""Rendering: frames, animations (GIF / MP4) and atomic writes."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from lgtc.env import EnvConfig, ResourceEnv
-from lgtc.eval.render import Snapshot, draw, record_episode, render_frame, write_episode
+from lgtc.env.render import Snapshot, draw, render_frame, write_episode
 
 CFG = EnvConfig(max_steps=12)
 
@@ -81,7 +81,7 @@ def test_bad_suffix_and_empty_give_clear_errors(tmp_path):
 def test_failed_write_leaves_old_file(tmp_path, monkeypatch):
     target = tmp_path / "ep.gif"
     target.write_bytes(b"old")
-    import lgtc.eval.render as render
+    import lgtc.env.render as render
 
     def boom(*_a, **_k):
         raise RuntimeError("boom")
@@ -90,17 +90,3 @@ def test_failed_write_leaves_old_file(tmp_path, monkeypatch):
     with pytest.raises(RuntimeError, match="boom"):
         write_episode(snapshots(1), target)
     assert target.read_bytes() == b"old" and [p.name for p in tmp_path.iterdir()] == ["ep.gif"]
-
-
-def test_record_episode_subsamples(tmp_path):
-    def towards_assigned(env: ResourceEnv, obs) -> torch.Tensor:
-        tgt = env.consumer_pos.gather(
-            1, env.assignment.clamp_min(0).unsqueeze(-1).expand(-1, -1, 2)
-        )
-        v = tgt - env.pos
-        return v * (env.cfg.v_max / v.norm(dim=-1, keepdim=True).clamp_min(env.cfg.v_max))
-
-    rec = record_episode(CFG, towards_assigned, seed=3, path=tmp_path / "ep.gif", every=2, dpi=40)
-    assert rec.steps == CFG.max_steps and rec.frames == 1 + CFG.max_steps // 2
-    assert iio.imread(rec.path, index=None).shape[0] == rec.frames
-    assert 0.0 <= rec.demand_satisfied <= 1.0

@@ -1,0 +1,48 @@
+"""Fixtures of every test: one torch thread (the ops are small, and on a small shared machine
+OpenMP's thread hand-offs cost milliseconds per op), and a builder of tiny training configs."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+from lgtc.algos import PPOConfig, RunConfig, SACConfig, TrainConfig
+from lgtc.env import EnvConfig
+from lgtc.models import ModelConfig
+
+
+@pytest.fixture(autouse=True)
+def single_thread() -> Iterator[None]:
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+@pytest.fixture
+def tiny_config() -> Callable[..., TrainConfig]:
+    """A builder of small, fast training configs: ``tiny_config(run_dir, algo, total, **kw)``
+    (3 agents, 2 consumers, 12-step episodes, 4 environments, 64-transition iterations; ``kw``
+    replaces any other ``TrainConfig`` field)."""
+
+    def make(
+        run_dir: Path | str, algo: str = "lgtc-ippo", total: int = 3 * 64, **kw: Any
+    ) -> TrainConfig:
+        base: dict[str, Any] = dict(
+            algo=algo,
+            env=EnvConfig(n_agents=3, n_consumers=2, n_kinds=2, max_steps=12, kinds_per_consumer=1),
+            model=ModelConfig(n_kinds=2, feat_dim=16, state_dim=8, encoder_hidden=16, hidden=(32,)),
+            run=RunConfig(total_steps=total, num_envs=4, iteration_steps=64),
+            ppo=PPOConfig(batch_size=4, chunk_len=4, epochs=2),
+            sac=SACConfig(buffer_size=100, batch_size=8, learning_starts=24),
+            seed=3, run_dir=str(run_dir), checkpoint_every=1, tensorboard=False, progress=False,
+        )  # fmt: skip
+        return TrainConfig(**{**base, **kw})
+
+    return make
