@@ -1,4 +1,5 @@
-"""Latency and throughput of the LGTC policy network (SPEC §5/§6: 20 Hz decentralized policy).
+"""Latency and throughput of the LGTC policy network (docs/semantics.md §5/§6: 20 Hz decentralized
+policy).
 
 One tick = all agents' actions from their observations: policy forward (encoders, U unfolds
 of the cell, final MLP), a Gaussian sample and the radial clip to v_max, under

@@ -8,7 +8,7 @@ import numpy as np
 
 
 def spec_objective(so: np.ndarray, de: np.ndarray, dist: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """Eq. QP written as in SPEC §3 with a 0/1 matrix, for many assignments at once.
+    """Eq. QP (the paper's Eq. 3) written literally with a 0/1 matrix, for many assignments at once.
 
     ``so`` [N, K], ``de`` [M, K], ``dist`` [N, M], ``a`` [..., N] (-1: inactive) -> [...].
     ``l1 = ||de - A^T so||_F^2``, ``l2 = ||(dist o (sum_l so_l) 1^T + so (1/de)^T) o A||_1``.

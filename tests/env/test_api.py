@@ -121,7 +121,7 @@ def test_scripted_drain_disables_agent():
 
 def test_assignment_sends_agents_to_consumers_that_want_their_kind():
     # Agent 0 carries kind 0 and sits next to consumer 1 (which wants kind 1); agent 1 the
-    # reverse. SPEC's literal Eq. QP (floor 0) finds the swapped, useless assignment cheaper;
+    # reverse. The literal Eq. QP (floor 0) finds the swapped, useless assignment cheaper;
     # the demand floor makes Eq. QP match kinds.
     from lgtc.env.scenario import Scene
 

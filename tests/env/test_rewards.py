@@ -1,4 +1,5 @@
-"""Each reward term of SPEC §2 on hand-built scenes whose values were computed by hand."""
+"""Each reward term of docs/semantics.md §2 on hand-built scenes whose values were computed by
+hand."""
 
 from __future__ import annotations
 

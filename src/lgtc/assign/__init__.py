@@ -1,4 +1,4 @@
-"""Exact, batched solution of the assignment problem Eq. QP (SPEC §3).
+"""Exact, batched solution of the assignment problem Eq. QP (docs/semantics.md §3).
 
 For each instance, every active agent ``i`` is assigned one consumer ``a_i`` so that every
 consumer gets at least one active agent, minimizing ``l1 + l2`` of Eq. QP::

@@ -1,4 +1,5 @@
-"""Fast exact solver of Eq. QP (SPEC §3): batched, branch and bound compiled with numba.
+"""Fast exact solver of Eq. QP (docs/semantics.md §3): batched, branch and bound compiled with
+numba.
 
 The search lives in ``_solve`` (reduction, decomposition, phases), ``_prepare`` (costs,
 components, order), ``_bnb`` (branch and bound), ``_bounds`` (lower bounds) and ``_kernels``

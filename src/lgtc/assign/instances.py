@@ -1,4 +1,5 @@
-"""Random Eq. QP instances drawn like an environment reset (SPEC §1), for tests and benchmarks."""
+"""Random Eq. QP instances drawn like an environment reset (docs/semantics.md §1), for tests and
+benchmarks."""
 
 from __future__ import annotations
 

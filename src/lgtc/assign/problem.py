@@ -1,4 +1,5 @@
-"""Shared pieces of the assignment problem, Eq. QP (SPEC §3): validation, costs, objective.
+"""Shared pieces of the assignment problem, Eq. QP (docs/semantics.md §3): validation, costs,
+objective.
 
 For one instance with supplies ``so`` [N, K], demands ``de`` [M, K] and agent-to-consumer
 distances ``dist`` [N, M], an assignment maps every active agent ``i`` to one consumer ``a_i``.
@@ -7,7 +8,8 @@ Its objective (Eq. QP) is ``l1 + l2`` with
 - ``l1 = sum_m sum_l (de_ml - sum_{i: a_i = m} so_il)^2`` (demand mismatch),
 - ``l2 = sum_i c_{i, a_i}``, ``c_im = dist_im * sum_l so_il + sum_{l: de_ml > 0} so_il / de_ml``.
 
-Terms with ``de_ml = 0`` are skipped in ``1 / de`` (SPEC §3 [choice]).
+Terms with ``de_ml = 0`` are skipped in ``1 / de`` (the literal reading of Eq. (3)); the
+environment passes demands floored at ``EnvConfig.assign_demand_floor`` (docs/semantics.md §3).
 """
 
 from __future__ import annotations

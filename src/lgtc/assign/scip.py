@@ -1,4 +1,5 @@
-"""Reference solver of Eq. QP (SPEC §3): the MIQP, built with PySCIPOpt and solved by SCIP.
+"""Reference solver of Eq. QP (docs/semantics.md §3): the MIQP, built with PySCIPOpt and solved by
+SCIP.
 
 Binaries ``a_im`` (active agents ``i``, consumers ``m``); ``sum_m a_im = 1``; ``sum_i a_im >= 1``
 when there are at least M active agents. Two exact formulations of the objective ``l1 + l2``:

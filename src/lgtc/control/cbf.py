@@ -1,4 +1,5 @@
-"""Decentralized CBF safety filter for single integrators (paper §V, SPEC §7 "Deployment").
+"""Decentralized CBF safety filter for single integrators (paper §V, docs/semantics.md §7
+"Deployment").
 
 Agent ``i`` minimally corrects its own velocity command:
 

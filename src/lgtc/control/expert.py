@@ -1,4 +1,5 @@
-"""The centralized expert (paper §IV, SPEC §4): the upper reference of every evaluation.
+"""The centralized expert (paper §IV, docs/semantics.md §4): the upper reference of every
+evaluation.
 
 With full information it
 

@@ -1,4 +1,4 @@
-"""The batched multi-resource allocation environment (SPEC §1-3)."""
+"""The batched multi-resource allocation environment (docs/semantics.md §1-3)."""
 
 from lgtc.env.config import INSTANTANEOUS, PERSISTENT, EnvConfig, RewardConfig
 from lgtc.env.core import Policy, ResourceEnv

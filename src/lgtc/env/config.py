@@ -1,6 +1,7 @@
-"""Frozen, validated configuration of the resource-allocation task (SPEC §1-3).
+"""Frozen, validated configuration of the resource-allocation task (docs/semantics.md §1-3).
 
-Every default of ``../shared/SPEC.md`` is a field here; derived sizes are properties.
+Every rule of docs/semantics.md §1-3 that has a value is a field here; derived sizes are
+properties.
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ PERSISTENT = 1
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """Gains of the reward terms of SPEC §2 (paper §III.A). Every term is logged separately."""
+    """Gains of the reward terms of docs/semantics.md §2 (paper §III.A). Every term is logged
+    separately."""
 
     g_global: float = 1.0
     """Gain of rw_g: team-wide demand reduction sum_{l,m}(de(t-1) - de(t))."""
@@ -57,7 +59,8 @@ class RewardConfig:
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """The batched multi-resource allocation task (SPEC §1). Defaults are SPEC's."""
+    """The batched multi-resource allocation task (docs/semantics.md §1). Defaults are the paper's
+    where it gives them, else the documented [choice]s."""
 
     n_agents: int = 10
     """N, number of agents (N >= M)."""
@@ -105,7 +108,7 @@ class EnvConfig:
     """Assignment solver for rw_id: 'exact' (fast, proven optimal) or 'scip' (PySCIPOpt reference)."""
     assign_demand_floor: float = 0.01
     """Eq. QP sees demands floored at this value (``max(de_ml, floor)``), so bringing a kind a
-    consumer does not demand costs ``so / floor`` in l2. SPEC's literal choice (skip the
+    consumer does not demand costs ``so / floor`` in l2. The literal reading of Eq. (3) (skip the
     ``de_ml = 0`` terms, ``floor = 0``) makes such mismatches free, and its optimum then sends
     agents to consumers that do not want their kind (see docs/design.md)."""
     reward: RewardConfig = field(default_factory=RewardConfig)
@@ -231,7 +234,7 @@ class EnvConfig:
         _require(
             _finite(self.assign_demand_floor) and self.assign_demand_floor >= 0,
             "assign_demand_floor",
-            "a finite number >= 0 (0: SPEC's literal Eq. QP)",
+            "a finite number >= 0 (0: the literal Eq. QP)",
             self.assign_demand_floor,
         )
         _require(isinstance(self.reward, RewardConfig), "reward", "a RewardConfig", self.reward)

@@ -1,4 +1,5 @@
-"""The batched multi-agent, multi-resource allocation environment (SPEC §1-3, paper §II-III.A).
+"""The batched multi-agent, multi-resource allocation environment (docs/semantics.md §1-3, paper
+§II-III.A).
 
 ``B`` independent environments of ``N`` agents and ``M`` consumers are stepped together as
 tensors; ``step`` has no Python loop over environments or agents.
@@ -238,8 +239,8 @@ class ResourceEnv:
         self.assign_optimal[idx] = res.optimal.to(self.device)
 
     def observe(self, pair_dist: torch.Tensor | None = None) -> Obs:
-        """The team observation (SPEC §1): local data per agent plus the graph support ``S``.
-        ``pair_dist`` may pass the current agent-to-agent distances ``[B, N, N]``."""
+        """The team observation (docs/semantics.md §1): local data per agent plus the graph
+        support ``S``. ``pair_dist`` may pass the current agent-to-agent distances ``[B, N, N]``."""
         return Obs(
             agent_pos=self.pos.clone(),
             agent_supply=self.supply.clone(),
@@ -354,7 +355,7 @@ class ResourceEnv:
         self.steps += 1
         assign_used = self.assignment.clone()
 
-        # Events that change supplies or demands trigger a new assignment (SPEC §3).
+        # Events that change supplies or demands trigger a new assignment (docs/semantics.md §3).
         changed = (q.sum((1, 2, 3)) > 0) | newly_disabled.any(-1) | drained
         self._reassign(changed.nonzero().squeeze(-1))
 

@@ -1,4 +1,4 @@
-"""Resource delivery for one step, as pure tensor functions (SPEC §1).
+"""Resource delivery for one step, as pure tensor functions (docs/semantics.md §1).
 
 Ordering rule: when several agents are at the same consumer on the same step, they are served
 in increasing agent index. Agent ``i`` releases ``q_i = clip(de - sum_{j<i at m} so_j, 0, so_i)``

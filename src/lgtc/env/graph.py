@@ -1,4 +1,4 @@
-"""Communication graph and geometry helpers (SPEC §1)."""
+"""Communication graph and geometry helpers (docs/semantics.md §1)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The structured observation of the batched environment (SPEC §1, paper §II).
+"""The structured observation of the batched environment (docs/semantics.md §1, paper §II).
 
 Agent ``i`` observes only its own position and supply, every consumer's position, radius and
 outstanding demand, and the kinds' depletion modes; what it learns of other agents comes only

@@ -1,10 +1,10 @@
-"""PettingZoo ``ParallelEnv`` view of ONE resource-allocation environment (SPEC §1-2).
+"""PettingZoo ``ParallelEnv`` view of ONE resource-allocation environment (docs/semantics.md §1-2).
 
 ``ResourceParallelEnv`` wraps a :class:`~lgtc.env.core.ResourceEnv` with ``batch_size=1``
 and exposes the per-agent flat observation of :func:`~lgtc.env.obs.flatten_obs` as
-float32 numpy vectors, velocities as ``Box`` actions, and the reward terms of SPEC §2 in
-``infos``. Agents are named ``"agent_0" .. "agent_{N-1}"`` (index ``i`` is row ``i`` of the
-batched tensors).
+float32 numpy vectors, velocities as ``Box`` actions, and the reward terms of
+docs/semantics.md §2 in ``infos``. Agents are named ``"agent_0" .. "agent_{N-1}"`` (index
+``i`` is row ``i`` of the batched tensors).
 
 Episode end and disabled agents:
 
@@ -87,14 +87,14 @@ class ResourceParallelEnv(ParallelEnv):
 
     Observations: ``float32`` numpy ``(obs_dim,)`` per agent (see :func:`observation_box`).
     Actions: a velocity ``u`` of shape ``(n,)`` in ``Box([-v_max, v_max]^n)``. The box's
-    corners are faster than ``v_max``, so the wrapper applies the documented rule of SPEC §1:
-    **radial clip** ``u <- u * min(1, v_max / |u|_2)`` (direction kept). A NaN or infinite
-    action raises ``ValueError``. Every live agent must be given an action; actions for
-    unknown or finished agents raise ``ValueError``.
+    corners are faster than ``v_max``, so the wrapper applies the documented rule of
+    docs/semantics.md §1: **radial clip** ``u <- u * min(1, v_max / |u|_2)`` (direction
+    kept). A NaN or infinite action raises ``ValueError``. Every live agent must be given an
+    action; actions for unknown or finished agents raise ``ValueError``.
 
-    ``infos[agent]`` holds each reward term of SPEC §2 (``"rw_id"``, ... as floats, they sum
-    to the reward), ``"assignment"`` (the consumer of Eq. QP used for ``rw_id``; -1 if none),
-    ``"active"``, and the team's running ``"demand_satisfied"`` and step ``"collisions"``.
+    ``infos[agent]`` holds each reward term of docs/semantics.md §2 (``"rw_id"``, ... as floats,
+    they sum to the reward), ``"assignment"`` (the consumer of Eq. QP used for ``rw_id``; -1 if
+    none), ``"active"``, and the team's running ``"demand_satisfied"`` and step ``"collisions"``.
 
     ``render_mode="rgb_array"``: ``render()`` returns an ``[H, W, 3]`` uint8 frame
     (:mod:`lgtc.env.render`).

@@ -1,5 +1,5 @@
-"""The reward terms of SPEC §2 (paper §III.A, the sum rw_i = rw_id + rw_im + ...), as a pure
-function of one step's transition. Every term is ``[B, N]`` and returned separately.
+"""The reward terms of docs/semantics.md §2 (paper §III.A, Eq. 2: rw_i = rw_id + rw_im + ...),
+as a pure function of one step's transition. Every term is ``[B, N]`` and returned separately.
 
 Disabled agents (and agents of no term) receive 0 for every term.
 """
@@ -41,7 +41,7 @@ class Transition:
 
 
 def reward_terms(tr: Transition, g: RewardConfig, eps: float) -> dict[str, torch.Tensor]:
-    """Each reward term ``[B, N]`` of SPEC §2 for one transition."""
+    """Each reward term ``[B, N]`` of docs/semantics.md §2 for one transition."""
     act = tr.active.to(tr.pos.dtype)  # [B, N]
     N = tr.pos.shape[1]
 

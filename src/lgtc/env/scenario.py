@@ -1,4 +1,4 @@
-"""Randomized reset of the task (SPEC §1): kinds, quantities and positions.
+"""Randomized reset of the task (docs/semantics.md §1): kinds, quantities and positions.
 
 Guarantees, per environment and kind ``l``: ``sum_i so_il <= sum_m de_ml`` (the paper's
 assumption, §II) and that every demanded kind is carried by at least one agent. Agents carry

@@ -1,5 +1,5 @@
-"""The LGTC network (paper §III.B, SPEC §5): encoders, graph filter, cluster-consensus cell,
-policy / value / vector-value networks and the contraction regularizer."""
+"""The LGTC network (paper §III.B, docs/semantics.md §5): encoders, graph filter,
+cluster-consensus cell, policy / value / vector-value networks and the contraction regularizer."""
 
 from lgtc.models.config import ModelConfig
 from lgtc.models.critics import SoftQNet

@@ -1,6 +1,7 @@
-"""Frozen, validated configuration of the LGTC network and its baselines (SPEC §5, paper §III.B).
+"""Frozen, validated configuration of the LGTC network and its baselines (docs/semantics.md §5,
+paper §III.B).
 
-Every field has a docstring; derived sizes are properties. ``ModelConfig()`` gives SPEC's
+Every field has a docstring; derived sizes are properties. ``ModelConfig()`` gives the paper's
 defaults (``G = F = 64``, final MLP ``[256, 256]``, semi-implicit Euler).
 """
 
@@ -30,7 +31,7 @@ class ModelConfig:
     n_kinds: int = 4
     """K, number of resource kinds (size of the learned kind embedding table)."""
     variant: str = "lgtc"
-    """'lgtc': cluster-consensus graph ODE (Eq. model-dynamics); 'ippo': the consensus-free
+    """'lgtc': cluster-consensus graph ODE (paper Eq. 6); 'ippo': the consensus-free
     baseline of paper §IV (no state, attention on the current input only)."""
     feat_dim: int = 64
     """G, width of the consumer features Phi_m and agent features Psi_i (and of Delta)."""

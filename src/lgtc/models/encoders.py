@@ -1,4 +1,5 @@
-"""DeepSets encoders of consumers and agents over resource kinds (paper §III.B, SPEC §5).
+"""DeepSets encoders of consumers and agents over resource kinds (paper §III.B, docs/semantics.md
+§5).
 
 Consumer features ``Phi_m = phi2( sum_l phi1(d_m, R_m, de_ml, kappa_ml) )`` and agent features
 ``Psi_i = psi2( sum_l psi1(p_i, so_il, kappa_il) )``: the sum runs over the kinds ``l`` that the

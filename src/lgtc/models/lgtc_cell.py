@@ -1,4 +1,4 @@
-"""The LGTC cell: cluster-consensus graph ODE of paper §III.B, Eq. (model-dynamics).
+"""The LGTC cell: cluster-consensus graph ODE of paper §III.B, Eq. 6 (docs/semantics.md §5).
 
 Team state ``x in R^{N x F}`` (batched ``[B, N, F]``), consumer features ``Phi [B, M, G]``,
 input ``Delta [B, N, G]``, support ``S [B, N, N]``:
@@ -78,7 +78,7 @@ class CellOutput(NamedTuple):
 
 
 class LGTCCell(nn.Module):
-    """Eq. (model-dynamics) with the fused semi-implicit Euler solver.
+    """Eq. 6 of the paper with the fused semi-implicit Euler solver.
 
     Args:
         feat_dim: G.
@@ -184,7 +184,7 @@ class LGTCCell(nn.Module):
         p: CellParams,
         want_xi: bool = True,
     ) -> CellOutput:
-        """One unfold (one neighbour exchange) of Eq. (model-dynamics).
+        """One unfold (one neighbour exchange) of Eq. 6.
 
         Args:
             x: ``[B, N, F]`` state.

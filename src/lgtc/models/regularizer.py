@@ -1,4 +1,4 @@
-"""Contraction rate of Theorem 1 and the regularizer Pi (paper §III.C, SPEC §5).
+"""Contraction rate of Theorem 1 and the regularizer Pi (paper §III.C, docs/semantics.md §5).
 
 Jacobian of the LGTC ODE w.r.t. the state (gate f treated as an input, as in Theorem 1):
 ``J = -(diag(tau + f) + Abar (x) S)``. Its infinity log-norm is, entry (agent i, feature q),
@@ -18,7 +18,7 @@ with ``0 < c_h <= c`` when ``c > 0`` and ``c_h -> c`` as ``h -> 0``. Both are up
 how slowly differences may decay: the measured rate (``-log`` of the ratio of distances, per
 unit time) is at least ``c_h``; it is larger when the triangle inequality is loose.
 
-Pi (SPEC §5 [choice]: grows as the conditions are approached or violated), with
+Pi (docs/semantics.md §5 [choice]: grows as the conditions are approached or violated), with
 ``sp(z) = softplus(beta z) / beta``:
 
     Pi = mean_{b, i active, q} sp(m_c - c_iq) + mean_q sp(m_tau - tau_q)

@@ -1,5 +1,5 @@
-"""Reward and state clustering (paper Fig. 3, SPEC §7 "agents' rewards cluster with the groups
-they form").
+"""Reward and state clustering (paper Fig. 3, docs/semantics.md §7: agents' rewards cluster
+with the groups they form).
 
 One seeded episode of the training task with the deterministic policy; the value network runs
 alongside it on the same observations (its LGTC state is what the paper plots). At the end:

@@ -1,5 +1,5 @@
-"""Discharging scenario (paper Figs. 6-7, SPEC §7): a battery is drained, the agent lands, and
-the team reallocates.
+"""Discharging scenario (paper Figs. 6-7, docs/semantics.md §7): a battery is drained, the agent
+lands, and the team reallocates.
 
 Scenario: ``N = 5`` agents, ``M = 3`` consumers and one persistent resource, the battery. The
 network was trained with ``K`` kinds, so the task keeps the checkpoint's ``K`` and kind modes

@@ -23,8 +23,8 @@ PAPER = {
 }
 SCALE_NOTE = (
     "Absolute returns are not comparable with the paper's numbers: the reward terms and gains "
-    "are this project's (SPEC §2) and the paper does not give its gains; compare the trends "
-    "and the gap to the expert."
+    "are this project's (docs/semantics.md §2) and the paper does not give its gains; compare "
+    "the trends and the gap to the expert."
 )
 
 
@@ -48,7 +48,9 @@ def _scaling(d: dict, root: Path) -> list[str]:
     out.append("")
     out.append(_img(root, root / "scaling" / "scaling_demand.png", "demand satisfied vs N and M"))
     out.append("")
-    out.append("*Demand satisfied (SPEC §7 metric; the paper reports only the reward).*")
+    out.append(
+        "*Demand satisfied (the metric of docs/semantics.md §7; the paper reports only the reward).*"
+    )
     method = d["method"]
     for s in d["sweeps"].values():
         x = "N" if s["x"] == "n_agents" else "M"

@@ -1,5 +1,5 @@
-"""One command for the paper's evaluation (SPEC §7): scaling, clustering, discharging, and the
-learning comparison if its results exist; then a single Markdown report.
+"""One command for the paper's evaluation (docs/semantics.md §7): scaling, clustering, discharging,
+and the learning comparison if its results exist; then a single Markdown report.
 
 Layout of ``out``: ``scaling/``, ``clustering/``, ``discharge/`` (each ``results.json`` and
 its PNGs), ``compare/`` (figures of ``lgtc.eval.experiments.compare`` when available), ``reproduce.json``

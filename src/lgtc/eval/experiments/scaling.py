@@ -1,4 +1,4 @@
-"""Scaling against the centralized expert (paper Fig. 5, SPEC §7).
+"""Scaling against the centralized expert (paper Fig. 5, docs/semantics.md §7).
 
 The policy trained at ``N = 10, M = 4`` runs deterministically (Gaussian mean) with the same
 weights as ``N`` varies at fixed ``M`` and as ``M`` varies at fixed ``N``; the expert
