@@ -9,7 +9,7 @@ from typing import Annotated
 import tyro
 
 from lgtc.algos.config import TrainConfig
-from lgtc.algos.registry import ALGOS, TRAINERS
+from lgtc.algos.registry import ALGOS, TRAINER_NAMES
 
 #: Flags ``train --resume`` accepts besides itself (a resumed run keeps its own config).
 _RESUME_FLAGS = ("--resume", "--extend-to", "--extend_to")
@@ -68,7 +68,7 @@ def check_train_flags(args: list[str]) -> str | None:
     used = ALGOS[algo].trainer
     for f in flags:
         section = f[2:].split(".", 1)[0]
-        if "." in f and section in TRAINERS and section != used:
+        if "." in f and section in TRAINER_NAMES and section != used:
             return (
                 f"{f} is a setting of the {section} methods; algo {algo} trains with {used} "
                 f"(its settings are --{used}.*)"

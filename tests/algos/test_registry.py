@@ -11,7 +11,7 @@ import torch
 
 from lgtc.algos import ALGOS, AlgoSpec, Trainer, algo_spec
 from lgtc.algos.mixers import QMixer, VDNMixer
-from lgtc.algos.registry import learned_reward, team_reward
+from lgtc.algos.registry import TRAINER_NAMES, learned_reward, team_reward
 from lgtc.algos.runner import TRAINERS, iterate, make_trainer
 
 SRC = Path(__file__).parents[2] / "src" / "lgtc"
@@ -50,6 +50,7 @@ def test_rows_are_validated():
             AlgoSpec(**{**good, **bad})
     with pytest.raises(ValueError, match=r"accepted values are .*lgtc-ippo"):
         algo_spec("mappo")
+    assert set(TRAINERS) == set(TRAINER_NAMES)  # every kind of trainer has its class
     assert [s.label for s in ALGOS.values()] == ["LGTC-IPPO", "IPPO", "MOMAPPO", "VDN-SAC", "QMIX-SAC"]  # fmt: skip
 
 

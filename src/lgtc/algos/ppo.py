@@ -1,9 +1,10 @@
 """IPPO / LGTC-IPPO / MOMAPPO training on the batched environment (paper §III.C, Table I).
 
 Decentralized training and execution: parameters are shared across agents, but each agent's
-advantage and value come from its own reward (IPPO). Policy and value are two networks of one
-architecture with separate parameters. The recurrent LGTC state is handled by stored states
-and BPTT over sequence chunks (see ``lgtc.algos.buffer``).
+advantage and value come from its own reward (IPPO; ``AlgoSpec.reward``). Policy and value are
+two networks of one architecture with separate parameters; the method's row of ``ALGOS`` gives
+the variant, the critic head and whether the regularizer is added. The recurrent LGTC state is
+handled by stored states and BPTT over sequence chunks (see ``lgtc.algos.buffer``).
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ import torch
 from lgtc.models.config import VARIANTS
 from lgtc.validation import requirer
 
-TRAINERS = ("ppo", "sac")
+TRAINER_NAMES = ("ppo", "sac")
 VALUE_HEADS = {"ppo": ("value", "vector_value"), "sac": ("soft_q",)}
 MIXERS = ("vdn", "qmix")
 REWARDS = ("agent", "team")
@@ -57,7 +57,7 @@ class AlgoSpec:
     """Relative training time per environment step (orders the comparison's parallel runs)."""
 
     def __post_init__(self) -> None:
-        _require(self.trainer in TRAINERS, "trainer", f"one of {TRAINERS}", self.trainer)
+        _require(self.trainer in TRAINER_NAMES, "trainer", f"one of {TRAINER_NAMES}", self.trainer)
         _require(self.variant in VARIANTS, "variant", f"one of {VARIANTS}", self.variant)
         heads = VALUE_HEADS[self.trainer]
         _require(self.value_head in heads, "value_head", f"one of {heads}", self.value_head)

@@ -215,11 +215,9 @@ def demo_command(
         f"[demo] trained {tr.env_steps} steps in {train_min:.1f} min; evaluating on {episodes} episodes"
     )
     policy = NetPolicy(tr.policy)
-    res = compare(
-        cfg.env, {"lgtc-ippo": policy, **_baselines(cfg.env)}, episodes, 10_000 + seed, 25
-    )
+    res = compare(cfg.env, {cfg.algo: policy, **_baselines(cfg.env)}, episodes, 10_000 + seed, 25)
     _print_table(res)
-    learning_curve({"LGTC-IPPO": folder / "run" / "progress.csv"}, folder / "learning_curve.png",
+    learning_curve({cfg.spec.label: folder / "run" / "progress.csv"}, folder / "learning_curve.png",
                    reference={"expert": res["expert"]["demand_satisfied"], "heuristic": res["heuristic"]["demand_satisfied"]})  # fmt: skip
     bar_chart({k: v["demand_satisfied"] for k, v in res.items()}, {k: v["demand_satisfied_std"] for k, v in res.items()},
               folder / "demand_satisfied.png", title=f"Default task, {episodes} episodes")  # fmt: skip
