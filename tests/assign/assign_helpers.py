@@ -7,7 +7,9 @@ import itertools
 import numpy as np
 
 
-def spec_objective(so: np.ndarray, de: np.ndarray, dist: np.ndarray, a: np.ndarray) -> np.ndarray:
+def literal_objective(
+    so: np.ndarray, de: np.ndarray, dist: np.ndarray, a: np.ndarray
+) -> np.ndarray:
     """Eq. QP (the paper's Eq. 3) written literally with a 0/1 matrix, for many assignments at once.
 
     ``so`` [N, K], ``de`` [M, K], ``dist`` [N, M], ``a`` [..., N] (-1: inactive) -> [...].
@@ -33,7 +35,7 @@ def brute_force(so: np.ndarray, de: np.ndarray, dist: np.ndarray, act: np.ndarra
         combos = combos[used]
     a = np.full((combos.shape[0], n), -1, dtype=np.int64)
     a[:, idx] = combos
-    return float(spec_objective(so, de, dist, a).min())
+    return float(literal_objective(so, de, dist, a).min())
 
 
 def general_instance(rng: np.random.Generator, n: int, m: int, k: int):

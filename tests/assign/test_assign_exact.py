@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from assign_helpers import brute_force, general_instance, spec_objective
+from assign_helpers import brute_force, general_instance, literal_objective
 
 from lgtc.assign import AssignResult, solve_assignment
 from lgtc.assign.instances import random_instances
@@ -64,7 +64,9 @@ def test_exact_matches_brute_force() -> None:
         best = brute_force(so, de, dist, act)
         got = float(res.objective[0])
         assert got == pytest.approx(best, rel=1e-9, abs=1e-12)
-        assert got == pytest.approx(float(spec_objective(so, de, dist, res.assignment.numpy()[0])))
+        assert got == pytest.approx(
+            float(literal_objective(so, de, dist, res.assignment.numpy()[0]))
+        )
         assert bool(res.optimal[0]) and float(res.gap[0]) == 0.0
         count += 1
     assert count == 360
@@ -81,7 +83,7 @@ def test_reset_like_instances_feasible_and_consistent() -> None:
         assert res.optimal.all() and (res.gap == 0).all()
         a = res.assignment.numpy()
         for b in range(8):
-            want = spec_objective(so[b], de[b], dist[b], a[b])
+            want = literal_objective(so[b], de[b], dist[b], a[b])
             assert float(res.objective[b]) == pytest.approx(float(want), rel=1e-12)
         # batched and one-by-one solves agree
         for b in range(0, 8, 3):
