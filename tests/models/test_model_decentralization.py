@@ -44,15 +44,18 @@ def _setup(cfg: ModelConfig, head: str, seed: int = 0):
 
 
 CASES = [
-    ModelConfig(state_dim=8, feat_dim=8, hidden=(16,), unfolds=1),
-    ModelConfig(state_dim=8, feat_dim=8, hidden=(16,), unfolds=2),
-    ModelConfig(state_dim=8, feat_dim=8, hidden=(16,), unfolds=3),
-    ModelConfig(feat_dim=8, hidden=(16,), variant="ippo"),
+    ModelConfig(state_dim=8, feat_dim=8, hidden=(16,), unfolds=1, encoder="paper"),
+    ModelConfig(state_dim=8, feat_dim=8, hidden=(16,), unfolds=2, encoder="paper"),
+    ModelConfig(state_dim=8, feat_dim=8, hidden=(16,), unfolds=3, encoder="paper"),
+    ModelConfig(feat_dim=8, hidden=(16,), variant="ippo", encoder="paper"),
+    ModelConfig(state_dim=8, feat_dim=8, hidden=(16,), unfolds=1, encoder="relative"),
+    ModelConfig(state_dim=8, feat_dim=8, hidden=(16,), unfolds=2, encoder="relative"),
+    ModelConfig(feat_dim=8, hidden=(16,), variant="ippo", encoder="relative"),
 ]
 
 
 @pytest.mark.parametrize("head", ["policy", "value", "vector_value"])
-@pytest.mark.parametrize("cfg", CASES, ids=lambda c: f"{c.variant}-U{c.unfolds}")
+@pytest.mark.parametrize("cfg", CASES, ids=lambda c: f"{c.variant}-{c.encoder}-U{c.unfolds}")
 def test_non_neighbours_beyond_hop_radius_do_not_matter(cfg: ModelConfig, head: str) -> None:
     gen, net, obs, x = _setup(cfg, head)
     hops = cfg.hops_per_step

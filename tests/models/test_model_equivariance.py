@@ -12,8 +12,10 @@ from lgtc_testkit import net64, random_obs, replace
 from lgtc.models import LGTCNet, ModelConfig
 
 CFGS = [
-    ModelConfig(state_dim=8, feat_dim=8, hidden=(16,), unfolds=2),
-    ModelConfig(feat_dim=8, hidden=(16,), variant="ippo"),
+    ModelConfig(state_dim=8, feat_dim=8, hidden=(16,), unfolds=2, encoder="paper"),
+    ModelConfig(feat_dim=8, hidden=(16,), variant="ippo", encoder="paper"),
+    ModelConfig(state_dim=8, feat_dim=8, hidden=(16,), unfolds=2, encoder="relative"),
+    ModelConfig(feat_dim=8, hidden=(16,), variant="ippo", encoder="relative"),
 ]
 HEADS = ["policy", "value", "vector_value"]
 ATOL = 1e-12
@@ -32,7 +34,7 @@ def _run(net: LGTCNet, obs, x, steps: int = 3):
 
 
 @pytest.mark.parametrize("head", HEADS)
-@pytest.mark.parametrize("cfg", CFGS, ids=lambda c: c.variant)
+@pytest.mark.parametrize("cfg", CFGS, ids=lambda c: f"{c.variant}-{c.encoder}")
 @settings(max_examples=5, deadline=None)
 @given(seed=st.integers(0, 10_000))
 def test_permuting_agents_permutes_outputs(cfg: ModelConfig, head: str, seed: int) -> None:
@@ -58,7 +60,7 @@ def test_permuting_agents_permutes_outputs(cfg: ModelConfig, head: str, seed: in
 
 
 @pytest.mark.parametrize("head", HEADS)
-@pytest.mark.parametrize("cfg", CFGS, ids=lambda c: c.variant)
+@pytest.mark.parametrize("cfg", CFGS, ids=lambda c: f"{c.variant}-{c.encoder}")
 @settings(max_examples=5, deadline=None)
 @given(seed=st.integers(0, 10_000))
 def test_permuting_consumers_leaves_outputs_unchanged(

@@ -36,10 +36,11 @@ def test_cell_state_stays_in_unit_box(seed: int, h: float) -> None:
             assert x.abs().max() <= 1.0
 
 
-def test_net_state_stays_in_unit_box_with_random_params_and_inputs() -> None:
+@pytest.mark.parametrize("encoder", ["paper", "relative"])
+def test_net_state_stays_in_unit_box_with_random_params_and_inputs(encoder: str) -> None:
     gen = torch.Generator().manual_seed(3)
     B, N, M = 3, 8, 3
-    net = net64(ModelConfig(state_dim=16, feat_dim=16, hidden=(32,), unfolds=2))
+    net = net64(ModelConfig(state_dim=16, feat_dim=16, hidden=(32,), unfolds=2, encoder=encoder))
     randomize_(net, gen, scale=1.5)
     x = torch.rand(B, N, 16, generator=gen, dtype=torch.float64) * 2 - 1
     with torch.no_grad():
@@ -147,12 +148,15 @@ def test_literal_parameterization_can_leave_the_box() -> None:
     assert contraction_rate(cell, f, S) < 0
 
 
-def test_net_contraction_with_a_single_consumer() -> None:
+@pytest.mark.parametrize("encoder", ["paper", "relative"])
+def test_net_contraction_with_a_single_consumer(encoder: str) -> None:
     """Full network, M = 1 (the selection, hence f, is the same along both trajectories):
     the distance of two states driven by the same observations obeys the reported bound."""
     gen = torch.Generator().manual_seed(8)
     B, N, T = 2, 7, 300
-    cfg = ModelConfig(state_dim=16, feat_dim=16, hidden=(32,), unfolds=2, ode_step=0.3)
+    cfg = ModelConfig(
+        state_dim=16, feat_dim=16, hidden=(32,), unfolds=2, ode_step=0.3, encoder=encoder
+    )
     net = net64(cfg, seed=1)
     xa = torch.rand(B, N, 16, generator=gen, dtype=torch.float64) * 2 - 1
     xb = -xa

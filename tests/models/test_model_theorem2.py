@@ -3,6 +3,7 @@ trajectory when S has constant row sums inside the cluster blocks (Assumption 3)
 
 from __future__ import annotations
 
+import pytest
 import torch
 from lgtc_testkit import net64, random_cell, random_obs, replace
 
@@ -83,12 +84,15 @@ def _connected_rows(pos: torch.Tensor, radius: float) -> torch.Tensor:
     return A / A.sum(-1, keepdim=True)
 
 
-def test_net_single_consumer_team_reaches_consensus_on_switching_graphs() -> None:
+@pytest.mark.parametrize("encoder", ["paper", "relative"])
+def test_net_single_consumer_team_reaches_consensus_on_switching_graphs(encoder: str) -> None:
     """Full network with M = 1: every agent selects the same consumer (same f) and every row of
     S sums to 1, so the whole team is one cluster, whatever the (switching) topology."""
     gen = torch.Generator().manual_seed(2)
     N = 9
-    cfg = ModelConfig(state_dim=16, feat_dim=16, hidden=(32,), unfolds=2, ode_step=0.3)
+    cfg = ModelConfig(
+        state_dim=16, feat_dim=16, hidden=(32,), unfolds=2, ode_step=0.3, encoder=encoder
+    )
     net = net64(cfg, seed=3)
     x = torch.rand(1, N, 16, generator=gen, dtype=torch.float64) * 2 - 1
     obs = random_obs(1, N, 1, gen=gen)

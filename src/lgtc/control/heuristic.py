@@ -19,6 +19,7 @@ from lgtc.control.common import is_number, p_control, require
 from lgtc.env.config import PERSISTENT, EnvConfig
 from lgtc.env.core import ResourceEnv
 from lgtc.env.obs import Obs
+from lgtc.env.targets import nearest_wanting
 
 
 @dataclass(frozen=True)
@@ -51,20 +52,11 @@ class NearestDemandHeuristic:
 
     def targets(self, env: ResourceEnv, obs: Obs) -> tuple[torch.Tensor, torch.Tensor]:
         """Chosen consumer ``[B, N]`` (long) and whether there is one ``[B, N]`` (bool)."""
-        tol = self.cfg.tol
-        carries = obs.agent_supply > tol  # [B, N, K]
-        wants = obs.consumer_demand > tol  # [B, M, K]
-        match = (carries.unsqueeze(2) & wants.unsqueeze(1)).any(-1)  # [B, N, M]
-        dist = (obs.agent_pos.unsqueeze(2) - obs.consumer_pos.unsqueeze(1)).norm(dim=-1)
-        inside = dist <= obs.consumer_radius.unsqueeze(1)  # [B, N, M]
-        pers = (obs.kind_mode == PERSISTENT).to(carries.device)  # [K]
-        demands = env.demand0 > tol  # [B, M, K], the consumers' demanded kinds
-        serving = (carries & pers).unsqueeze(2) & demands.unsqueeze(1)  # [B, N, M, K]
-        match = match | (serving.any(-1) & inside)
-        score = dist.masked_fill(~match, float("inf"))
-        target = score.argmin(-1)  # [B, N]
-        has = match.any(-1) & obs.active
-        return target, has
+        pers = (obs.kind_mode == PERSISTENT).to(obs.agent_supply.device)  # [K]
+        return nearest_wanting(
+            obs.agent_pos, obs.agent_supply, obs.consumer_pos, obs.consumer_radius,
+            obs.consumer_demand, env.demand0, pers, obs.active, self.cfg.tol,
+        )  # fmt: skip
 
     def __call__(self, env: ResourceEnv, obs: Obs) -> torch.Tensor:
         target, has = self.targets(env, obs)

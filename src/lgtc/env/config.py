@@ -13,6 +13,8 @@ from lgtc.validation import require as _require
 
 INSTANTANEOUS = 0
 PERSISTENT = 1
+ASSIGN_TARGETS = ("assignment", "nearest")
+GLOBAL_SHARES = ("team", "own")
 
 
 @dataclass(frozen=True)
@@ -37,9 +39,32 @@ class RewardConfig:
     """rw_id: gamma_id > 0, paid per step while inside the assigned consumer's area."""
     g_boundary: float = 1.0
     """rw_b: penalty gain on the distance the commanded motion pushed past the arena boundary."""
+    assign_target: str = "assignment"
+    """Target of rw_id: 'assignment' (the Eq. QP optimum, paper) or 'nearest' (the nearest
+    consumer still wanting a kind the agent carries, which its own observation shows;
+    ``lgtc.env.targets``)."""
+    global_share: str = "team"
+    """rw_g: 'team' (every agent gets the team's demand reduction, paper) or 'own' (each agent
+    gets the part of the reduction it made: its instantaneous release plus the change of its
+    persistent delivery; the shares sum to the team's reduction, except that an agent disabled
+    on a step, which gets no reward, is not paid its share)."""
 
     def __post_init__(self) -> None:
+        _require(
+            self.assign_target in ASSIGN_TARGETS,
+            "RewardConfig.assign_target",
+            f"one of {ASSIGN_TARGETS}",
+            self.assign_target,
+        )
+        _require(
+            self.global_share in GLOBAL_SHARES,
+            "RewardConfig.global_share",
+            f"one of {GLOBAL_SHARES}",
+            self.global_share,
+        )
         for name in self.__dataclass_fields__:
+            if name in ("assign_target", "global_share"):
+                continue
             v = getattr(self, name)
             _require(
                 isinstance(v, (int, float)) and math.isfinite(v) and v >= 0,

@@ -24,6 +24,7 @@ from lgtc.env.graph import pairwise_dist, support_matrix
 from lgtc.env.obs import Obs
 from lgtc.env.rewards import SATISFIED_TOL, TERMS, Transition, reward_terms
 from lgtc.env.scenario import Scene, sample_scene
+from lgtc.env.targets import nearest_wanting
 
 
 class ResourceEnv:
@@ -83,6 +84,7 @@ class ResourceEnv:
         self.steps = torch.zeros(B, dtype=torch.long, device=self.device)
         self.outstanding = torch.zeros(B, M, K, **f)
         self.pers_met_sum = torch.zeros(B, **f)  # sum over steps of persistent demand met
+        self.pers_delivered = torch.zeros(B, N, **f)  # persistent quantity each agent delivers
         self.collisions = torch.zeros(B, dtype=torch.long, device=self.device)
 
     def reset(self, seed: int | None = None, env_index: int | None = None) -> Obs:
@@ -150,7 +152,9 @@ class ResourceEnv:
         self.pers_met_sum[idx] = 0.0
         self.collisions[idx] = 0
         at = at_consumer(self._dist(idx), self.radius[idx], self.active[idx])
-        self.outstanding[idx] = self._outstanding(at, self.supply[idx], idx)[0]
+        out, deliv = self._outstanding(at, self.supply[idx], idx)
+        self.outstanding[idx] = out
+        self.pers_delivered[idx] = deliv.sum((2, 3))
         self._reassign(idx)
 
     def reset_where(self, mask: torch.Tensor) -> Obs:
@@ -167,7 +171,7 @@ class ResourceEnv:
     _STATE = (
         "pos", "supply", "supply0", "consumer_pos", "demand0", "remaining", "radius", "active",
         "contributed", "assignment", "assign_optimal", "steps", "outstanding", "pers_met_sum",
-        "collisions",
+        "pers_delivered", "collisions",
     )  # fmt: skip
 
     def state_dict(self) -> dict[str, torch.Tensor]:
@@ -231,6 +235,17 @@ class ResourceEnv:
         self.assignment[idx] = res.assignment.to(self.device)
         self.assign_optimal[idx] = res.optimal.to(self.device)
 
+    def _reward_target(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The consumer ``rw_id`` aims each agent at ``[B, N]`` and whether it has one: the
+        Eq. QP assignment, or the nearest wanting consumer in the current state (before the
+        step's motion; ``RewardConfig.assign_target``)."""
+        if self.cfg.reward.assign_target == "assignment":
+            return self.assignment.clamp_min(0), self.assignment >= 0
+        return nearest_wanting(
+            self.pos, self.supply, self.consumer_pos, self.radius, self.outstanding, self.demand0,
+            self._pers > 0, self.active,
+        )  # fmt: skip
+
     def observe(self, pair_dist: torch.Tensor | None = None) -> Obs:
         """The team observation (SPEC §1): local data per agent plus the graph support ``S``.
         ``pair_dist`` may pass the current agent-to-agent distances ``[B, N, N]``."""
@@ -288,6 +303,7 @@ class ResourceEnv:
         newly_disabled = self._disable_empty() if c.discharging else torch.zeros_like(self.active)
         rewarded = self.active.clone()  # agents in the game for this step's reward
         u = u * self.active.unsqueeze(-1)  # disabled agents stop
+        target, has_target = self._reward_target()  # chosen from what the agents observe now
 
         pos_prev = self.pos
         raw = pos_prev + c.dt * u
@@ -320,7 +336,6 @@ class ResourceEnv:
             newly_disabled = newly_disabled | self._disable_empty()  # landed at end of step
 
         pair = pairwise_dist(pos, pos)  # [B, N, N]
-        target = self.assignment.clamp_min(0)
         tr = Transition(
             pos_prev=pos_prev,
             pos=pos,
@@ -330,15 +345,17 @@ class ResourceEnv:
             required=required,
             released_inst=q,
             delivered_pers=deliv,
+            delivered_pers_prev=self.pers_delivered,
             completed=completed,
             contributed=self.contributed,
             target_pos=self.consumer_pos.gather(1, target.unsqueeze(-1).expand(-1, -1, c.dim)),
             target_radius=self.radius.gather(1, target),
-            has_target=self.assignment >= 0,
+            has_target=has_target,
             pair_dist=pair,
             active=rewarded,
         )
         terms = reward_terms(tr, c.reward, c.collision_eps)
+        self.pers_delivered = deliv.sum((2, 3))
         reward = torch.stack([terms[k] for k in TERMS]).sum(0)
 
         both = self.active.unsqueeze(2) & self.active.unsqueeze(1)

@@ -31,6 +31,7 @@ class Transition:
     required: torch.Tensor  # [B, M] bool, consumer had outstanding demand to serve this step
     released_inst: torch.Tensor  # [B, N, M, K] instantaneous quantities released
     delivered_pers: torch.Tensor  # [B, N, M, K] persistent quantities being delivered
+    delivered_pers_prev: torch.Tensor  # [B, N] persistent quantity each agent delivered at t-1
     completed: torch.Tensor  # [B, M, K] bool, instantaneous demand fully met on this step
     contributed: torch.Tensor  # [B, N, M, K] bool, agent ever released to that demand
     target_pos: torch.Tensor  # [B, N, n] position of the assigned consumer d_{a_i}
@@ -46,8 +47,12 @@ def reward_terms(tr: Transition, g: RewardConfig, eps: float) -> dict[str, torch
     N = tr.pos.shape[1]
 
     # rw_g: team-wide demand reduction sum_{l,m} (de_ml(t-1) - de_ml(t)).
-    reduction = (tr.outstanding_prev - tr.outstanding).sum(dim=(1, 2))  # [B]
-    rw_g = g.g_global * reduction.unsqueeze(1) * act
+    if g.global_share == "team":
+        reduction = (tr.outstanding_prev - tr.outstanding).sum(dim=(1, 2))  # [B]
+        rw_g = g.g_global * reduction.unsqueeze(1) * act
+    else:  # agent i's part: its release plus the change of its persistent delivery
+        own = tr.released_inst.sum((2, 3)) + tr.delivered_pers.sum((2, 3)) - tr.delivered_pers_prev
+        rw_g = g.g_global * own * act
 
     # rw_s: every consumer with outstanding demand has at least one agent releasing at it.
     releasing = (tr.released_inst + tr.delivered_pers).sum(-1) > 0  # [B, N, M]

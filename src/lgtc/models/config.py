@@ -13,6 +13,7 @@ from lgtc.validation import is_number as _is_real
 from lgtc.validation import requirer
 
 VARIANTS = ("lgtc", "ippo")
+ENCODERS = ("paper", "relative")
 ACTIVATIONS = ("tanh", "relu", "elu", "silu")
 LOG_STD_MODES = ("param", "state")
 CONSUMER_POOLS = ("sum", "mean")
@@ -32,6 +33,16 @@ class ModelConfig:
     variant: str = "lgtc"
     """'lgtc': cluster-consensus graph ODE (Eq. model-dynamics); 'ippo': the consensus-free
     baseline of paper §IV (no state, attention on the current input only)."""
+    encoder: str = "paper"
+    """'paper': consumer features Phi_m from absolute positions, the same for every agent
+    (paper §III.B, literal); 'relative': adds agent-relative pair features P_im that score the
+    attention, a learned attention prior and the neighbours' relative positions
+    (``lgtc.models.relative``, docs/design.md)."""
+    neighbor_scales: tuple[float, ...] = (0.05, 0.1, 0.2)
+    """'relative' encoder: initial length scales of the neighbour kernels (learned; empty:
+    no neighbour features). See ``relative.NeighborEncoder``."""
+    attention_prior: bool = True
+    """'relative' encoder: add the learned prior ``w . cues_im`` to the attention logits."""
     feat_dim: int = 64
     """G, width of the consumer features Phi_m and agent features Psi_i (and of Delta)."""
     state_dim: int = 64
@@ -91,6 +102,20 @@ class ModelConfig:
             v = getattr(self, name)
             _require(_is_int(v) and v >= 1, name, "an integer >= 1", v)
         _require(self.variant in VARIANTS, "variant", f"one of {VARIANTS}", self.variant)
+        _require(self.encoder in ENCODERS, "encoder", f"one of {ENCODERS}", self.encoder)
+        _require(
+            isinstance(self.neighbor_scales, tuple)
+            and all(_is_real(v) and v > 0 for v in self.neighbor_scales),
+            "neighbor_scales",
+            "a tuple of finite numbers > 0 (possibly empty)",
+            self.neighbor_scales,
+        )
+        _require(
+            isinstance(self.attention_prior, bool),
+            "attention_prior",
+            "True or False",
+            self.attention_prior,
+        )
         _require(
             _is_real(self.ode_step) and self.ode_step > 0,
             "ode_step",
@@ -177,11 +202,23 @@ class ModelConfig:
         return self.unfolds * self.ode_step
 
     @property
+    def relative(self) -> bool:
+        """Whether the agent-relative encoder is used."""
+        return self.encoder == "relative"
+
+    @property
+    def neighbor_features(self) -> int:
+        """Width of the neighbour features in y (0 without them)."""
+        if not (self.relative and self.neighbor_scales):
+            return 0
+        return len(self.neighbor_scales) * (self.dim + 1) + self.dim + 2
+
+    @property
     def output_dim(self) -> int:
-        """Size of y: [x, Xi Phi, Delta, p] (lgtc) or [(Xi o Phi)_argmax, Delta, p] (ippo)."""
-        if self.has_state:
-            return self.state_dim + 2 * self.feat_dim + self.dim
-        return 2 * self.feat_dim + self.dim
+        """Size of y. 'paper': [x, Xi Phi, Delta, p] (lgtc) or [(Xi o Phi)_argmax, Delta, p]
+        (ippo). 'relative': [x, Xi P, Xi (d - p), Nb, Delta, p] (no x for ippo)."""
+        att = self.feat_dim + (self.dim if self.relative else 0)
+        return self.state_features + att + self.neighbor_features + self.feat_dim + self.dim
 
     @property
     def trunk_dim(self) -> int:

@@ -51,6 +51,18 @@ import torch.nn.functional as F_
 from torch import nn
 
 
+def attention_logits(
+    q: torch.Tensor, keys_t: torch.Tensor, bias: torch.Tensor | None = None
+) -> torch.Tensor:
+    """``q [B, N, G]`` against ``keys_t`` ``[B, G, M]`` (shared) or ``[B, N, G, M]`` (per agent),
+    plus ``bias [B, N, M]``: the logits ``[B, N, M]`` of the attention Xi."""
+    if keys_t.dim() == 3:
+        logits = torch.bmm(q, keys_t)
+    else:
+        logits = torch.matmul(q.unsqueeze(-2), keys_t).squeeze(-2)
+    return logits if bias is None else logits + bias
+
+
 class CellParams(NamedTuple):
     """Tensors derived from the parameters alone (see ``LGTCCell.derived``)."""
 
@@ -183,6 +195,7 @@ class LGTCCell(nn.Module):
         gate_table: torch.Tensor,
         p: CellParams,
         want_xi: bool = True,
+        logit_bias: torch.Tensor | None = None,
     ) -> CellOutput:
         """One unfold (one neighbour exchange) of Eq. (model-dynamics).
 
@@ -190,16 +203,19 @@ class LGTCCell(nn.Module):
             x: ``[B, N, F]`` state.
             S: ``[B, N, N]`` support (disabled agents already masked).
             delta_bx: ``[B, N, G]``, ``Delta + b_x``.
-            phi_t: ``[B, G, M]``, ``Phi^T``.
+            phi_t: ``[B, G, M]``, ``Phi^T`` (the paper), or per-agent keys ``[B, N, G, M]``
+                (the agent-relative pair features ``P_i^T``, ``lgtc.models.relative``).
             gate_table: ``[B, M, F]``, ``relu(W Phi_m + b)`` for every consumer.
             p: ``derived()``.
             want_xi: compute the softmax (only the last unfold's is returned).
+            logit_bias: ``[B, N, M]`` added to the attention logits (the relative encoder's
+                prior), or None.
 
         Returns:
             ``CellOutput`` (``xi`` is None when ``want_xi`` is False).
         """
         z = self.exchange(x, S, p)
-        logits = torch.bmm(torch.tanh(z[..., : self.G] + delta_bx), phi_t)  # [B, N, M]
+        logits = attention_logits(torch.tanh(z[..., : self.G] + delta_bx), phi_t, logit_bias)
         sel = logits.argmax(dim=-1)
         f = torch.gather(gate_table, 1, sel.unsqueeze(-1).expand(-1, -1, self.F))
         x_next = self.advance(z, f, p)
@@ -213,6 +229,8 @@ class LGTCCell(nn.Module):
         delta: torch.Tensor,
         phi: torch.Tensor,
         params: CellParams | None = None,
+        keys: torch.Tensor | None = None,
+        logit_bias: torch.Tensor | None = None,
     ) -> CellOutput:
         """One environment step: U unfolds from ``x``.
 
@@ -220,19 +238,22 @@ class LGTCCell(nn.Module):
             x: ``[B, N, F]`` state, entries in [-1, 1].
             S: ``[B, N, N]`` support (disabled agents masked out).
             delta: ``[B, N, G]`` input Delta.
-            phi: ``[B, M, G]`` consumer features.
+            phi: ``[B, M, G]`` consumer features (they drive the gate ``f``).
             params: ``derived()`` if the caller already has it (e.g. once per sequence).
+            keys: ``[B, N, M, G]`` per-agent attention keys (None: ``phi``, the paper's).
+            logit_bias: ``[B, N, M]`` added to the attention logits, or None.
 
         Returns:
             ``CellOutput`` with the state after U unfolds and the last unfold's Xi, f, selection.
         """
         p = self.derived() if params is None else params
         delta_bx = delta + self.b_x
-        phi_t = phi.transpose(-1, -2)
+        phi_t = (phi if keys is None else keys).transpose(-1, -2)
         gate_table = self.gate_of(phi)
         out = None
         for u in range(self.unfolds):
-            out = self.unfold(x, S, delta_bx, phi_t, gate_table, p, u == self.unfolds - 1)
+            last = u == self.unfolds - 1
+            out = self.unfold(x, S, delta_bx, phi_t, gate_table, p, last, logit_bias)
             x = out.x
         assert out is not None
         return out

@@ -37,7 +37,8 @@ from lgtc.env.obs import Obs
 from lgtc.models.config import ModelConfig
 from lgtc.models.encoders import AgentEncoder, ConsumerEncoder
 from lgtc.models.graph import GraphFilter, mask_support, out_degree_weight
-from lgtc.models.lgtc_cell import LGTCCell
+from lgtc.models.lgtc_cell import LGTCCell, attention_logits
+from lgtc.models.relative import PRIOR_CUES, FlatAgentEncoder, NeighborEncoder, PairEncoder
 from lgtc.models.regularizer import contraction_penalty, contraction_rate
 
 HEADS = ("policy", "value", "vector_value")
@@ -96,6 +97,14 @@ class Encoded(NamedTuple):
     act: torch.Tensor  # [B, N, 1] float
     active: torch.Tensor  # [B, N] bool
     pos: torch.Tensor  # [B, N, n]
+    pair: torch.Tensor | None = None  # [B, N, M, G] relative pair features P_im
+    rel: torch.Tensor | None = None  # [B, N, M, n] d_m - p_i
+    bias: torch.Tensor | None = None  # [B, N, M] attention prior
+    nbr: torch.Tensor | None = None  # [B, N, Gn] neighbour features
+
+    def time_slice(self, T: int, B: int, t: int) -> Encoded:
+        """Step ``t`` of a flattened ``[T*B, ...]`` encoding (the cell's per-step inputs)."""
+        return Encoded(*(None if v is None else v.view(T, B, *v.shape[1:])[t] for v in self))
 
 
 def clip_velocity(z: torch.Tensor, v_max: float) -> torch.Tensor:
@@ -136,8 +145,19 @@ class LGTCNet(nn.Module):
         self.cfg, self.head = cfg, head
         G, H = cfg.feat_dim, cfg.encoder_hidden
         self.consumer_enc = ConsumerEncoder(cfg.dim, cfg.n_kinds, H, G)
-        self.agent_enc = AgentEncoder(cfg.dim, cfg.n_kinds, H, G)
+        self.agent_enc: nn.Module = (
+            FlatAgentEncoder(cfg.dim, cfg.n_kinds, H, G)
+            if cfg.relative
+            else AgentEncoder(cfg.dim, cfg.n_kinds, H, G)
+        )
         self.psi_filter = GraphFilter(G, G)  # sum_k S^k Psi B_k + b_u
+        if cfg.relative:
+            self.pair_enc = PairEncoder(cfg.dim, cfg.n_kinds, H, G)
+            self.prior = nn.Linear(PRIOR_CUES, 1, bias=False) if cfg.attention_prior else None
+            if self.prior is not None:
+                nn.init.zeros_(self.prior.weight)  # learned from zero: no rule hand-coded
+            scales = cfg.neighbor_scales
+            self.nbr_enc = NeighborEncoder(cfg.dim, scales) if scales else None
         if cfg.has_state:
             self.cell: LGTCCell | None = LGTCCell(
                 G, cfg.state_dim, cfg.ode_step, cfg.unfolds, cfg.leak_dominates_coupling
@@ -212,7 +232,8 @@ class LGTCNet(nn.Module):
         inside. Outputs are identical to the plain call."""
         with ExitStack() as stack:
             stack.enter_context(self.consumer_enc.frozen())
-            stack.enter_context(self.agent_enc.frozen())
+            if isinstance(self.agent_enc, AgentEncoder):
+                stack.enter_context(self.agent_enc.frozen())
             if self.cell is not None:
                 stack.enter_context(self.cell.frozen())
             yield self
@@ -232,19 +253,42 @@ class LGTCNet(nn.Module):
         phi = self.consumer_enc.encode(
             obs.consumer_pos, obs.consumer_radius, obs.consumer_demand, mode
         )
-        psi = self.agent_enc.encode(obs.agent_pos, obs.agent_supply, mode)
+        if self.cfg.relative:
+            psi = self.agent_enc(obs.agent_pos, obs.agent_supply)
+        else:
+            psi = self.agent_enc.encode(obs.agent_pos, obs.agent_supply, mode)
         pooled = phi.sum(1, keepdim=True) if self.cfg.consumer_pool == "sum" else phi.mean(1, True)
         delta = self.psi_filter(S, psi) + pooled
-        return Encoded(phi, delta, S, a.unsqueeze(-1), active, obs.agent_pos)
+        enc = Encoded(phi, delta, S, a.unsqueeze(-1), active, obs.agent_pos)
+        if not self.cfg.relative:
+            return enc
+        pair, rel, cues = self.pair_enc(
+            obs.agent_pos, obs.agent_supply, obs.consumer_pos, obs.consumer_radius,
+            obs.consumer_demand, mode,
+        )  # fmt: skip
+        bias = None if self.prior is None else self.prior(cues).squeeze(-1)  # [B, N, M]
+        nbr = None if self.nbr_enc is None else self.nbr_enc(obs.agent_pos, S)
+        return enc._replace(pair=pair, rel=rel, bias=bias, nbr=nbr)
 
-    def _ippo_attention(self, enc: Encoded) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        logits = torch.bmm(torch.tanh(enc.delta + self.b_x), enc.phi.transpose(-1, -2))
+    def attended(self, enc: Encoded, xi: torch.Tensor) -> list[torch.Tensor]:
+        """The relative encoder's attended features ``[Xi P, Xi (d - p), Nb]`` (``xi [B, N, M]``)."""
+        w = xi.unsqueeze(-1)  # [B, N, M, 1]
+        out = [(w * enc.pair).sum(-2), (w * enc.rel).sum(-2)]
+        return out if enc.nbr is None else [*out, enc.nbr]
+
+    def _ippo_attention(self, enc: Encoded) -> tuple[torch.Tensor, torch.Tensor, list]:
+        keys = enc.phi if enc.pair is None else enc.pair
+        logits = attention_logits(
+            torch.tanh(enc.delta + self.b_x), keys.transpose(-1, -2), enc.bias
+        )
         xi = torch.softmax(logits, dim=-1)
         sel = logits.argmax(dim=-1)
+        if enc.pair is not None:
+            return xi, sel, self.attended(enc, xi)
         G = self.cfg.feat_dim
         phi_sel = torch.gather(enc.phi, 1, sel.unsqueeze(-1).expand(-1, -1, G))
         xi_sel = torch.gather(xi, -1, sel.unsqueeze(-1))
-        return xi, sel, xi_sel * phi_sel  # (Xi o Phi)_argmax, [B, N, G]
+        return xi, sel, [xi_sel * phi_sel]  # (Xi o Phi)_argmax, [B, N, G]
 
     def readout(self, enc: Encoded, y_state: list[torch.Tensor]):
         """Final MLP and head on ``y = [*y_state, Delta, p]``."""
@@ -288,13 +332,18 @@ class LGTCNet(nn.Module):
         B, N = enc.active.shape
         x = self._check_state(x, B, N, enc.phi)
         if self.cell is None:
-            xi, sel, xphi_sel = self._ippo_attention(enc)
-            out = self.readout(enc, [xphi_sel])
+            xi, sel, y_att = self._ippo_attention(enc)
+            out = self.readout(enc, y_att)
             return out, x, Aux(xi, sel, None, enc.S, enc.active)
-        c = self.cell(x, enc.S, enc.delta, enc.phi)
+        c = self.cell(x, enc.S, enc.delta, enc.phi, None, enc.pair, enc.bias)
         x_next = c.x * enc.act
-        out = self.readout(enc, [x_next, torch.bmm(c.xi, enc.phi)])
+        out = self.readout(enc, [x_next, *self._state_attended(enc, c.xi)])
         return out, x_next, Aux(c.xi, c.selected, c.f, enc.S, enc.active)
+
+    def _state_attended(self, enc: Encoded, xi: torch.Tensor) -> list[torch.Tensor]:
+        """What the 'lgtc' readout takes through the attention: ``Xi Phi`` (paper) or
+        ``attended`` (relative)."""
+        return [torch.bmm(xi, enc.phi)] if enc.pair is None else self.attended(enc, xi)
 
     # ----- stored sequences ------------------------------------------------------------------
     def forward_sequence(
@@ -316,28 +365,24 @@ class LGTCNet(nn.Module):
         N = enc.active.shape[-1]
         x = self._check_state(x0, B, N, enc.phi)
         if self.cell is None:
-            xi, sel, xphi_sel = self._ippo_attention(enc)
-            out = self.readout(enc, [xphi_sel])
+            xi, sel, y_att = self._ippo_attention(enc)
+            out = self.readout(enc, y_att)
             aux = Aux(xi, sel, None, enc.S, enc.active)
             return _unflat(out, T, B), x, _unflat(aux, T, B)
-        G = self.cfg.feat_dim
-        phi = enc.phi.view(T, B, *enc.phi.shape[1:])
-        delta = enc.delta.view(T, B, N, G)
-        S = enc.S.view(T, B, N, N)
-        act = enc.act.view(T, B, N, 1)
         params = self.cell.derived()  # once for the whole sequence
         xs, xis, fs, sels = [], [], [], []
         for t in range(T):
             if reset is not None:
                 x = x.masked_fill(reset[t].view(B, 1, 1), 0.0)
-            c = self.cell(x, S[t], delta[t], phi[t], params)
-            x = c.x * act[t]
+            e = enc.time_slice(T, B, t)
+            c = self.cell(x, e.S, e.delta, e.phi, params, e.pair, e.bias)
+            x = c.x * e.act
             xs.append(x)
             xis.append(c.xi)
             fs.append(c.f)
             sels.append(c.selected)
         x_all, xi_all = torch.cat(xs), torch.cat(xis)
-        out = self.readout(enc, [x_all, torch.bmm(xi_all, enc.phi)])
+        out = self.readout(enc, [x_all, *self._state_attended(enc, xi_all)])
         aux = Aux(xi_all, torch.cat(sels), torch.cat(fs), enc.S, enc.active)
         return _unflat(out, T, B), x, _unflat(aux, T, B)
 

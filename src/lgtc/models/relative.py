@@ -1,0 +1,133 @@
+"""Agent-relative encoders: what consumer m is *to agent i*, and where i's neighbours are.
+
+The paper's consumer features ``Phi_m`` (``encoders.ConsumerEncoder``) are computed from
+absolute positions and are the same for every agent: what agent i carries meets what consumer
+m wants only through the bilinear attention score, and the readout has to subtract absolute
+coordinates itself. The 'relative' encoder (``ModelConfig.encoder``, docs/design.md) adds:
+
+- **pair features** ``P_im = MLP(ctx_im, de_m, so_i, min(so_i, de_m), mode)`` with the pair
+  context ``ctx_im = [d_m - p_i, |d_m - p_i|, |d_m - p_i| - R_m, R_m]``: what agent i can
+  deliver to m and where m is from i. ``P [B, N, M, G]`` scores consumers for the attention
+  Xi and is read out through it;
+- **an attention prior** ``b_im = w . [match_im, deliverable_im, |d_m - p_i|, inside_im]`` with
+  learned ``w`` (zero at init: no rule is hand-coded), added to the attention logits;
+- **neighbour features** ``Nb_i`` from the offsets ``p_j - p_i`` to the agents within the
+  communication radius (``S_ij > 0``; ``NeighborEncoder``): each neighbour sends its position,
+  one hop, so the readout can learn to share a consumer's area without colliding.
+
+Everything agent i computes uses its own observation, the consumers' (every agent observes
+them, paper §II) and its neighbours' messages. All maps are shared across agents and
+consumers, so the features are equivariant to permutations of agents and of consumers.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+#: Number of scalar pair cues fed to the attention prior (match, deliverable, dist, inside).
+PRIOR_CUES = 4
+
+
+class PairEncoder(nn.Module):
+    """``P_im`` (see the module docstring): ``[B, N, M, G]`` plus the prior cues ``[B, N, M, 4]``.
+
+    ``P_im = W_2 relu(W_1 [ctx_im, de_m, so_i, min(so_i, de_m), mode] + b_1) + b_2``: the kinds
+    are laid out by index (kind l is the same resource in every episode; the kind vectors have
+    K entries, so the weights are tied to the task's K, as the paper's kind embeddings are).
+    The first layer is evaluated as an agent part, a consumer part and a pair part (only the
+    pair part is computed per (i, m)).
+
+    Args:
+        dim: n, space dimension.
+        n_kinds: K.
+        hidden: width H of the first layer.
+        out_dim: G.
+    """
+
+    def __init__(self, dim: int, n_kinds: int, hidden: int, out_dim: int) -> None:
+        super().__init__()
+        K = n_kinds
+        self.pair_in = nn.Linear(dim + 3 + K, hidden)  # [ctx_im, min(so_i, de_m)]
+        self.agent_in = nn.Linear(K, hidden, bias=False)  # so_i
+        self.consumer_in = nn.Linear(2 * K, hidden, bias=False)  # [de_m, mode]
+        self.out = nn.Linear(hidden, out_dim)
+
+    def forward(
+        self,
+        agent_pos: torch.Tensor,
+        agent_supply: torch.Tensor,
+        consumer_pos: torch.Tensor,
+        consumer_radius: torch.Tensor,
+        consumer_demand: torch.Tensor,
+        kind_mode: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``[B,N,n], [B,N,K], [B,M,n], [B,M], [B,M,K], [K]`` ->
+        ``(P [B, N, M, G], rel [B, N, M, n] = d_m - p_i, cues [B, N, M, PRIOR_CUES])``."""
+        rel = consumer_pos.unsqueeze(1) - agent_pos.unsqueeze(2)  # [B, N, M, n]
+        dist = torch.linalg.vector_norm(rel, dim=-1, keepdim=True)  # [B, N, M, 1]
+        R = consumer_radius.unsqueeze(1).unsqueeze(-1).expand_as(dist)  # [B, N, M, 1]
+        q = torch.minimum(agent_supply.unsqueeze(2), consumer_demand.unsqueeze(1))  # [B,N,M,K]
+        mode = kind_mode.to(consumer_demand.dtype).expand_as(consumer_demand)  # [B, M, K]
+        h = self.pair_in(torch.cat([rel, dist, dist - R, R, q], dim=-1))  # [B, N, M, H]
+        h = h + self.agent_in(agent_supply).unsqueeze(2)
+        h = h + self.consumer_in(torch.cat([consumer_demand, mode], -1)).unsqueeze(1)
+        P = self.out(torch.relu(h))  # [B, N, M, G]
+        match = (q > 0).any(-1, keepdim=True).to(P.dtype)  # i carries a kind m still wants
+        cues = torch.cat([match, q.sum(-1, keepdim=True), dist, (dist <= R).to(P.dtype)], -1)
+        return P, rel, cues
+
+
+class FlatAgentEncoder(nn.Module):
+    """``Psi_i = W_2 relu(W_1 [p_i, so_i] + b_1) + b_2``, ``[B, N, G]``: the relative encoder's
+    agent features, kinds laid out by index as in ``PairEncoder`` (a quarter of the cost of
+    the DeepSets ``AgentEncoder``, which builds a ``[B, N, K, H]`` tensor)."""
+
+    def __init__(self, dim: int, n_kinds: int, hidden: int, out_dim: int) -> None:
+        super().__init__()
+        self.inp = nn.Linear(dim + n_kinds, hidden)
+        self.out = nn.Linear(hidden, out_dim)
+
+    def forward(self, agent_pos: torch.Tensor, agent_supply: torch.Tensor) -> torch.Tensor:
+        return self.out(torch.relu(self.inp(torch.cat([agent_pos, agent_supply], -1))))
+
+
+class NeighborEncoder(nn.Module):
+    """What agent i gathers from its neighbours' positions (one message each, one hop).
+
+    With ``r_ij = p_j - p_i`` over the neighbours ``j`` (``S_ij > 0``) and learned length
+    scales ``sigma_s`` (one per entry of ``scales``, their initial values), kernel weights
+    ``w_ijs = exp(-|r_ij|^2 / sigma_s^2)`` give, per scale, a crowding vector
+    ``sum_j w_ijs r_ij / sigma_s`` and a density ``sum_j w_ijs``; plus the nearest
+    neighbour's offset ``r_i*``, its distance and whether i has a neighbour (zeros if not).
+    ``[B, N, N]`` work per scale only: no per-pair network.
+
+    Args:
+        dim: n.
+        scales: initial length scales (> 0).
+    """
+
+    def __init__(self, dim: int, scales: tuple[float, ...]) -> None:
+        super().__init__()
+        self.log_scale = nn.Parameter(torch.tensor(scales, dtype=torch.float32).log())
+        self.dim = dim
+
+    def out_features(self) -> int:
+        return len(self.log_scale) * (self.dim + 1) + self.dim + 2
+
+    def forward(self, pos: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
+        """``pos [B, N, n], S [B, N, N]`` (masked support) -> ``[B, N, out_features]``."""
+        B, N, n = pos.shape
+        rel = pos.unsqueeze(1) - pos.unsqueeze(2)  # [B, N, N, n]: r_ij = p_j - p_i
+        d2 = rel.pow(2).sum(-1)  # [B, N, N]
+        nbr = S > 0  # [B, N, N] j is i's neighbour (one hop)
+        sigma = self.log_scale.exp().to(pos.dtype)  # [s]
+        w = torch.exp(-d2.unsqueeze(-1) / sigma**2) * nbr.unsqueeze(-1)  # [B, N, N, s]
+        push = torch.matmul(w.transpose(-1, -2), rel) / sigma.unsqueeze(-1)  # [B, N, s, n]
+        far = d2.masked_fill(~nbr, float("inf"))
+        j = far.argmin(dim=-1, keepdim=True)  # [B, N, 1]
+        has = nbr.any(dim=-1, keepdim=True)  # [B, N, 1]
+        r_nn = torch.gather(rel, 2, j.unsqueeze(-1).expand(-1, -1, 1, n)).squeeze(2) * has
+        d_nn = torch.gather(d2, 2, j).sqrt() * has
+        feats = [push.reshape(B, N, -1), w.sum(2), r_nn, d_nn, has.to(pos.dtype)]
+        return torch.cat(feats, dim=-1)

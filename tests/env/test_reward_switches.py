@@ -1,0 +1,91 @@
+"""The departures from the paper's reward as switches: rw_g's per-agent share ('own') and the
+observable target of rw_id ('nearest')."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+from env_scenes import act, make_env, scene
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from lgtc.control.heuristic import NearestDemandHeuristic
+from lgtc.env import EnvConfig, ResourceEnv
+from lgtc.env.config import RewardConfig
+
+
+def _with(cfg: EnvConfig, **reward) -> EnvConfig:
+    return dataclasses.replace(cfg, reward=dataclasses.replace(cfg.reward, **reward))
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**31 - 1))
+def test_own_shares_sum_to_the_team_reduction(seed: int) -> None:
+    """Under 'own', the agents' rw_g add up to the team's demand reduction, step by step, and
+    every other term is the same as under 'team'. (Without discharging: an agent disabled on
+    a step gets no reward, so its share of that step is not paid.)"""
+    base = EnvConfig(n_agents=6, n_consumers=3, max_steps=40, consumer_radius=0.4)
+    envs = [
+        ResourceEnv(_with(base, global_share=s), batch_size=3, seed=seed) for s in ("team", "own")
+    ]
+    for e in envs:
+        e.reset(seed=seed)
+    gen = torch.Generator().manual_seed(seed)
+    for _ in range(base.max_steps):
+        u = torch.randn(3, 6, 2, generator=gen).clamp(-0.7, 0.7)
+        (_, _, _, _, team), (_, _, _, _, own) = (e.step(u) for e in envs)
+        reduction = team["terms"]["rw_g"].max(-1).values  # the same for every active agent
+        assert torch.allclose(own["terms"]["rw_g"].sum(-1), reduction, atol=1e-5)
+        for k, v in team["terms"].items():
+            if k != "rw_g":
+                assert torch.equal(v, own["terms"][k]), k
+
+
+def test_own_share_of_a_persistent_arrival_and_departure() -> None:
+    """An agent bringing 0.3 of a persistent kind gets +0.3 on arrival, -0.3 on leaving; the
+    other agent gets nothing."""
+    cfg = _with(
+        EnvConfig(n_agents=2, n_consumers=1, n_kinds=2, modes=(0, 1), kinds_per_agent=1),
+        global_share="own",
+    )
+    sc = scene(
+        [[0.17, 0.0], [0.9, 0.9]], [[0.0, 0.3], [0.4, 0.0]], [[0.0, 0.0]], [[0.6, 0.5]], [0.15]
+    )
+    env = make_env(cfg, sc)
+    _, _, _, _, info = env.step(act([-1.0, 0.0], [0.0, 0.0]))  # 0.17 -> 0.12: inside
+    assert info["terms"]["rw_g"][0].tolist() == pytest.approx([0.3, 0.0])
+    _, _, _, _, info = env.step(act([0.0, 0.0], [0.0, 0.0]))  # stays: no change
+    assert info["terms"]["rw_g"][0].tolist() == pytest.approx([0.0, 0.0])
+    _, _, _, _, info = env.step(act([1.0, 0.0], [0.0, 0.0]))  # 0.12 -> 0.17: outside
+    assert info["terms"]["rw_g"][0].tolist() == pytest.approx([-0.3, 0.0])
+
+
+def test_nearest_target_is_the_heuristics_choice() -> None:
+    """With assign_target='nearest', rw_id rewards progress towards exactly the consumer the
+    greedy heuristic heads for (observed before the step)."""
+    cfg = _with(EnvConfig(), assign_target="nearest", g_assign_inside=1e-9)
+    env = ResourceEnv(cfg, batch_size=8, seed=3)
+    obs = env.reset(seed=3)
+    heur = NearestDemandHeuristic(cfg)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(30):
+        target, has = heur.targets(env, obs)
+        goal = obs.consumer_pos.gather(1, target.unsqueeze(-1).expand(-1, -1, 2))
+        radius = obs.consumer_radius.gather(1, target)
+        u = torch.randn(8, 10, 2, generator=gen).clamp(-0.7, 0.7)
+        pos0 = obs.agent_pos
+        obs, _, _, _, info = env.step(u)
+        d0 = (pos0 - goal).pow(2).sum(-1)
+        d1 = (obs.agent_pos - goal).pow(2).sum(-1)
+        inside = d1.sqrt() <= radius
+        want = torch.where(inside, torch.full_like(d1, 1e-9), d0 - d1) * (has & obs.active)
+        assert torch.allclose(info["terms"]["rw_id"], want, atol=1e-6)
+
+
+def test_bad_switch_values_name_the_field() -> None:
+    with pytest.raises(ValueError, match="assign_target"):
+        RewardConfig(assign_target="miqp")
+    with pytest.raises(ValueError, match="global_share"):
+        RewardConfig(global_share="mine")
