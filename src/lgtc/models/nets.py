@@ -38,8 +38,8 @@ from lgtc.models.config import ModelConfig
 from lgtc.models.encoders import AgentEncoder, ConsumerEncoder
 from lgtc.models.graph import GraphFilter, mask_support, out_degree_weight
 from lgtc.models.lgtc_cell import LGTCCell, attention_logits
-from lgtc.models.relative import PRIOR_CUES, FlatAgentEncoder, NeighborEncoder, PairEncoder
 from lgtc.models.regularizer import contraction_penalty, contraction_rate
+from lgtc.models.relative import PRIOR_CUES, FlatAgentEncoder, NeighborEncoder, PairEncoder
 
 HEADS = ("policy", "value", "vector_value")
 _ACT = {"tanh": torch.tanh, "relu": torch.relu, "elu": F_.elu, "silu": F_.silu}
