@@ -122,7 +122,7 @@ def test_critic_is_the_consensus_free_network_with_the_action_in_its_readout():
     a = torch.rand(2, 3, 2, generator=torch.Generator().manual_seed(0)) - 0.5
     enc = q.encode(obs)
     _, _, y = q._ippo_attention(enc)
-    h = torch.cat([y, enc.delta, enc.pos, a / MODEL.v_max], -1)
+    h = torch.cat([*y, enc.delta, enc.pos, a / MODEL.v_max], -1)
     for lin in q.trunk:
         h = torch.tanh(lin(h))
     assert torch.allclose(q(obs, a), q.out(h).squeeze(-1), atol=1e-6)

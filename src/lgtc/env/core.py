@@ -188,10 +188,14 @@ class ResourceEnv:
         return sd
 
     def load_state_dict(self, sd: dict[str, torch.Tensor]) -> None:
-        missing = [k for k in (*self._STATE, "generator") if k not in sd]
+        """Restore ``state_dict()``. A state saved before ``pers_delivered`` existed gets it
+        recomputed from the positions and supplies (exact unless discharging)."""
+        missing = [k for k in (*self._STATE, "generator") if k not in sd and k != "pers_delivered"]
         if missing:
             raise ValueError(f"environment state is missing {missing}")
         for k in self._STATE:
+            if k not in sd:
+                continue
             cur = getattr(self, k)
             if sd[k].shape != cur.shape:
                 raise ValueError(
@@ -199,6 +203,9 @@ class ResourceEnv:
                 )
             setattr(self, k, sd[k].to(device=cur.device, dtype=cur.dtype).clone())
         self.gen.set_state(sd["generator"].clone())
+        if "pers_delivered" not in sd:
+            at = at_consumer(self._dist(), self.radius, self.active)
+            self.pers_delivered = self._outstanding(at, self.supply)[1].sum((2, 3))
 
     # ------------------------------------------------------------------ helpers
     def _dist(self, idx: torch.Tensor | None = None) -> torch.Tensor:

@@ -27,5 +27,5 @@ class SoftQNet(LGTCNet):
 
     def forward(self, obs: Obs, action: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
         enc = self.encode(obs)
-        _, _, xphi_sel = self._ippo_attention(enc)
-        return self.readout(enc, [xphi_sel], action)
+        _, _, y_att = self._ippo_attention(enc)
+        return self.readout(enc, y_att, action)
