@@ -15,24 +15,57 @@ from lgtc.algos.registry import ALGOS, TRAINER_NAMES
 _RESUME_FLAGS = ("--resume", "--extend-to", "--extend_to")
 
 
-def train_command(
-    cfg: Annotated[TrainConfig, tyro.conf.arg(name="")],
-    resume: str | None = None,
-    extend_to: int | None = None,
-) -> None:
-    """Train any method (lgtc-ippo, ippo, momappo, vdn-sac, qmix-sac). Every config field is a
-    flag (``--env.n-agents``, ``--run.total-steps``, ``--model.unfolds``...); the flags of
-    ``--ppo.*`` are for the PPO methods and ``--sac.*`` for the SAC ones.
+def make_train_command(default: TrainConfig):
+    """The ``train`` subcommand with ``default`` as the config every flag overrides."""
 
-    ``--resume RUN_DIR`` continues a run from its latest checkpoint with the run's own config
-    (any other flag is then an error), bit for bit; ``--extend-to STEPS`` with it first raises
-    the run's ``total_steps`` to STEPS, to extend a finished run."""
-    from lgtc.algos.runner import train
+    def train_command(
+        cfg: Annotated[TrainConfig, tyro.conf.arg(name="")] = default,
+        resume: str | None = None,
+        extend_to: int | None = None,
+    ) -> None:
+        """Train any method (lgtc-ippo, ippo, momappo, vdn-sac, qmix-sac). Every config field is
+        a flag (``--env.n-agents``, ``--run.total-steps``, ``--model.unfolds``...); the flags of
+        ``--ppo.*`` are for the PPO methods and ``--sac.*`` for the SAC ones. ``--preset NAME``
+        (first) starts from a named recipe instead of the default: ``paper`` is the paper's
+        network with Table I's settings (``lgtc.algos.presets``).
 
-    tr = train(None if resume else cfg, resume=resume, extend_to=extend_to)
-    print(
-        f"done: {tr.iteration} iterations, {tr.env_steps} env steps; run in {resume or cfg.run_dir}"
-    )
+        ``--resume RUN_DIR`` continues a run from its latest checkpoint with the run's own config
+        (any other flag is then an error), bit for bit; ``--extend-to STEPS`` with it first raises
+        the run's ``total_steps`` to STEPS, to extend a finished run."""
+        from lgtc.algos.runner import train
+
+        tr = train(None if resume else cfg, resume=resume, extend_to=extend_to)
+        where = resume or cfg.run_dir
+        print(f"done: {tr.iteration} iterations, {tr.env_steps} env steps; run in {where}")
+
+    return train_command
+
+
+train_command = make_train_command(TrainConfig())
+
+
+def pop_preset(args: list[str]) -> tuple[TrainConfig, list[str]]:
+    """``--preset NAME`` (or ``--preset=NAME``) taken out of ``train``'s arguments: the preset's
+    config and the remaining arguments. Without it, the default config."""
+    from lgtc.algos.presets import PRESETS, preset
+
+    rest, name = [], "default"
+    it = iter(range(len(args)))
+    for i in it:
+        a = args[i]
+        if a == "--preset":
+            if i + 1 >= len(args):
+                raise SystemExit(f"lgtc train: error: --preset needs one of {tuple(PRESETS)}")
+            name = args[i + 1]
+            next(it, None)
+        elif a.startswith("--preset="):
+            name = a.split("=", 1)[1]
+        else:
+            rest.append(a)
+    try:
+        return preset(name), rest
+    except ValueError as e:
+        raise SystemExit(f"lgtc train: error: {e}") from None
 
 
 def _flag_names(args: list[str]) -> list[str]:
@@ -103,14 +136,20 @@ def main(argv: list[str] | None = None) -> None:
     if args[:1] == ["experiment"]:
         experiment_main(args[1:])
         return
-    if args[:1] == ["train"] and (why := check_train_flags(args[1:])):
-        raise SystemExit(f"lgtc train: error: {why}")
+    train = train_command
+    if args[:1] == ["train"]:
+        if "--resume" in _flag_names(args[1:]) and "--preset" in _flag_names(args[1:]):
+            raise SystemExit("lgtc train: error: --preset cannot be given with --resume")
+        default, rest = pop_preset(args[1:])
+        if why := check_train_flags(rest):
+            raise SystemExit(f"lgtc train: error: {why}")
+        train, args = make_train_command(default), ["train", *rest]
     from lgtc.eval.commands import demo_command, eval_command, expert_command, render_command
     from lgtc.eval.experiments.reproduce import reproduce_command
 
     tyro.extras.subcommand_cli_from_dict(
         {
-            "train": train_command,
+            "train": train,
             "eval": eval_command,
             "render": render_command,
             "expert": expert_command,

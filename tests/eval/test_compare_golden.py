@@ -22,7 +22,8 @@ METRICS = ("return_per_agent", "return_per_agent_std", "demand_satisfied",
 ENV = EnvConfig(n_agents=3, n_consumers=2, n_kinds=2, max_steps=20, kinds_per_consumer=1,
                 consumer_radius=0.3)  # fmt: skip
 MODEL = ModelConfig(
-    dim=2, n_kinds=2, variant="lgtc", feat_dim=16, state_dim=8, encoder_hidden=16, unfolds=1,
+    dim=2, n_kinds=2, variant="lgtc", encoder="paper", feat_dim=16, state_dim=8, encoder_hidden=16,
+    unfolds=1,
     ode_step=0.5, leak_dominates_coupling=True, hidden=(32,), activation="tanh",
     consumer_pool="sum", v_max=1.0, log_std_mode="param", log_std_init=-0.5, log_std_min=-5.0,
     log_std_max=1.0, vector_value_hidden=64, reg_rate_margin=0.1, reg_tau_margin=0.0,

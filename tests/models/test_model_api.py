@@ -174,13 +174,27 @@ def test_clip_velocity_keeps_speed_within_limit() -> None:
 
 def test_config_defaults_and_validation() -> None:
     cfg = ModelConfig()
-    assert (cfg.feat_dim, cfg.state_dim, cfg.hidden) == (64, 64, (256, 256))
-    assert cfg.output_dim == 64 + 2 * 64 + 2 and cfg.trunk_dim == 256
-    assert cfg.hops_per_step == cfg.unfolds and cfg.state_features == 64
-    ippo = ModelConfig(variant="ippo")
+    assert (cfg.encoder, cfg.feat_dim, cfg.state_dim, cfg.hidden) == (
+        "relative",
+        32,
+        32,
+        (128, 128),
+    )
+    # y = [x (F), Xi P (G), Xi (d - p) (n), Nb (3 scales (n + 1) + n + 2), Delta (G), p (n)]
+    assert cfg.output_dim == 32 + 32 + 2 + (3 * 3 + 4) + 32 + 2 and cfg.trunk_dim == 128
+    assert cfg.hops_per_step == cfg.unfolds and cfg.state_features == 32
+    paper = ModelConfig(encoder="paper", feat_dim=64, state_dim=64, hidden=(256, 256))
+    assert paper.output_dim == 64 + 2 * 64 + 2 and paper.trunk_dim == 256
+    ippo = ModelConfig(variant="ippo", encoder="paper", feat_dim=64)
     assert ippo.state_features == 0 and ippo.hops_per_step == 1 and ippo.output_dim == 130
+    for kw in ({}, {"variant": "ippo"}, {"encoder": "paper"}, {"neighbor_scales": ()}):
+        net = LGTCNet(ModelConfig(**kw))  # the readout is sized by output_dim
+        assert net.trunk[0].in_features == net.cfg.output_dim
     bad = [
         {"variant": "mappo"},
+        {"encoder": "absolute"},
+        {"neighbor_scales": (0.1, 0.0)},
+        {"attention_prior": 1},
         {"unfolds": 0},
         {"ode_step": 0.0},
         {"ode_step": float("inf")},

@@ -35,8 +35,8 @@ class RunConfig:
 
     total_steps: int = 1_000_000
     """Training budget in environment transitions (one transition = one env step of one env)."""
-    num_envs: int = 32
-    """B, environments stepped together."""
+    num_envs: int = 64
+    """B, environments stepped together (Table I's layout: 32)."""
     iteration_steps: int = 6144
     """Transitions per iteration, over all environments: one logged row, the unit of
     checkpoints and of ``train``'s ``on_iteration`` hook. For PPO it is the rollout of one
@@ -66,15 +66,16 @@ class RunConfig:
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """IPPO hyper-parameters; defaults are Table I's where the paper gives them. The rollout
+    """IPPO hyper-parameters. Defaults are the default recipe (docs/design.md); Table I's values
+    are noted per field and are ``lgtc.algos.presets.PAPER``'s. The rollout
     of an update is ``RunConfig.iteration_steps`` transitions."""
 
-    batch_size: int = 64
+    batch_size: int = 128
     """Sequence chunks per minibatch (Table I: 64); each chunk is ``chunk_len`` steps of one
     environment with all its agents."""
     chunk_len: int = 8
     """Length of the BPTT chunks through the recurrent LGTC state (stored state at the start)."""
-    epochs: int = 4
+    epochs: int = 2
     """Passes over the rollout per update (Table I: 4)."""
     gamma: float = 0.99
     """Discount factor."""
@@ -82,8 +83,8 @@ class PPOConfig:
     """GAE lambda."""
     clip: float = 0.2
     """PPO clipping epsilon."""
-    lr: float = 2e-4
-    """Adam learning rate (both networks)."""
+    lr: float = 1e-3
+    """Adam learning rate (both networks; Table I: 2e-4)."""
     max_grad_norm: float = 0.5
     """Gradient-norm clip, applied to each network separately."""
     reg_alpha: float = 0.1
@@ -294,12 +295,16 @@ def upgrade_config_dict(d: dict[str, Any]) -> dict[str, Any]:
 
     Configs written before ``RunConfig`` (issue 11) kept the run length in the PPO section:
     ``ppo.total_steps``, ``ppo.num_envs`` and ``ppo.rollout`` become ``run.total_steps``,
-    ``run.num_envs`` and ``run.iteration_steps``. Current dicts are returned as they are.
+    ``run.num_envs`` and ``run.iteration_steps``. Configs written before
+    ``ModelConfig.encoder`` existed used the paper's encoder: ``model.encoder = "paper"``.
+    Current dicts are returned as they are.
     """
     d = copy.deepcopy(d)
     if "run" not in d and isinstance(d.get("ppo"), dict):
         ppo = d["ppo"]
         d["run"] = {new: ppo.pop(old) for old, new in _OLD_RUN_FIELDS.items() if old in ppo}
+    if isinstance(d.get("model"), dict) and "encoder" not in d["model"]:
+        d["model"]["encoder"] = "paper"
     return d
 
 

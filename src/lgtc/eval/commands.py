@@ -10,7 +10,6 @@ from pathlib import Path
 import torch
 from tyro.conf import Positional
 
-from lgtc.algos.config import PPOConfig, RunConfig, TrainConfig
 from lgtc.checkpoint import atomic_write_text
 from lgtc.env import EnvConfig, Policy
 from lgtc.eval.policy import NetPolicy, policy_from_checkpoint
@@ -173,27 +172,27 @@ def expert_command(
 def demo_command(
     out: str = "out",
     minutes: float = 15.0,
-    total_steps: int = 2_000_000,
+    total_steps: int = 614_400,
     episodes: int = 50,
     seed: int = 0,
     threads: int = 1,
-    lr: float = 1e-3,
 ) -> Path:
-    """Train LGTC-IPPO on the default task (N=10, M=4, 2 kinds per consumer) within a CPU
-    budget, evaluate it against the expert and the heuristic on the same episodes, and write
-    the learning curve, a bar chart of demand satisfied, an animation and the figures as JSON
-    into one new folder under ``out``.
+    """Train LGTC-IPPO with the default recipe (``lgtc.algos.presets``) on the default task
+    (N=10, M=4, 2 kinds per consumer) within a CPU budget, evaluate it against the expert and
+    the heuristic on the same episodes, and write the learning curve, a bar chart of demand
+    satisfied, an animation and the figures as JSON into one new folder under ``out``.
 
     Args:
         out: parent folder; the demo writes ``out/demo-<time>/``.
-        minutes: wall-clock training budget (training stops after the update crossing it).
-        total_steps: training budget in environment transitions (whichever comes first).
+        minutes: wall-clock training budget (training stops after the iteration crossing it).
+        total_steps: training budget in environment transitions (whichever comes first; the
+            default recipe trains 614,400 steps in about 6 minutes of one core).
         episodes: evaluation episodes per method.
         seed: training seed.
         threads: torch threads (1: on small shared machines more threads stall, see
             docs/design.md).
-        lr: Adam learning rate; Table I's 2e-4 learns too slowly for a 15-minute CPU budget.
     """
+    from lgtc.algos.presets import preset
     from lgtc.algos.runner import train
     from lgtc.eval.animation import record_episode
     from lgtc.eval.plots import bar_chart, learning_curve
@@ -201,9 +200,10 @@ def demo_command(
     torch.set_num_threads(threads)
     folder = Path(out) / time.strftime("demo-%Y%m%d-%H%M%S")
     folder.mkdir(parents=True, exist_ok=False)
-    cfg = TrainConfig(
-        run_dir=str(folder / "run"), seed=seed, max_minutes=minutes, threads=threads,
-        run=RunConfig(total_steps=total_steps), ppo=PPOConfig(lr=lr),
+    base = preset("default")
+    cfg = replace(
+        base, run_dir=str(folder / "run"), seed=seed, max_minutes=minutes, threads=threads,
+        run=replace(base.run, total_steps=total_steps),
     )  # fmt: skip
     print(
         f"[demo] training LGTC-IPPO for up to {minutes} min / {total_steps} steps -> {folder / 'run'}"

@@ -1,8 +1,11 @@
 """Frozen, validated configuration of the LGTC network and its baselines (docs/semantics.md §5,
 paper §III.B).
 
-Every field has a docstring; derived sizes are properties. ``ModelConfig()`` gives the paper's
-defaults (``G = F = 64``, final MLP ``[256, 256]``, semi-implicit Euler).
+Every field has a docstring; derived sizes are properties. ``ModelConfig()`` is this project's
+default network: the agent-relative encoder, ``G = F = 32``, final MLP ``[128, 128]`` (it learns
+the default task faster per CPU-minute; docs/design.md). The paper's network is
+``ModelConfig(encoder="paper", feat_dim=64, state_dim=64, encoder_hidden=64,
+hidden=(256, 256))``, the model of ``lgtc.algos.presets.PAPER``.
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ class ModelConfig:
     variant: str = "lgtc"
     """'lgtc': cluster-consensus graph ODE (paper Eq. 6); 'ippo': the consensus-free
     baseline of paper §IV (no state, attention on the current input only)."""
-    encoder: str = "paper"
+    encoder: str = "relative"
     """'paper': consumer features Phi_m from absolute positions, the same for every agent
     (paper §III.B, literal); 'relative': adds agent-relative pair features P_im that score the
     attention, a learned attention prior and the neighbours' relative positions
@@ -44,12 +47,14 @@ class ModelConfig:
     no neighbour features). See ``relative.NeighborEncoder``."""
     attention_prior: bool = True
     """'relative' encoder: add the learned prior ``w . cues_im`` to the attention logits."""
-    feat_dim: int = 64
-    """G, width of the consumer features Phi_m and agent features Psi_i (and of Delta)."""
-    state_dim: int = 64
-    """F, number of state features per agent (x in R^{N x F})."""
-    encoder_hidden: int = 64
-    """Width of phi1 / psi1 (the per-kind element networks of the DeepSets encoders)."""
+    feat_dim: int = 32
+    """G, width of the consumer features Phi_m and agent features Psi_i (and of Delta; paper:
+    64)."""
+    state_dim: int = 32
+    """F, number of state features per agent (x in R^{N x F}; paper: 64)."""
+    encoder_hidden: int = 32
+    """Width of phi1 / psi1 (the per-kind element networks of the DeepSets encoders) and of the
+    relative encoder's first layers (paper: 64)."""
     unfolds: int = 1
     """U, fixed solver steps per environment step; each is one neighbour exchange, so one
     environment step propagates information U hops. [choice] 1: the paper's agents communicate
@@ -62,8 +67,8 @@ class ModelConfig:
     contraction rate c > 0, invariance of [-1, 1]) hold for every parameter value. If False,
     the paper's literal tau = softplus(raw) >= 0: then c > 0 and the bound on x hold only
     while the regularizer keeps the coupling dominated (see ``regularizer``)."""
-    hidden: tuple[int, ...] = (256, 256)
-    """Widths of the final MLP applied to the output y."""
+    hidden: tuple[int, ...] = (128, 128)
+    """Widths of the final MLP applied to the output y (paper: [256, 256])."""
     activation: str = "tanh"
     """Activation of the final MLP ('tanh', 'relu', 'elu', 'silu'); encoders use ReLU."""
     consumer_pool: str = "sum"

@@ -1,0 +1,34 @@
+"""Named training recipes: the paper's literal settings and this project's default.
+
+- ``"paper"``: the paper's network (``ModelConfig.encoder = "paper"``, ``G = F = 64``, final
+  MLP ``[256, 256]``) trained with Table I's settings (Adam ``2e-4``, 4 epochs, minibatches of
+  64 chunks, rollout 6144 over 32 environments), with the paper's reward.
+- ``"default"``: ``TrainConfig()``, the recipe that learns best per CPU-minute on the default
+  task (the agent-relative encoder, a smaller and faster network and update; the evidence is
+  the table of experiments in docs/design.md).
+
+``lgtc train --preset paper`` starts from a preset; any other flag then overrides it.
+"""
+
+from __future__ import annotations
+
+from lgtc.algos.config import PPOConfig, RunConfig, TrainConfig
+from lgtc.models.config import ModelConfig
+
+#: Table I of the paper, with its network.
+PAPER = TrainConfig(
+    model=ModelConfig(
+        encoder="paper", feat_dim=64, state_dim=64, encoder_hidden=64, hidden=(256, 256)
+    ),
+    run=RunConfig(num_envs=32, iteration_steps=6144),
+    ppo=PPOConfig(lr=2e-4, epochs=4, batch_size=64, chunk_len=8),
+)
+
+PRESETS: dict[str, TrainConfig] = {"default": TrainConfig(), "paper": PAPER}
+
+
+def preset(name: str) -> TrainConfig:
+    """The ``TrainConfig`` of a named recipe (a frozen dataclass: ``dataclasses.replace`` it)."""
+    if name not in PRESETS:
+        raise ValueError(f"preset={name!r} is invalid: accepted values are {tuple(PRESETS)}")
+    return PRESETS[name]
