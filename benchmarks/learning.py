@@ -16,7 +16,8 @@ behind the decentralized CBF safety filter. Writes ``<out>/runs/*.json`` (one re
 run), ``<out>/learning.png`` (curves with the expert and the heuristic as reference lines)
 and ``--summary`` (default ``docs/results/learning.json``); the last printed line is that
 JSON object. Ratios ``*_over_expert`` are final demand satisfied over the expert's (mean over
-seeds); ``train_minutes`` is the mean wall time of the LGTC-IPPO runs (one core each).
+seeds); ``train_minutes`` is the mean wall time of the LGTC-IPPO runs (one core each) and
+``train_cpu_minutes`` their mean CPU time.
 
     python benchmarks/learning.py --seeds 3 --workers 2
 """
@@ -186,9 +187,11 @@ def main() -> None:
         summary[f"{key}_return"] = statistics.fmean(f["return_per_agent"] for f in fin)
         summary[f"{key}_collisions_per_episode"] = statistics.fmean(f["collisions"] for f in fin)
         summary[f"{key}_train_minutes"] = statistics.fmean(f["wall_s"] / 60 for f in fin)
+        summary[f"{key}_train_cpu_minutes"] = statistics.fmean(f["cpu_s"] / 60 for f in fin)
         summary[f"{key}_env_steps"] = fin[0]["env_steps"]
     if "lgtc-ippo" in records:
         summary["train_minutes"] = summary["lgtc_ippo_train_minutes"]
+        summary["train_cpu_minutes"] = summary["lgtc_ippo_train_cpu_minutes"]
         summary["collisions_per_episode"] = summary["lgtc_ippo_collisions_per_episode"]
         cbf = [
             _filtered(Path(a.out, "train", f"lgtc-ippo_s{s}"), a.episodes, a.eval_seed)

@@ -95,6 +95,9 @@ class PPOConfig:
     """Normalize advantages over the rollout (valid samples only)."""
     target_kl: float | None = None
     """If set, stop an update's epochs early once the approximate KL exceeds it."""
+    anneal_lr: bool = False
+    """Decay the learning rate linearly from ``lr`` to 0 over the run's iterations
+    (``run.n_iterations``; iteration k uses ``lr (1 - k / n)``). Table I: constant."""
 
     def __post_init__(self) -> None:
         for name in ("batch_size", "chunk_len", "epochs"):
@@ -109,6 +112,7 @@ class PPOConfig:
         for name in ("reg_alpha", "ent_coef"):
             v = getattr(self, name)
             _require(math.isfinite(v) and v >= 0, name, "a finite number >= 0", v)
+        _require(isinstance(self.anneal_lr, bool), "anneal_lr", "True or False", self.anneal_lr)
         _require(
             self.target_kl is None or (math.isfinite(self.target_kl) and self.target_kl > 0),
             "target_kl",

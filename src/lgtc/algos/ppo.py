@@ -154,10 +154,19 @@ class PPOTrainer:
         return self._scalar_value(out, aux), x_next
 
     # ------------------------------------------------------------------ update
+    def learning_rate(self) -> float:
+        """The learning rate of the coming update (``PPOConfig.anneal_lr``)."""
+        p = self.cfg.ppo
+        if not p.anneal_lr:
+            return p.lr
+        return p.lr * max(0.0, 1.0 - self.iteration / self.cfg.run.n_iterations)
+
     def update(self, ro: Rollout) -> dict[str, float]:
         """GAE, then ``epochs`` passes of minibatches of ``batch_size`` sequence chunks; the
         figures of ``log_fields`` averaged over the minibatches."""
         p = self.cfg.ppo
+        for group in self.opt.param_groups:
+            group["lr"] = self.learning_rate()
         term, trunc = ro.terminated.unsqueeze(-1), ro.truncated.unsqueeze(-1)  # [T, B, 1]
         adv, ret = gae(ro.rewards, ro.values, ro.next_values, term, trunc, p.gamma, p.lam)
         if p.norm_adv:

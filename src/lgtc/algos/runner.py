@@ -49,13 +49,14 @@ def csv_fields(tr: Trainer) -> tuple[str, ...]:
     return (*COMMON_FIELDS, *tr.log_fields)
 
 
-def save_trainer(tr: Trainer, run_dir: str | Path, wall_s: float) -> Path:
+def save_trainer(tr: Trainer, run_dir: str | Path, wall_s: float, cpu_s: float = 0.0) -> Path:
     tensors, extra = tr.state_dict()
     meta = {
         "config": to_dict(tr.cfg),
         "update": tr.iteration,
         "env_steps": tr.env_steps,
         "wall_s": wall_s,
+        "cpu_s": cpu_s,
         "torch_version": torch.__version__,
         **extra,
     }
@@ -116,7 +117,7 @@ def _truncate_csv(path: Path, last_iteration: int, fieldnames: tuple[str, ...]) 
     atomic_write_text(path, buf.getvalue())
 
 
-def _resume(run: Path, extend_to: int | None) -> tuple[Trainer, float]:
+def _resume(run: Path, extend_to: int | None) -> tuple[Trainer, float, float]:
     tr, meta = load_trainer(run)
     if extend_to is not None:
         old = tr.cfg.run.total_steps
@@ -127,7 +128,7 @@ def _resume(run: Path, extend_to: int | None) -> tuple[Trainer, float]:
             )
         tr.cfg = replace(tr.cfg, run=replace(tr.cfg.run, total_steps=extend_to))
         atomic_write_text(run / "config.json", json.dumps(to_dict(tr.cfg), indent=1))
-    return tr, float(meta["wall_s"])
+    return tr, float(meta["wall_s"]), float(meta.get("cpu_s", 0.0))
 
 
 def train(
@@ -148,14 +149,14 @@ def train(
         torch.set_num_threads(cfg.threads)
     if resume is not None:
         run = Path(resume)
-        tr, wall0 = _resume(run, extend_to)
+        tr, wall0, cpu0 = _resume(run, extend_to)
         cfg = tr.cfg
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
         _truncate_csv(run / "progress.csv", tr.iteration, csv_fields(tr))
     else:
         assert cfg is not None
-        tr, wall0, run = make_trainer(cfg), 0.0, Path(cfg.run_dir)
+        tr, wall0, cpu0, run = make_trainer(cfg), 0.0, 0.0, Path(cfg.run_dir)
         run.mkdir(parents=True, exist_ok=True)
         atomic_write_text(run / "config.json", json.dumps(to_dict(cfg), indent=1))
         atomic_write_text(run / "progress.csv", ",".join(csv_fields(tr)) + "\n")
@@ -170,11 +171,12 @@ def train(
         from tqdm import tqdm
 
         bar = tqdm(total=n_iter * it_steps, initial=tr.env_steps, unit="step", dynamic_ncols=True)
-    t_start = time.perf_counter()
+    t_start, c_start = time.perf_counter(), time.process_time()
     last: dict[str, float] = {}
     while tr.iteration < n_iter:
         logs = iterate(tr)
         logs["wall_s"] = wall0 + time.perf_counter() - t_start
+        logs["cpu_s"] = cpu0 + time.process_time() - c_start  # this process's CPU time
         for k in ("episode_return", "demand_satisfied", "collisions"):
             if k in logs:
                 last[k] = logs[k]
@@ -194,7 +196,7 @@ def train(
             cfg.max_minutes is not None and time.perf_counter() - t_start > 60 * cfg.max_minutes
         )
         if tr.iteration % cfg.checkpoint_every == 0 or tr.iteration == n_iter or out_of_time:
-            save_trainer(tr, run, logs["wall_s"])
+            save_trainer(tr, run, logs["wall_s"], logs["cpu_s"])
         if on_iteration is not None:
             on_iteration(tr, logs)
         if out_of_time:

@@ -22,7 +22,8 @@ from lgtc.models import LGTCNet
 #: ended in the iteration of each reward term's episode sum, mean over agents).
 COMMON_FIELDS = (
     "iteration", "env_steps", "episode_return", "demand_satisfied", "collisions", "episodes",
-    "mean_reward", "steps_per_s", "collect_s", "update_s", "wall_s", *(f"ep_{k}" for k in TERMS),
+    "mean_reward", "steps_per_s", "collect_s", "update_s", "wall_s", "cpu_s",
+    *(f"ep_{k}" for k in TERMS),
 )  # fmt: skip
 
 

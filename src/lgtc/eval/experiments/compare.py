@@ -185,8 +185,8 @@ def train_with_evals(cfg: TrainConfig, args: CompareArgs, json_path: str | Path)
         atomic_write_text(json_path, json.dumps(record, indent=1))
         return record
 
-    def log(tr: Trainer, wall: float) -> None:
-        evals.append({"env_steps": tr.env_steps, "wall_s": wall,
+    def log(tr: Trainer, wall: float, cpu: float) -> None:
+        evals.append({"env_steps": tr.env_steps, "wall_s": wall, "cpu_s": cpu,
                       **evaluate(tr, args.eval_episodes, args.eval_seed, args.eval_batch)})  # fmt: skip
         record["complete"] = tr.env_steps >= points[-1]
         atomic_write_text(json_path, json.dumps(record, indent=1))
@@ -200,12 +200,12 @@ def train_with_evals(cfg: TrainConfig, args: CompareArgs, json_path: str | Path)
 
     def on_iteration(tr: Trainer, logs: dict[str, float]) -> None:
         if tr.env_steps in points and (not evals or evals[-1]["env_steps"] < tr.env_steps):
-            log(tr, logs["wall_s"])
+            log(tr, logs["wall_s"], logs["cpu_s"])
             if not args.keep_checkpoints:
                 _prune_checkpoints(run_dir)
 
     if not evals:  # the initial policy (the same whether or not the run has started)
-        log(make_trainer(cfg), 0.0)
+        log(make_trainer(cfg), 0.0, 0.0)
     if meta is None:
         train(cfg, on_iteration=on_iteration)
     else:
