@@ -119,8 +119,8 @@ def _plot(records: dict[str, list[dict]], refs: dict[str, dict], path: Path) -> 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--steps", type=int, default=491_520, help="budget of lgtc-ippo and ippo")
-    ap.add_argument("--paper-steps", type=int, default=368_640, help="budget of the paper preset")
+    ap.add_argument("--steps", type=int, default=614_400, help="budget of lgtc-ippo and ippo")
+    ap.add_argument("--paper-steps", type=int, default=294_912, help="budget of the paper preset")
     ap.add_argument("--eval-every", type=int, default=49_152)
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--eval-seed", type=int, default=100_000)

@@ -35,8 +35,9 @@ class RunConfig:
 
     total_steps: int = 1_000_000
     """Training budget in environment transitions (one transition = one env step of one env)."""
-    num_envs: int = 64
-    """B, environments stepped together (Table I's layout: 32)."""
+    num_envs: int = 128
+    """B, environments stepped together (Table I's layout: 32). The SAC trainer makes
+    ``sac.grad_steps`` gradient steps per batched step, i.e. per ``num_envs`` transitions."""
     iteration_steps: int = 6144
     """Transitions per iteration, over all environments: one logged row, the unit of
     checkpoints and of ``train``'s ``on_iteration`` hook. For PPO it is the rollout of one
@@ -75,7 +76,7 @@ class PPOConfig:
     environment with all its agents."""
     chunk_len: int = 8
     """Length of the BPTT chunks through the recurrent LGTC state (stored state at the start)."""
-    epochs: int = 2
+    epochs: int = 1
     """Passes over the rollout per update (Table I: 4)."""
     gamma: float = 0.99
     """Discount factor."""
