@@ -49,6 +49,7 @@ class Rollout:
     valid: torch.Tensor  # [T, B, N] bool, agent active at the step
     x_pi: torch.Tensor  # [T, B, N, F] policy state before each step
     x_v: torch.Tensor  # [T, B, N, F] value state before each step
+    teacher: torch.Tensor | None = None  # [T, B, N] long, the teacher's consumer (-1: none)
     advantages: torch.Tensor | None = None  # [T, B, N] once computed (``PPOTrainer.update``)
     returns: torch.Tensor | None = None  # [T, B, N] value targets, likewise
 

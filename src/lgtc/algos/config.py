@@ -28,6 +28,9 @@ _require = requirer("PPOConfig")
 _require_sac = requirer("SACConfig")
 _require_train = requirer("TrainConfig")
 
+#: Teachers of ``TrainConfig.teacher``.
+TEACHERS = ("expert",)
+
 
 @dataclass(frozen=True)
 class RunConfig:
@@ -96,6 +99,12 @@ class PPOConfig:
     """Normalize advantages over the rollout (valid samples only)."""
     target_kl: float | None = None
     """If set, stop an update's epochs early once the approximate KL exceeds it."""
+    imitation_coef: float = 1.0
+    """With ``TrainConfig.teacher``: the initial weight of the imitation term (the attention's
+    cross-entropy on the teacher's consumer) added to the PPO loss."""
+    imitation_steps: int = 300_000
+    """With ``TrainConfig.teacher``: environment steps over which the imitation weight decays
+    linearly to 0; from then on the loss is the paper's PPO loss."""
     anneal_lr: bool = False
     """Decay the learning rate linearly from ``lr`` to 0 over the run's iterations
     (``run.n_iterations``; iteration k uses ``lr (1 - k / n)``). Table I: constant."""
@@ -114,6 +123,18 @@ class PPOConfig:
             v = getattr(self, name)
             _require(math.isfinite(v) and v >= 0, name, "a finite number >= 0", v)
         _require(isinstance(self.anneal_lr, bool), "anneal_lr", "True or False", self.anneal_lr)
+        _require(
+            _real(self.imitation_coef) and self.imitation_coef >= 0,
+            "imitation_coef",
+            "a finite number >= 0",
+            self.imitation_coef,
+        )
+        _require(
+            _is_int(self.imitation_steps) and self.imitation_steps >= 1,
+            "imitation_steps",
+            "an integer >= 1",
+            self.imitation_steps,
+        )
         _require(
             self.target_kl is None or (math.isfinite(self.target_kl) and self.target_kl > 0),
             "target_kl",
@@ -228,6 +249,12 @@ class TrainConfig:
     """PPO hyper-parameters (read by the 'ppo' trainer: lgtc-ippo, ippo, momappo)."""
     sac: SACConfig = field(default_factory=SACConfig)
     """SAC hyper-parameters (read by the 'sac' trainer: vdn-sac, qmix-sac)."""
+    teacher: str | None = None
+    """A teacher for the PPO methods: 'expert' labels every state the student visits with the
+    Eq. QP assignment (the centralized expert's choice of consumer), and the attention Xi is
+    trained towards it with a weight decaying to 0 (``ppo.imitation_coef``,
+    ``ppo.imitation_steps``). The student's observation and messages never contain it. None:
+    pure RL (paper)."""
     seed: int = 0
     """Seed of parameters, environments and action sampling."""
     run_dir: str = "runs/lgtc-ippo"
@@ -268,6 +295,12 @@ class TrainConfig:
                 f"TrainConfig.model (dim={self.model.dim}, n_kinds={self.model.n_kinds}) must match "
                 f"env (dim={self.env.dim}, n_kinds={self.env.n_kinds})"
             )
+        _require_train(
+            self.teacher is None or (self.teacher in TEACHERS and self.spec.trainer == "ppo"),
+            "teacher",
+            f"None, or one of {TEACHERS} for the ppo methods",
+            self.teacher,
+        )
         if self.spec.trainer == "ppo":  # BPTT chunks tile each environment's rollout
             _require_train(
                 self.run.steps_per_env % self.ppo.chunk_len == 0,

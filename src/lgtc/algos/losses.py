@@ -63,6 +63,29 @@ def value_loss(
     return loss, {"explained_variance": ev}
 
 
+def attention_imitation(
+    xi: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Cross-entropy of the attention on a teacher's choice of consumer,
+    ``E[-log Xi_{i, a_i}]`` over the valid samples that have a target (``a_i >= 0``).
+
+    Args:
+        xi: ``[..., N, M]`` attention probabilities (rows sum to 1).
+        target: ``[..., N]`` long, the teacher's consumer per agent, ``-1`` for none.
+        mask: ``[..., N]`` bool (e.g. active agents), or None.
+
+    Returns the loss and ``agreement``, the share of those samples whose most attended
+    consumer is the teacher's.
+    """
+    has = target >= 0
+    m = has if mask is None else has & mask
+    picked = xi.gather(-1, target.clamp_min(0).unsqueeze(-1)).squeeze(-1)
+    loss = masked_mean(-picked.clamp_min(1e-8).log(), m)
+    with torch.no_grad():
+        agree = masked_mean((xi.argmax(-1) == target).to(xi.dtype), m)
+    return loss, {"agreement": agree}
+
+
 def normalize_advantages(adv: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
     """Zero-mean, unit-std advantages over the valid samples (standard PPO practice)."""
     if mask is None:

@@ -15,7 +15,12 @@ import torch
 
 from lgtc.algos.buffer import Rollout
 from lgtc.algos.config import TrainConfig
-from lgtc.algos.losses import clipped_surrogate, normalize_advantages, value_loss
+from lgtc.algos.losses import (
+    attention_imitation,
+    clipped_surrogate,
+    normalize_advantages,
+    value_loss,
+)
 from lgtc.algos.registry import learned_reward
 from lgtc.algos.returns import gae
 from lgtc.algos.trainer import EpisodeStats
@@ -32,6 +37,7 @@ class PPOTrainer:
     log_fields = (
         "policy_loss", "value_loss", "regularizer", "entropy", "approx_kl", "clip_frac",
         "explained_variance", "action_std", "grad_norm_policy", "grad_norm_value",
+        "imitation_coef", "imitation_loss", "teacher_agreement",
     )  # fmt: skip
 
     def __init__(self, cfg: TrainConfig) -> None:
@@ -101,9 +107,12 @@ class PPOTrainer:
     def _collect(self, T: int) -> Rollout:
         env = self.env
         seq, acts, logps, vals, rews, terms, truncs, firsts = [], [], [], [], [], [], [], []
-        xs_pi, xs_v, final_v = [], [], []
+        xs_pi, xs_v, final_v, labels = [], [], [], []
+        guided = self.imitation_coef() > 0
         for _ in range(T):
             obs = self.obs
+            if guided:  # the teacher's consumer for the state the student acts in
+                labels.append(env.assignment.clone())
             seq.append(obs)
             xs_pi.append(self.x_pi)
             xs_v.append(self.x_v)
@@ -141,6 +150,7 @@ class PPOTrainer:
             next_values=next_values, rewards=torch.stack(rews), terminated=torch.stack(terms),
             truncated=torch.stack(truncs), first=torch.stack(firsts), valid=stacked.active,
             x_pi=torch.stack(xs_pi), x_v=torch.stack(xs_v),
+            teacher=torch.stack(labels) if guided else None,
         )  # fmt: skip
 
     def _scalar_value(self, out: torch.Tensor, aux) -> torch.Tensor:
@@ -154,6 +164,15 @@ class PPOTrainer:
         return self._scalar_value(out, aux), x_next
 
     # ------------------------------------------------------------------ update
+    def imitation_coef(self) -> float:
+        """Weight of the imitation term in this iteration's update: ``ppo.imitation_coef``
+        decaying linearly to 0 over ``ppo.imitation_steps`` environment steps (counted at the
+        start of the iteration); 0 without a teacher."""
+        if self.cfg.teacher is None:
+            return 0.0
+        p, done = self.cfg.ppo, self.iteration * self.cfg.run.iteration_steps
+        return p.imitation_coef * max(0.0, 1.0 - done / p.imitation_steps)
+
     def learning_rate(self) -> float:
         """The learning rate of the coming update (``PPOConfig.anneal_lr``)."""
         p = self.cfg.ppo
@@ -200,6 +219,11 @@ class PPOTrainer:
         if self.spec.regularizer:
             reg = self.policy.regularizer(aux_pi) + self.value.regularizer(aux_v)
         loss = pg + vl + p.reg_alpha * reg - p.ent_coef * ent
+        coef, il, agree = self.imitation_coef(), torch.zeros(()), torch.full((), float("nan"))
+        if mb.teacher is not None and coef > 0:
+            il, dil = attention_imitation(aux_pi.xi, mb.teacher, valid)
+            loss = loss + coef * il
+            agree = dil["agreement"]
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         gn_pi = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), p.max_grad_norm)
@@ -210,7 +234,8 @@ class PPOTrainer:
             "entropy": ent.item(), "grad_norm_policy": gn_pi.item(), "grad_norm_value": gn_v.item(),
             "approx_kl": dpg["approx_kl"].item(), "clip_frac": dpg["clip_frac"].item(),
             "explained_variance": dv["explained_variance"].item(),
-            "action_std": pout.std.mean().item(),
+            "action_std": pout.std.mean().item(), "imitation_coef": coef,
+            "imitation_loss": il.item(), "teacher_agreement": agree.item(),
         }  # fmt: skip
 
 

@@ -1,0 +1,100 @@
+"""Teacher-student training (``TrainConfig.teacher='expert'``): the labels are the expert's
+(Eq. QP) choice of consumer for the visited states, the student never sees them, the
+imitation weight decays to zero, and a guided run resumes bit for bit."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+import torch
+
+from lgtc.algos import TrainConfig
+from lgtc.algos.losses import attention_imitation
+from lgtc.algos.ppo import PPOTrainer
+from lgtc.algos.runner import train
+
+
+def _guided(tiny_config, path, total=3 * 64, **ppo):
+    cfg = tiny_config(path, total=total, teacher="expert")
+    return replace(cfg, ppo=replace(cfg.ppo, **ppo)) if ppo else cfg
+
+
+def test_attention_imitation_by_hand():
+    xi = torch.tensor([[[0.7, 0.2, 0.1], [0.1, 0.1, 0.8], [0.3, 0.3, 0.4]]])  # [1, N=3, M=3]
+    target = torch.tensor([[0, 0, -1]])  # agent 2 has no target
+    loss, d = attention_imitation(xi, target)
+    assert loss.item() == pytest.approx(-(torch.tensor(0.7).log() + torch.tensor(0.1).log()) / 2)
+    assert d["agreement"].item() == pytest.approx(0.5)
+    mask = torch.tensor([[True, False, True]])  # agent 1 disabled
+    loss, d = attention_imitation(xi, target, mask)
+    assert loss.item() == pytest.approx(-torch.tensor(0.7).log().item())
+    assert d["agreement"].item() == 1.0
+
+
+def test_labels_are_the_assignment_of_the_visited_states(tiny_config, tmp_path):
+    tr = PPOTrainer(_guided(tiny_config, tmp_path))
+    first = tr.env.assignment.clone()
+    ro = tr.collect()
+    T, B, N = ro.logp.shape
+    assert ro.teacher is not None and ro.teacher.shape == (T, B, N)
+    assert torch.equal(ro.teacher[0], first)  # the state the student acted in at t = 0
+    assert torch.equal(ro.teacher[-1] >= 0, ro.valid[-1])  # active agents have a consumer
+    assert PPOTrainer(tiny_config(tmp_path / "rl")).collect().teacher is None
+
+
+def test_the_student_does_not_see_the_assignment(tiny_config, tmp_path):
+    tr = PPOTrainer(_guided(tiny_config, tmp_path))
+    env, net = tr.env, tr.policy
+    out, x, aux = net(env.observe(), tr.x_pi)
+    env.assignment = torch.flip(env.assignment, dims=[-1]).roll(1, dims=0)  # another "answer"
+    obs = env.observe()
+    out2, x2, aux2 = net(obs, tr.x_pi)
+    assert torch.equal(out.mean, out2.mean) and torch.equal(x, x2) and torch.equal(aux.xi, aux2.xi)
+    assert "assignment" not in obs.__dataclass_fields__
+
+
+def test_imitation_weight_decays_to_zero(tiny_config, tmp_path):
+    cfg = _guided(tiny_config, tmp_path, imitation_coef=2.0, imitation_steps=128)
+    tr = PPOTrainer(cfg)
+    assert tr.imitation_coef() == 2.0
+    tr.iteration = 1  # 64 of 128 steps done
+    assert tr.imitation_coef() == pytest.approx(1.0)
+    tr.iteration = 2
+    assert tr.imitation_coef() == 0.0
+    assert tr.collect().teacher is None  # past the decay nothing is labelled
+    logs = tr.update(tr.collect())
+    assert logs["imitation_coef"] == 0.0 and logs["imitation_loss"] == 0.0
+    assert PPOTrainer(tiny_config(tmp_path / "rl")).imitation_coef() == 0.0
+
+
+def test_imitation_moves_the_attention_towards_the_teacher(tiny_config, tmp_path):
+    """After a few guided iterations the attention's cross-entropy on the teacher's labels of
+    fresh states is lower than that of the same network at initialization."""
+    cfg = _guided(tiny_config, tmp_path, total=8 * 64, imitation_coef=5.0, imitation_steps=10**6)
+    trained = train(cfg)
+    ro = trained.collect()
+    initial = PPOTrainer(cfg).policy
+
+    def ce(net) -> float:
+        _, _, aux = net.forward_sequence(ro.obs, ro.x_pi[0], ro.first)
+        return attention_imitation(aux.xi, ro.teacher, ro.valid)[0].item()
+
+    with torch.no_grad():
+        assert ce(trained.policy) < ce(initial)
+
+
+def test_guided_run_resumes_bit_for_bit(tiny_config, tmp_path):
+    full = train(_guided(tiny_config, tmp_path / "full", imitation_steps=128))
+    part = tmp_path / "part"
+    train(_guided(tiny_config, part, total=64, imitation_steps=128))
+    resumed = train(resume=part, extend_to=3 * 64)
+    for a, b in zip(full.policy.parameters(), resumed.policy.parameters()):
+        assert torch.equal(a, b)
+
+
+def test_teacher_is_for_the_ppo_methods_only(tiny_config, tmp_path):
+    with pytest.raises(ValueError, match="teacher"):
+        tiny_config(tmp_path, algo="vdn-sac", teacher="expert")
+    with pytest.raises(ValueError, match="teacher"):
+        TrainConfig(teacher="oracle")
