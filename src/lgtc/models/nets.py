@@ -4,8 +4,11 @@ Paper §III.B (docs/semantics.md §5): policy and value are two networks of this
 with separate parameters, ``LGTCNet(cfg, "policy")`` and ``LGTCNet(cfg, "value")``
 (``"vector_value"`` for MOMAPPO). Parameters are shared across agents; agent i's output
 depends only on its own observation (own p, so; the consumers' d, de, R; the kind modes), its
-state, and what neighbours send through S. Per environment step the 'lgtc' variant makes U exchanges (``cfg.unfolds``; the
-first also carries the Psi filter's message), so agent i's outputs depend on agents
+state, and what neighbours send through S. ``cfg.encoder`` picks the paper's encoders
+(``encoders``) or the agent-relative one (``relative``: pair features that key the attention,
+a learned attention prior, neighbour kernels on the positions the neighbours send).
+Per environment step the 'lgtc' variant makes U exchanges (``cfg.unfolds``; the
+first also carries the Psi filter's and the positions' messages), so agent i's outputs depend on agents
 (observations and previous states) at most U hops away; 'ippo' makes one exchange (the Psi
 filter), 1 hop. Over k steps the radius grows to k U hops (``cfg.hops_per_step``).
 
