@@ -30,10 +30,12 @@ TINY = [
         (["--extend-to", "100"], "--extend-to extends a finished run: give it with --resume"),
     ],
 )  # fmt: skip
-def test_ignored_flags_are_refused_with_a_message(args, why):
+def test_ignored_flags_are_refused_with_a_message(args, why, capsys):
     assert why in check_train_flags(args)
-    with pytest.raises(SystemExit, match="lgtc train: error: "):
+    with pytest.raises(SystemExit) as e:
         main(["train", *args])
+    assert e.value.code == 2
+    assert capsys.readouterr().err == f"lgtc: error: {check_train_flags(args)}\n"
 
 
 def test_the_flags_a_method_reads_are_accepted():

@@ -82,8 +82,14 @@ def save_checkpoint(
 
 
 def resolve_checkpoint(path: str | Path) -> Path:
-    """A checkpoint directory from a run directory (its latest), a ``checkpoints`` dir or itself."""
+    """A checkpoint directory from a run directory (its latest), a ``checkpoints`` dir, a
+    pointer file in it (``checkpoints/latest`` or ``checkpoints/best``) or itself."""
     p = Path(path)
+    if p.is_file() and p.name in ("latest", "best"):
+        ck = p.parent / p.read_text().strip()
+        if not (ck / META).is_file():
+            raise CheckpointError(f"{p} points at {ck.name}, which no longer exists")
+        return ck
     for root in (p / "checkpoints", p):
         latest = root / "latest"
         if latest.is_file():

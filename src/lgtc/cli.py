@@ -1,8 +1,14 @@
-"""The ``lgtc`` command line (tyro): ``lgtc {train,eval,render,expert,demo,reproduce} --help``
-and ``lgtc experiment {compare,scaling,clustering,discharge,report,replot} --help``."""
+"""The ``lgtc`` command line (tyro): ``lgtc {train,eval,render,expert,demo,reproduce,sweep}
+--help`` and ``lgtc experiment {compare,scaling,clustering,discharge,report,replot} --help``.
+
+A user error (a bad flag value, a missing or corrupt run directory, N < M, a run directory
+that already holds a run) prints one line, ``lgtc: error: ...``, and exits with status 2;
+``--debug`` (anywhere on the line) shows the traceback instead.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from typing import Annotated
 
@@ -12,7 +18,9 @@ from lgtc.algos.config import TrainConfig
 from lgtc.algos.registry import ALGOS, TRAINER_NAMES
 
 #: Flags ``train --resume`` accepts besides itself (a resumed run keeps its own config).
-_RESUME_FLAGS = ("--resume", "--extend-to", "--extend_to")
+_RESUME_FLAGS = ("--resume", "--extend-to", "--extend_to", "--eval-episodes", "--eval_episodes")
+#: Seed of the evaluation episodes of ``lgtc train`` (the same at every checkpoint).
+TRAIN_EVAL_SEED = 10_000
 
 
 def make_train_command(default: TrainConfig):
@@ -22,6 +30,8 @@ def make_train_command(default: TrainConfig):
         cfg: Annotated[TrainConfig, tyro.conf.arg(name="")] = default,
         resume: str | None = None,
         extend_to: int | None = None,
+        overwrite: bool = False,
+        eval_episodes: int = 10,
     ) -> None:
         """Train any method (lgtc-ippo, ippo, momappo, vdn-sac, qmix-sac). Every config field is
         a flag (``--env.n-agents``, ``--run.total-steps``, ``--model.unfolds``...); the flags of
@@ -31,10 +41,22 @@ def make_train_command(default: TrainConfig):
 
         ``--resume RUN_DIR`` continues a run from its latest checkpoint with the run's own config
         (any other flag is then an error), bit for bit; ``--extend-to STEPS`` with it first raises
-        the run's ``total_steps`` to STEPS, to extend a finished run."""
-        from lgtc.algos.runner import train
+        the run's ``total_steps`` to STEPS, to extend a finished run. A run directory that
+        already holds a run is refused unless ``--overwrite`` (which replaces it).
 
-        tr = train(None if resume else cfg, resume=resume, extend_to=extend_to)
+        At every checkpoint the deterministic policy is evaluated on ``--eval-episodes``
+        fixed-seed episodes (0: none); the metrics are logged (``eval/*``) and their demand
+        satisfied ranks ``checkpoints/best``."""
+        from lgtc.algos.runner import train
+        from lgtc.eval.policy import evaluator
+
+        if eval_episodes < 0:
+            raise ValueError(f"eval_episodes={eval_episodes} is invalid: accepted values are >= 0")
+        ev = evaluator(eval_episodes, TRAIN_EVAL_SEED) if eval_episodes else None
+        tr = train(
+            None if resume else cfg, resume=resume, extend_to=extend_to, overwrite=overwrite,
+            evaluate=ev,
+        )  # fmt: skip
         where = resume or cfg.run_dir
         print(f"done: {tr.iteration} iterations, {tr.env_steps} env steps; run in {where}")
 
@@ -55,7 +77,7 @@ def pop_preset(args: list[str]) -> tuple[TrainConfig, list[str]]:
         a = args[i]
         if a == "--preset":
             if i + 1 >= len(args):
-                raise SystemExit(f"lgtc train: error: --preset needs one of {tuple(PRESETS)}")
+                raise UserError(f"--preset needs one of {tuple(PRESETS)}")
             name = args[i + 1]
             next(it, None)
         elif a.startswith("--preset="):
@@ -65,7 +87,7 @@ def pop_preset(args: list[str]) -> tuple[TrainConfig, list[str]]:
     try:
         return preset(name), rest
     except ValueError as e:
-        raise SystemExit(f"lgtc train: error: {e}") from None
+        raise UserError(str(e)) from None
 
 
 def _flag_names(args: list[str]) -> list[str]:
@@ -81,6 +103,8 @@ def check_train_flags(args: list[str]) -> str | None:
     if "--help" in flags or "-h" in args:
         return None
     if "--resume" in flags:
+        if "--overwrite" in flags:
+            return "--overwrite starts a new run: it cannot be given with --resume"
         other = [f for f in flags if f not in _RESUME_FLAGS]
         if other:
             return (
@@ -131,18 +155,86 @@ def experiment_main(argv: list[str]) -> None:
     )
 
 
+def _one_line(event: object) -> str | None:
+    """A one-line message for a tyro parse failure (None: let tyro print its own)."""
+    arg = getattr(event, "argument", None)
+    flag = "/".join(arg.lowered.name_or_flags) if arg is not None else None
+    kind = type(event).__name__
+    if kind == "InstantiationFailure":
+        msg = " ".join(str(event.message).split())  # type: ignore[attr-defined]
+        return f"{flag}: {msg}" if flag else msg
+    if kind == "InvalidChoice":
+        return f"{flag}: {event.value!r} is invalid: accepted values are {event.choices}"  # type: ignore[attr-defined]
+    if kind == "UnrecognizedArgs":
+        return f"unrecognized arguments: {' '.join(event.tokens)} (see --help)"  # type: ignore[attr-defined]
+    if kind == "BadValue" and flag:
+        return f"{flag}: missing or extra value (see --help)"
+    return None
+
+
+class UserError(Exception):
+    """A mistake in the command line or its inputs, reported in one line (exit status 2)."""
+
+
+@contextlib.contextmanager
+def _short_parse_errors():
+    """tyro's parse failures as ``UserError`` (tyro's private hook, where it has one)."""
+    hooks = getattr(getattr(tyro, "_errors", None), "on_parse_error", None)
+    if hooks is None:
+        yield
+        return
+
+    def hook(event: object) -> None:
+        if (msg := _one_line(event)) is not None:
+            raise UserError(msg)
+
+    with hooks(hook):
+        yield
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    from lgtc.checkpoint import CheckpointError
+
+    return (UserError, ValueError, CheckpointError, FileNotFoundError, NotADirectoryError)
+
+
 def main(argv: list[str] | None = None) -> None:
-    args = sys.argv[1:] if argv is None else argv
+    """``lgtc ...``: user errors print one line and exit 2 (``--debug``: the traceback)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in args
+    if debug:
+        args.remove("--debug")
+        return _main(args)
+    try:
+        with _short_parse_errors():
+            _main(args)
+    except _user_errors() as e:
+        from lgtc.algos.runner import RunDirError
+        from lgtc.checkpoint import CheckpointError
+
+        msg = " ".join(str(e).split()) or type(e).__name__
+        plain = isinstance(e, (UserError, RunDirError, CheckpointError))
+        hint = "" if plain else " (--debug for the traceback)"
+        print(f"lgtc: error: {msg}{hint}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def _main(args: list[str]) -> None:
     if args[:1] == ["experiment"]:
         experiment_main(args[1:])
+        return
+    if args[:1] == ["sweep"]:
+        from lgtc.eval.experiments.sweep import sweep_main
+
+        sweep_main(args[1:])
         return
     train = train_command
     if args[:1] == ["train"]:
         if "--resume" in _flag_names(args[1:]) and "--preset" in _flag_names(args[1:]):
-            raise SystemExit("lgtc train: error: --preset cannot be given with --resume")
+            raise UserError("--preset cannot be given with --resume")
         default, rest = pop_preset(args[1:])
         if why := check_train_flags(rest):
-            raise SystemExit(f"lgtc train: error: {why}")
+            raise UserError(why)
         train, args = make_train_command(default), ["train", *rest]
     from lgtc.eval.commands import demo_command, eval_command, expert_command, render_command
     from lgtc.eval.experiments.reproduce import reproduce_command
@@ -157,7 +249,7 @@ def main(argv: list[str] | None = None) -> None:
             "reproduce": reproduce_command,
         },
         description="lgtc: LGTC-IPPO and friends. Also: lgtc experiment {compare,scaling,"
-        "clustering,discharge,report,replot} --help",
+        "clustering,discharge,report,replot} --help, lgtc sweep --help",
         args=args,
     )
 

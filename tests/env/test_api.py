@@ -139,3 +139,24 @@ def test_assignment_sends_agents_to_consumers_that_want_their_kind():
     floored = ResourceEnv(EnvConfig(**kw), dtype=torch.float64)
     floored.set_scene(sc)
     assert floored.assignment[0].tolist() == [0, 1]
+
+
+def test_non_strict_huge_actions_move_at_v_max():
+    """docs/semantics.md §1: a command faster than v_max is scaled radially onto the ball, even
+    one whose squared norm overflows float32 (1e20)."""
+    from lgtc.env.core import radial_clip
+
+    cfg = EnvConfig(
+        n_agents=3, n_consumers=2, n_kinds=2, kinds_per_consumer=1, strict_actions=False
+    )
+    env = ResourceEnv(cfg, batch_size=1, seed=0)
+    env.reset(seed=0)
+    env.pos[0] = torch.tensor([[0.0, 0.0], [0.5, 0.0], [-0.5, 0.0]])
+    u = torch.tensor([[[1e20, 0.0], [0.0, -3e38], [0.3, 0.4]]])
+    env.step(u)
+    step = cfg.dt * cfg.v_max
+    torch.testing.assert_close(env.pos[0, 0], torch.tensor([step, 0.0]))
+    torch.testing.assert_close(env.pos[0, 1], torch.tensor([0.5, -step]))
+    torch.testing.assert_close(env.pos[0, 2], torch.tensor([-0.5 + 0.3 * cfg.dt, 0.4 * cfg.dt]))
+    big = radial_clip(torch.tensor([[1e20, 1e20], [0.0, 0.0]]), 2.0)
+    torch.testing.assert_close(big, torch.tensor([[2**0.5, 2**0.5], [0.0, 0.0]]))

@@ -5,10 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+
+pytest.importorskip("pettingzoo", reason="the PettingZoo wrapper needs the lgtc[pettingzoo] extra")
+
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
 from lgtc.env import EnvConfig, flatten_obs
-from lgtc.env.pettingzoo import ResourceParallelEnv
+from lgtc.env.pettingzoo import ResourceParallelEnv, team_obs
 from lgtc.env.rewards import TERMS
 
 SHORT = EnvConfig(max_steps=30)
@@ -62,18 +65,21 @@ def test_observations_lie_in_their_space_and_match_env_tensors():
     obs, _ = env.reset(seed=1)
     rng = np.random.default_rng(0)
     space = env.observation_space("agent_0")
-    assert space.shape == (cfg.obs_dim,) and space.dtype == np.float32
+    assert space.shape == (cfg.obs_dim + cfg.n_agents,) and space.dtype == np.float32
     steps = 0
     while env.agents:
-        flat = flatten_obs(env.env.observe())[0].numpy()
+        team = env.env.observe()
+        flat, S = flatten_obs(team)[0].numpy(), team.S[0].numpy()
         for a, o in obs.items():
             i = int(a.split("_")[1])
-            assert o.dtype == np.float32 and o.shape == (cfg.obs_dim,)
+            assert o.dtype == np.float32 and o.shape == (cfg.obs_dim + cfg.n_agents,)
             assert env.observation_space(a).contains(o), (a, o)
-            np.testing.assert_array_equal(o, flat[i])
+            np.testing.assert_array_equal(o[: cfg.obs_dim], flat[i])
+            np.testing.assert_array_equal(o[cfg.obs_dim :], S[i])  # the agent's neighbours
             # Layout spot checks against the raw tensors.
             np.testing.assert_array_equal(o[: cfg.dim], env.env.pos[0, i].numpy())
-            np.testing.assert_array_equal(o[-cfg.n_kinds :], np.asarray(cfg.kind_modes, np.float32))
+            modes = o[cfg.obs_dim - cfg.n_kinds : cfg.obs_dim]
+            np.testing.assert_array_equal(modes, np.asarray(cfg.kind_modes, np.float32))
         assert env.state_space.contains(env.state())
         acts = {a: rng.uniform(-2, 2, cfg.dim).astype(np.float32) for a in env.agents}
         obs, rew, term, trunc, info = env.step(acts)
@@ -89,9 +95,9 @@ def test_space_bounds_are_exact_per_component():
         n_agents=5, n_consumers=2, n_kinds=2, supply_range=(0.2, 0.7), demand_range=(0.5, 1.5)
     )
     box = ResourceParallelEnv(cfg).observation_space("agent_0")
-    # [p(2), so(2), (d(2), de(2), R(1)) x 2, mode(2)]
-    lo = [-1, -1, 0, 0] + [-1, -1, 0, 0, 0.15] * 2 + [0, 0]
-    hi = [1, 1, 0.7, 0.7] + [1, 1, 1.5, 1.5, 0.15] * 2 + [1, 1]
+    # [p(2), so(2), (d(2), de(2), R(1)) x 2, mode(2), S_i (5)]
+    lo = [-1, -1, 0, 0] + [-1, -1, 0, 0, 0.15] * 2 + [0, 0] + [0] * 5
+    hi = [1, 1, 0.7, 0.7] + [1, 1, 1.5, 1.5, 0.15] * 2 + [1, 1] + [1] * 5
     np.testing.assert_allclose(box.low, lo, rtol=1e-6)
     np.testing.assert_allclose(box.high, hi, rtol=1e-6)
 
@@ -145,3 +151,52 @@ def test_float32_env_matches_torch_rollout():
         _, r_pz, *_ = pz.step({a: u[0, i].numpy() for i, a in enumerate(pz.possible_agents)})
         _, r, *_ = raw.step(u)
         assert [r_pz[a] for a in pz.possible_agents] == pytest.approx(r[0].tolist(), abs=1e-6)
+
+
+def test_reset_infos_have_the_keys_of_step_infos():
+    env = ResourceParallelEnv(EnvConfig(max_steps=5))
+    _, info0 = env.reset(seed=2)
+    _, _, _, _, info1 = env.step({a: np.zeros(2) for a in env.agents})
+    for a in env.possible_agents:
+        assert set(info0[a]) == set(info1[a])
+        assert all(type(info0[a][k]) is type(info1[a][k]) for k in info1[a])
+        assert all(info0[a][k] == 0.0 for k in TERMS)
+
+
+def test_the_papers_policy_runs_from_the_agents_observations():
+    """``team_obs`` of the PettingZoo observations is the env's own ``Obs``: the LGTC policy
+    acts on it exactly as it does on the batched env (neighbours included)."""
+    from lgtc.env import ResourceEnv
+    from lgtc.eval.policy import NetPolicy
+    from lgtc.models import LGTCNet, ModelConfig
+
+    cfg = EnvConfig(n_agents=6, n_consumers=3, max_steps=8, comm_radius=0.6)
+    net = LGTCNet(ModelConfig(feat_dim=8, state_dim=8, encoder_hidden=8, hidden=(16,)))
+    pz, raw = ResourceParallelEnv(cfg), ResourceEnv(cfg, batch_size=1)
+    obs, _ = pz.reset(seed=4)
+    o_raw = raw.reset(seed=4)
+    pol_pz, pol_raw = NetPolicy(net), NetPolicy(net)
+    links = []
+    for _ in range(cfg.max_steps):
+        team = team_obs(cfg, obs)
+        for f in ("agent_pos", "agent_supply", "consumer_pos", "consumer_demand", "S", "active"):
+            torch.testing.assert_close(getattr(team, f), getattr(o_raw, f), rtol=0, atol=0)
+        links.append(float((team.S > 0).float().mean()))
+        u_pz, u_raw = pol_pz(raw, team), pol_raw(raw, o_raw)
+        torch.testing.assert_close(u_pz, u_raw, rtol=0, atol=0)
+        obs, *_ = pz.step({a: u_pz[0, i].numpy() for i, a in enumerate(pz.possible_agents)})
+        o_raw, *_ = raw.step(u_raw)
+    assert int(raw.steps[0]) == cfg.max_steps
+    assert min(links) > 0 and max(links) < 1  # some agents are neighbours, not all
+    with pytest.raises(ValueError, match="empty"):
+        team_obs(cfg, {})
+
+
+def test_a_huge_action_moves_an_agent_at_v_max():
+    env = ResourceParallelEnv(EnvConfig(max_steps=5))
+    env.reset(seed=0)
+    env.env.pos[0, 0] = torch.tensor([0.0, 0.0])
+    acts = {a: np.zeros(2) for a in env.agents}
+    acts["agent_0"] = np.array([1e20, 0.0])
+    env.step(acts)
+    torch.testing.assert_close(env.env.pos[0, 0], torch.tensor([env.cfg.dt * env.cfg.v_max, 0.0]))

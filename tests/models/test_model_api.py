@@ -214,3 +214,12 @@ def test_config_defaults_and_validation() -> None:
             ModelConfig(**kw)
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.unfolds = 3  # type: ignore[misc]
+
+
+def test_clip_velocity_of_a_huge_sample_is_at_the_limit_in_its_direction() -> None:
+    z = torch.tensor([[1e20, 0.0], [-3e38, 3e38], [0.3, 0.4]], dtype=torch.float32)
+    u = clip_velocity(z, 1.0)
+    vm = 1.0 - 8.0 * torch.finfo(torch.float32).eps
+    torch.testing.assert_close(u[0], torch.tensor([vm, 0.0]))
+    torch.testing.assert_close(u[1], torch.tensor([-(0.5**0.5), 0.5**0.5]) * vm)
+    assert torch.equal(u[2], z[2])  # inside the ball: unchanged, bit for bit

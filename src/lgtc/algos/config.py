@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+from lgtc.algos.loggers import LOGGERS
 from lgtc.algos.registry import ALGOS, AlgoSpec
 from lgtc.configio import from_dict
 from lgtc.env.config import EnvConfig
@@ -232,7 +233,18 @@ class TrainConfig:
     threads: int = 0
     """torch intra-op threads (0: leave torch's default)."""
     tensorboard: bool = True
-    """Write TensorBoard event files under run_dir/tb."""
+    """Write TensorBoard event files under run_dir/tb (False leaves 'tensorboard' out of
+    ``logger``: the switch of configs written before ``logger`` existed)."""
+    logger: str = "tensorboard,csv"
+    """Where the training scalars, the config and the evaluation metrics go, comma-separated
+    names of ``lgtc.algos.loggers.LOGGERS``: 'tensorboard' (run_dir/tb), 'csv'
+    (run_dir/progress.csv and eval.csv), 'wandb' (Weights & Biases; ``WANDB_MODE=offline``
+    needs no network) and 'mlflow' (run_dir/mlruns unless ``MLFLOW_TRACKING_URI`` is set);
+    the last two need the ``lgtc[wandb]`` / ``lgtc[mlflow]`` extras."""
+    keep_checkpoints: int = 5
+    """Checkpoints kept on disk: the latest this many, plus ``checkpoints/best`` (the one of
+    highest score: the evaluation's demand satisfied when the run is evaluated, otherwise the
+    iteration's training demand satisfied); 0 keeps every checkpoint."""
     progress: bool = True
     """Show a progress bar."""
     max_minutes: float | None = None
@@ -251,6 +263,19 @@ class TrainConfig:
         )
         _require_train(
             _is_int(self.threads) and self.threads >= 0, "threads", "integers >= 0", self.threads
+        )
+        names = self.logger.split(",") if isinstance(self.logger, str) else [self.logger]
+        _require_train(
+            all(n in LOGGERS for n in names) and len(set(names)) == len(names),
+            "logger",
+            f"comma-separated distinct names of {LOGGERS} (e.g. 'tensorboard,csv')",
+            self.logger,
+        )
+        _require_train(
+            _is_int(self.keep_checkpoints) and self.keep_checkpoints >= 0,
+            "keep_checkpoints",
+            "integers >= 0 (0: keep every checkpoint)",
+            self.keep_checkpoints,
         )
         _require_train(
             self.max_minutes is None or (_real(self.max_minutes) and self.max_minutes > 0),
@@ -275,6 +300,11 @@ class TrainConfig:
     def spec(self) -> AlgoSpec:
         """The method's row of ``ALGOS``."""
         return ALGOS[self.algo]
+
+    @property
+    def loggers(self) -> tuple[str, ...]:
+        """The names in ``logger`` (without 'tensorboard' when ``tensorboard`` is False)."""
+        return tuple(n for n in self.logger.split(",") if self.tensorboard or n != "tensorboard")
 
     @property
     def model_config(self) -> ModelConfig:

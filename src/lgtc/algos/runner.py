@@ -1,11 +1,16 @@
-"""A training run on disk: config, CSV and TensorBoard logs, atomic checkpoints, exact resume.
+"""A training run on disk: config, logs, atomic checkpoints, exact resume.
 
 Layout of ``run_dir``: ``config.json``, ``progress.csv`` (one row per iteration: the
-``COMMON_FIELDS`` then the trainer's ``log_fields``), ``tb/`` (TensorBoard),
-``checkpoints/step_<k>/`` and ``checkpoints/latest``. A checkpoint holds every state the run
-depends on (weights, Adam moments, the trainer's and the environments' RNG states, the
-environments' state and the recurrent team states), so resuming after a kill continues
-bit-for-bit as if the run had never stopped (same thread count, same machine).
+``COMMON_FIELDS`` then the trainer's ``log_fields``) and ``eval.csv`` (the 'csv' logger),
+``tb/`` (TensorBoard), ``checkpoints/step_<k>/``, ``checkpoints/latest`` and
+``checkpoints/best`` (``lgtc.algos.loggers`` for the other loggers). A checkpoint holds every
+state the run depends on (weights, Adam moments, the trainer's and the environments' RNG
+states, the environments' state and the recurrent team states), so resuming after a kill
+continues bit-for-bit as if the run had never stopped (same thread count, same machine).
+
+Lifecycle: a new run refuses a directory that already holds one (``RunDirError``) unless
+``overwrite``; only ``TrainConfig.keep_checkpoints`` checkpoints are kept, plus the best one
+(``keep_checkpoints``).
 
 ``train(cfg, on_iteration=hook)`` calls ``hook(trainer, logs)`` after every iteration (as
 Stable-Baselines3's callbacks): evaluating during training needs no change to the run.
@@ -16,9 +21,10 @@ then on.
 
 from __future__ import annotations
 
-import csv
-import io
 import json
+import math
+import shutil
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -27,6 +33,7 @@ from pathlib import Path
 import torch
 
 from lgtc.algos.config import TrainConfig, load_train_config
+from lgtc.algos.loggers import open_loggers
 from lgtc.algos.ppo import PPOTrainer
 from lgtc.algos.sac import SACTrainer
 from lgtc.algos.trainer import COMMON_FIELDS, Trainer
@@ -49,13 +56,17 @@ def csv_fields(tr: Trainer) -> tuple[str, ...]:
     return (*COMMON_FIELDS, *tr.log_fields)
 
 
-def save_trainer(tr: Trainer, run_dir: str | Path, wall_s: float) -> Path:
+def save_trainer(
+    tr: Trainer, run_dir: str | Path, wall_s: float, score: float | None = None
+) -> Path:
+    """Checkpoint ``tr`` under ``run_dir`` (``score``: what ranks ``checkpoints/best``)."""
     tensors, extra = tr.state_dict()
     meta = {
         "config": to_dict(tr.cfg),
         "update": tr.iteration,
         "env_steps": tr.env_steps,
         "wall_s": wall_s,
+        "score": score if score is not None and math.isfinite(score) else None,
         "torch_version": torch.__version__,
         **extra,
     }
@@ -97,25 +108,6 @@ def iterate(tr: Trainer) -> dict[str, float]:
     return logs
 
 
-def _truncate_csv(path: Path, last_iteration: int, fieldnames: tuple[str, ...]) -> None:
-    """Drop rows logged after the checkpoint being resumed (they will be redone); the file is
-    rewritten with ``fieldnames`` (a log written before issue 11 numbers rows by ``update``)."""
-    if not path.exists():
-        return
-    rows = list(csv.DictReader(path.open()))
-    keep = []
-    for r in rows:
-        if "iteration" not in r:
-            r["iteration"] = r.pop("update", "0")
-        if float(r["iteration"]) <= last_iteration:
-            keep.append(r)
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=fieldnames, extrasaction="ignore")
-    w.writeheader()
-    w.writerows(keep)
-    atomic_write_text(path, buf.getvalue())
-
-
 def _resume(run: Path, extend_to: int | None) -> tuple[Trainer, float]:
     tr, meta = load_trainer(run)
     if extend_to is not None:
@@ -130,15 +122,106 @@ def _resume(run: Path, extend_to: int | None) -> tuple[Trainer, float]:
     return tr, float(meta["wall_s"])
 
 
+#: What a run directory holds (``--overwrite`` removes these and nothing else).
+RUN_FILES = (
+    "config.json", "progress.csv", "eval.csv", "tb", "checkpoints", "wandb", "wandb_id",
+    "mlruns", "mlflow_run_id",
+)  # fmt: skip
+
+Evaluate = Callable[[Trainer], dict[str, float]]
+
+
+class RunDirError(ValueError):
+    """A run directory that cannot be used as asked (it holds a run, or none)."""
+
+
+def prepare_run_dir(run: Path, overwrite: bool) -> None:
+    """Refuse a directory that already holds a run (unless ``overwrite``: then remove the
+    run's files, listed in ``RUN_FILES``, and nothing else)."""
+    held = [n for n in RUN_FILES if (run / n).exists()]
+    if held and not overwrite:
+        raise RunDirError(
+            f"{run} already holds a run ({', '.join(held)}): continue it with --resume {run}, "
+            "or replace it with --overwrite"
+        )
+    for n in held:
+        p = run / n
+        shutil.rmtree(p) if p.is_dir() else p.unlink()
+    run.mkdir(parents=True, exist_ok=True)
+
+
+def _score_of(ck: Path | None) -> float | None:
+    try:
+        score = json.loads((ck / "meta.json").read_text()).get("score")  # type: ignore[operator]
+    except (OSError, ValueError, TypeError):
+        return None
+    return score if isinstance(score, (int, float)) and math.isfinite(score) else None
+
+
+def keep_checkpoints(run: Path, keep: int, latest: Path, score: float | None) -> None:
+    """After ``latest`` was written with ``score``: point ``checkpoints/best`` at it when its
+    score is the highest so far, then delete all but the ``keep`` newest checkpoints and the
+    best one (``keep == 0``: delete none)."""
+    root = run / "checkpoints"
+    best_file = root / "best"
+    best = root / best_file.read_text().strip() if best_file.is_file() else None
+    best_score = _score_of(best) if best is not None and best.is_dir() else None
+    if score is not None and math.isfinite(score) and (best_score is None or score > best_score):
+        atomic_write_text(best_file, latest.name + "\n")
+        best = latest
+    if keep > 0:
+        for d in sorted(root.glob("step_*"))[:-keep]:
+            if d != best and d != latest:
+                shutil.rmtree(d, ignore_errors=True)
+
+
+def _say(msg: str) -> None:
+    print(f"lgtc: {msg}", file=sys.stderr, flush=True)
+
+
+def _budget_note(cfg: TrainConfig) -> None:
+    r = cfg.run
+    done = r.n_iterations * r.iteration_steps
+    if r.total_steps < r.iteration_steps:
+        _say(
+            f"note: run.total_steps={r.total_steps} is less than one iteration "
+            f"(run.iteration_steps={r.iteration_steps}): the run trains one whole iteration, "
+            f"{done} env steps"
+        )
+    elif done != r.total_steps:
+        _say(
+            f"note: run.total_steps={r.total_steps} is not a multiple of run.iteration_steps="
+            f"{r.iteration_steps}: the run trains {r.n_iterations} iterations, {done} env steps"
+        )
+
+
+def _postfix(last: dict[str, float], logs: dict[str, float], ep_steps: int) -> dict[str, str]:
+    sps = f"{logs['steps_per_s']:.0f}"
+    if "episode_return" not in last:
+        return {"ret": f"none yet (no episode ended; one lasts {ep_steps} steps)", "sps": sps}
+    return {
+        "ret": f"{last['episode_return']:.3f}",
+        "sat": f"{last['demand_satisfied']:.3f}",
+        "sps": sps,
+    }
+
+
 def train(
     cfg: TrainConfig | None = None,
     resume: str | Path | None = None,
     on_iteration: OnIteration | None = None,
     extend_to: int | None = None,
+    overwrite: bool = False,
+    evaluate: Evaluate | None = None,
 ) -> Trainer:
     """Train a new run (``cfg``) or resume one (``resume``: its run directory, continued with
-    its own config; ``extend_to``: first raise its ``total_steps`` to this many). After every
-    iteration (logged, checkpointed on schedule) ``on_iteration(trainer, logs)`` is called.
+    its own config; ``extend_to``: first raise its ``total_steps`` to this many). A new run
+    refuses a directory that already holds one unless ``overwrite``. After every iteration
+    (logged, checkpointed on schedule) ``on_iteration(trainer, logs)`` is called.
+
+    ``evaluate(trainer) -> metrics`` (optional) runs before each checkpoint: its metrics go to
+    every logger as ``eval/*`` and its ``demand_satisfied`` is the checkpoint's score (without
+    it, the iteration's training demand satisfied is), which ranks ``checkpoints/best``.
     Returns the trainer at the end."""
     if (cfg is None) == (resume is None):
         raise ValueError("train() needs either a TrainConfig or a run directory to resume")
@@ -148,23 +231,22 @@ def train(
         torch.set_num_threads(cfg.threads)
     if resume is not None:
         run = Path(resume)
+        if not run.is_dir():
+            raise RunDirError(f"--resume {run}: no such run directory")
         tr, wall0 = _resume(run, extend_to)
         cfg = tr.cfg
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
-        _truncate_csv(run / "progress.csv", tr.iteration, csv_fields(tr))
+        at: tuple[int, int] | None = (tr.iteration, tr.env_steps)
     else:
         assert cfg is not None
-        tr, wall0, run = make_trainer(cfg), 0.0, Path(cfg.run_dir)
-        run.mkdir(parents=True, exist_ok=True)
+        run = Path(cfg.run_dir)
+        prepare_run_dir(run, overwrite)
+        tr, wall0, at = make_trainer(cfg), 0.0, None
         atomic_write_text(run / "config.json", json.dumps(to_dict(cfg), indent=1))
-        atomic_write_text(run / "progress.csv", ",".join(csv_fields(tr)) + "\n")
+    _budget_note(cfg)
     fields, n_iter, it_steps = csv_fields(tr), cfg.run.n_iterations, cfg.run.iteration_steps
-    writer = None
-    if cfg.tensorboard:
-        from torch.utils.tensorboard import SummaryWriter
-
-        writer = SummaryWriter(str(run / "tb"), purge_step=tr.iteration + 1)
+    loggers = open_loggers(cfg.loggers, run, to_dict(cfg), fields, at)
     bar = None
     if cfg.progress:
         from tqdm import tqdm
@@ -172,35 +254,36 @@ def train(
         bar = tqdm(total=n_iter * it_steps, initial=tr.env_steps, unit="step", dynamic_ncols=True)
     t_start = time.perf_counter()
     last: dict[str, float] = {}
-    while tr.iteration < n_iter:
-        logs = iterate(tr)
-        logs["wall_s"] = wall0 + time.perf_counter() - t_start
-        for k in ("episode_return", "demand_satisfied", "collisions"):
-            if k in logs:
-                last[k] = logs[k]
-        with (run / "progress.csv").open("a", newline="") as f:
-            csv.DictWriter(f, fieldnames=fields, extrasaction="ignore").writerow(logs)
-        if writer is not None:
-            for k, v in logs.items():
-                writer.add_scalar(f"train/{k}", v, tr.env_steps)
-        if bar is not None:
-            bar.update(it_steps)
-            bar.set_postfix(
-                ret=f"{last.get('episode_return', float('nan')):.3f}",
-                sat=f"{last.get('demand_satisfied', float('nan')):.3f}",
-                sps=f"{logs['steps_per_s']:.0f}",
+    try:
+        while tr.iteration < n_iter:
+            logs = iterate(tr)
+            logs["wall_s"] = wall0 + time.perf_counter() - t_start
+            if logs.get("episodes", 0) > 0:
+                last.update({k: logs[k] for k in ("episode_return", "demand_satisfied")})
+            for lg in loggers:
+                lg.log_train(logs, tr.env_steps)
+            if bar is not None:
+                bar.update(it_steps)
+                bar.set_postfix(_postfix(last, logs, cfg.env.max_steps))
+            out_of_time = (
+                cfg.max_minutes is not None and time.perf_counter() - t_start > 60 * cfg.max_minutes
             )
-        out_of_time = (
-            cfg.max_minutes is not None and time.perf_counter() - t_start > 60 * cfg.max_minutes
-        )
-        if tr.iteration % cfg.checkpoint_every == 0 or tr.iteration == n_iter or out_of_time:
-            save_trainer(tr, run, logs["wall_s"])
-        if on_iteration is not None:
-            on_iteration(tr, logs)
-        if out_of_time:
-            break
-    if bar is not None:
-        bar.close()
-    if writer is not None:
-        writer.close()
+            if tr.iteration % cfg.checkpoint_every == 0 or tr.iteration == n_iter or out_of_time:
+                score = logs.get("demand_satisfied")
+                if evaluate is not None:
+                    metrics = evaluate(tr)
+                    score = metrics.get("demand_satisfied")
+                    for lg in loggers:
+                        lg.log_eval(metrics, tr.env_steps)
+                path = save_trainer(tr, run, logs["wall_s"], score)
+                keep_checkpoints(run, cfg.keep_checkpoints, path, score)
+            if on_iteration is not None:
+                on_iteration(tr, logs)
+            if out_of_time:
+                break
+    finally:
+        if bar is not None:
+            bar.close()
+        for lg in loggers:
+            lg.close()
     return tr

@@ -34,6 +34,20 @@ from lgtc.env.targets import nearest_wanting
 Policy = Callable[["ResourceEnv", Obs], torch.Tensor]
 
 
+def radial_clip(u: torch.Tensor, v_max: float) -> torch.Tensor:
+    """``u min(1, v_max / |u|_2)`` over the last axis (docs/semantics.md §1: the direction is
+    kept). Where ``|u|_2`` overflows (an action of 1e20 in float32) it is computed from
+    ``u / max_k |u_k|``, so such an action moves at ``v_max`` instead of not at all."""
+    speed = u.norm(dim=-1, keepdim=True)
+    out = u * (v_max / speed.clamp_min(v_max))
+    big = ~torch.isfinite(speed)
+    if big.any():
+        s = u.abs().amax(dim=-1, keepdim=True)
+        unit = u / s
+        out = torch.where(big, unit * (v_max / unit.norm(dim=-1, keepdim=True)), out)
+    return out
+
+
 class ResourceEnv:
     """Batched environment. ``reset`` then ``step(actions[B, N, n])``; no auto-reset
     (call ``reset(env_index=i)`` or ``reset()`` when ``truncated``), as in VMAS.
@@ -288,15 +302,15 @@ class ResourceEnv:
         actions = actions.to(device=self.device, dtype=self.dtype)
         if not torch.isfinite(actions).all():
             raise ValueError("actions contain NaN or infinite values")
-        speed = actions.norm(dim=-1, keepdim=True)  # [B, N, 1]
         if c.strict_actions:
+            speed = actions.norm(dim=-1, keepdim=True)  # [B, N, 1]
             if (speed > c.v_max * (1 + 1e-5)).any():
                 raise ValueError(
                     f"actions exceed v_max={c.v_max} (max |u| = {speed.max().item():.4g}); "
                     "accepted: |u|_2 <= v_max, or set strict_actions=False to clip radially"
                 )
             return actions
-        return actions * (c.v_max / speed.clamp_min(c.v_max))  # radial clip
+        return radial_clip(actions, c.v_max)
 
     # ------------------------------------------------------------------ step
     def step(

@@ -1,10 +1,13 @@
 """PettingZoo ``ParallelEnv`` view of ONE resource-allocation environment (docs/semantics.md §1-2).
 
 ``ResourceParallelEnv`` wraps a :class:`~lgtc.env.core.ResourceEnv` with ``batch_size=1``
-and exposes the per-agent flat observation of :func:`~lgtc.env.obs.flatten_obs` as
-float32 numpy vectors, velocities as ``Box`` actions, and the reward terms of
-docs/semantics.md §2 in ``infos``. Agents are named ``"agent_0" .. "agent_{N-1}"`` (index
-``i`` is row ``i`` of the batched tensors).
+and exposes each agent's observation as a float32 numpy vector: the flat observation of
+:func:`~lgtc.env.obs.flatten_obs` followed by the agent's row of the communication graph's
+support ``S`` (its neighbours, docs/semantics.md §1), so that the paper's policy can be run
+from the agents' observations alone (:func:`team_obs` rebuilds the batched ``Obs``).
+Velocities are ``Box`` actions, and the reward terms of docs/semantics.md §2 are in
+``infos`` (the same keys after ``reset``, with zero terms). Agents are named ``"agent_0" ..
+"agent_{N-1}"`` (index ``i`` is row ``i`` of the batched tensors).
 
 Episode end and disabled agents:
 
@@ -27,8 +30,8 @@ import torch
 from pettingzoo import ParallelEnv
 
 from lgtc.env.config import EnvConfig
-from lgtc.env.core import ResourceEnv
-from lgtc.env.obs import flatten_obs
+from lgtc.env.core import ResourceEnv, radial_clip
+from lgtc.env.obs import Obs, flatten_obs
 from lgtc.env.rewards import TERMS
 
 
@@ -42,6 +45,7 @@ def _bounds(cfg: EnvConfig) -> tuple[dict[str, tuple[float, float]], float]:
         "radius": (float(cfg.consumer_radius), float(r_hi)),
         "mode": (0.0, 1.0),
         "flag": (0.0, 1.0),
+        "weight": (0.0, 1.0),
     }, max(cfg.supply_range[1], cfg.demand_range[1])
 
 
@@ -51,23 +55,53 @@ def _box(parts: list[tuple[str, int]], b: dict[str, tuple[float, float]]) -> gym
     return gymnasium.spaces.Box(low=low, high=high, dtype=np.float32)
 
 
-def observation_box(cfg: EnvConfig) -> gymnasium.spaces.Box:
-    """The ``Box`` of one agent's flat observation, ``(obs_dim,)``, component by component.
+def obs_size(cfg: EnvConfig) -> int:
+    """Length of one agent's PettingZoo observation: ``obs_dim + N``."""
+    return cfg.obs_dim + cfg.n_agents
 
-    Layout (``flatten_obs``): ``p_i`` in ``[-1, 1]^n``; ``so_i`` in ``[0, supply_range[1]]^K``
-    (reset only scales supplies down, and deliveries only lower them); per consumer ``d_m`` in
-    ``[-1, 1]^n``, outstanding ``de_m`` in ``[0, demand_range[1]]^K``, ``R_m`` in
-    ``[consumer_radius, consumer_radius_max or consumer_radius]``; the kinds' modes in
-    ``[0, 1]^K`` (values 0 or 1). Scenes loaded with ``set_scene`` outside these ranges are
-    not described by this space.
+
+def observation_box(cfg: EnvConfig) -> gymnasium.spaces.Box:
+    """The ``Box`` of one agent's observation, ``(obs_dim + N,)``, component by component.
+
+    Layout (``flatten_obs``, then ``S_i``): ``p_i`` in ``[-1, 1]^n``; ``so_i`` in
+    ``[0, supply_range[1]]^K`` (reset only scales supplies down, and deliveries only lower
+    them); per consumer ``d_m`` in ``[-1, 1]^n``, outstanding ``de_m`` in
+    ``[0, demand_range[1]]^K``, ``R_m`` in ``[consumer_radius, consumer_radius_max or
+    consumer_radius]``; the kinds' modes in ``[0, 1]^K`` (values 0 or 1); the agent's row
+    ``S_ij`` of the support ``D^-1 A`` in ``[0, 1]^N`` (``S_ij > 0``: ``j`` is a neighbour; the
+    row sums to 1, or is zero for an isolated agent). Scenes loaded with ``set_scene`` outside
+    these ranges are not described by this space.
     """
     n, k = cfg.dim, cfg.n_kinds
     parts = [("pos", n), ("supply", k)]
     parts += [("pos", n), ("demand", k), ("radius", 1)] * cfg.n_consumers
-    parts += [("mode", k)]
+    parts += [("mode", k), ("weight", cfg.n_agents)]
     box = _box(parts, _bounds(cfg)[0])
-    assert box.shape == (cfg.obs_dim,)
+    assert box.shape == (obs_size(cfg),)
     return box
+
+
+def team_obs(cfg: EnvConfig, observations: dict[str, np.ndarray]) -> Obs:
+    """The batched ``Obs`` (``B = 1``) of the live agents' observations, e.g. to run an
+    ``lgtc.models.LGTCNet`` on a PettingZoo env: agents absent from ``observations`` (they left
+    the game) are inactive, with zero rows and columns in ``S``."""
+    N, M, K, n = cfg.n_agents, cfg.n_consumers, cfg.n_kinds, cfg.dim
+    x = np.zeros((N, obs_size(cfg)), dtype=np.float32)
+    active = np.zeros(N, dtype=bool)
+    for a, o in observations.items():
+        i = int(a.rsplit("_", 1)[1])
+        x[i], active[i] = o, True
+    if not active.any():
+        raise ValueError("observations is empty: no live agent to build the team's Obs from")
+    t = torch.from_numpy(x)
+    cons = t[active.argmax(), n + K : n + K + M * (n + K + 1)].reshape(M, n + K + 1)
+    S = t[:, cfg.obs_dim :] * torch.from_numpy(active).float()[None, :]
+    return Obs(
+        agent_pos=t[None, :, :n], agent_supply=t[None, :, n : n + K],
+        consumer_pos=cons[None, :, :n], consumer_demand=cons[None, :, n : n + K],
+        consumer_radius=cons[None, :, n + K], kind_mode=t[active.argmax(), cfg.obs_dim - K : cfg.obs_dim].long(),
+        S=S[None], active=torch.from_numpy(active)[None],
+    )  # fmt: skip
 
 
 def state_box(cfg: EnvConfig) -> gymnasium.spaces.Box:
@@ -85,7 +119,8 @@ def state_box(cfg: EnvConfig) -> gymnasium.spaces.Box:
 class ResourceParallelEnv(ParallelEnv):
     """One :class:`ResourceEnv` as a PettingZoo ``ParallelEnv``.
 
-    Observations: ``float32`` numpy ``(obs_dim,)`` per agent (see :func:`observation_box`).
+    Observations: ``float32`` numpy ``(obs_dim + N,)`` per agent (see :func:`observation_box`;
+    :func:`team_obs` turns them back into the batched ``Obs`` the models take).
     Actions: a velocity ``u`` of shape ``(n,)`` in ``Box([-v_max, v_max]^n)``. The box's
     corners are faster than ``v_max``, so the wrapper applies the documented rule of
     docs/semantics.md §1: **radial clip** ``u <- u * min(1, v_max / |u|_2)`` (direction
@@ -94,7 +129,9 @@ class ResourceParallelEnv(ParallelEnv):
 
     ``infos[agent]`` holds each reward term of docs/semantics.md §2 (``"rw_id"``, ... as floats,
     they sum to the reward), ``"assignment"`` (the consumer of Eq. QP used for ``rw_id``; -1 if
-    none), ``"active"``, and the team's running ``"demand_satisfied"`` and step ``"collisions"``.
+    none), ``"active"``, and the team's running ``"demand_satisfied"`` and step ``"collisions"``;
+    ``reset`` returns the same keys (reward terms 0, demand satisfied and collisions 0), as
+    wrappers that build their specs from the first infos (TorchRL's) need.
 
     ``render_mode="rgb_array"``: ``render()`` returns an ``[H, W, 3]`` uint8 frame
     (:mod:`lgtc.env.render`).
@@ -124,7 +161,7 @@ class ResourceParallelEnv(ParallelEnv):
             for a in self.possible_agents
         }
         self.state_space = state_box(self.cfg)
-        self._flat = np.zeros((self.cfg.n_agents, self.cfg.obs_dim), dtype=np.float32)
+        self._flat = np.zeros((self.cfg.n_agents, obs_size(self.cfg)), dtype=np.float32)
 
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
         return self.observation_spaces[agent]
@@ -140,12 +177,20 @@ class ResourceParallelEnv(ParallelEnv):
         del options
         obs = self.env.reset(seed=seed)
         self.agents = list(self.possible_agents)
-        self._flat = flatten_obs(obs)[0].numpy().astype(np.float32, copy=True)
+        self._flat = self._observe(obs)
+        zero = {k: 0.0 for k in TERMS}
         infos = {
-            a: {"assignment": int(self.env.assignment[0, i]), "active": True}
+            a: {**zero, "assignment": int(self.env.assignment[0, i]), "active": True,
+                "demand_satisfied": 0.0, "collisions": 0}
             for a, i in self._index.items()
-        }
+        }  # fmt: skip
         return {a: self._flat[i].copy() for a, i in self._index.items()}, infos
+
+    @staticmethod
+    def _observe(obs: Obs) -> np.ndarray:
+        """``[N, obs_dim + N]``: each agent's flat observation and its row of ``S``."""
+        flat = torch.cat([flatten_obs(obs)[0], obs.S[0].to(obs.agent_pos.dtype)], dim=-1)
+        return flat.numpy().astype(np.float32, copy=True)
 
     def step(
         self, actions: dict[str, Any]
@@ -162,7 +207,7 @@ class ResourceParallelEnv(ParallelEnv):
             raise RuntimeError("step() called with no live agents: call reset() first")
         u = self._actions(actions)  # [1, N, n]
         obs, reward, _, truncated, info = self.env.step(u)
-        self._flat = flatten_obs(obs)[0].numpy().astype(np.float32, copy=True)
+        self._flat = self._observe(obs)
         live = self.agents
         trunc = bool(truncated[0])
         disabled = (~self.env.active[0]).tolist()  # live before, disabled now
@@ -207,10 +252,8 @@ class ResourceParallelEnv(ParallelEnv):
             if not np.isfinite(x).all():
                 raise ValueError(f"action of {a} is not finite: {x}")
             u[self._index[a]] = x
-        speed = np.linalg.norm(u, axis=-1, keepdims=True)
-        v = self.cfg.v_max
-        u = u * (v / np.maximum(speed, v))  # radial clip to |u| <= v_max
-        return torch.from_numpy(u).to(torch.float32).unsqueeze(0)
+        u = radial_clip(torch.from_numpy(u), self.cfg.v_max)  # |u| <= v_max, even for 1e200
+        return u.to(torch.float32).unsqueeze(0)
 
     def state(self) -> np.ndarray:
         """The global state (float32, see :func:`state_box`): all agents and consumers."""

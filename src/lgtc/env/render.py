@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import os
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -303,18 +303,38 @@ def render_frame(
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
 
+def check_animation_path(path: str | os.PathLike) -> str:
+    """The lower-case suffix of an animation path, after checking it can be written: one of
+    ``SUFFIXES``, and ``.mp4`` only where imageio-ffmpeg (the ``lgtc[mp4]`` extra) is there."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in SUFFIXES:
+        raise ValueError(f"path suffix {suffix!r} is invalid: accepted values are {SUFFIXES}")
+    if suffix == ".mp4":
+        import importlib.util
+
+        if importlib.util.find_spec("imageio_ffmpeg") is None:
+            raise ValueError(
+                "writing .mp4 needs imageio-ffmpeg, which is not installed: "
+                "pip install 'lgtc[mp4]', or write a .gif"
+            )
+    return suffix
+
+
 def write_episode(
-    snapshots: Sequence[Snapshot], path: str | os.PathLike, fps: int = 10, dpi: int = 100
+    snapshots: Sequence[Snapshot],
+    path: str | os.PathLike,
+    fps: int = 10,
+    dpi: int = 100,
+    on_frame: Callable[[int], None] | None = None,
 ) -> Path:
     """Render ``snapshots`` and write them as an animation; the format is the suffix of
-    ``path`` (``.gif``: Pillow, looping; ``.mp4``: H.264 through imageio-ffmpeg).
+    ``path`` (``.gif``: Pillow, looping; ``.mp4``: H.264 through imageio-ffmpeg, the
+    ``lgtc[mp4]`` extra). ``on_frame(k)`` is called after frame ``k`` is rendered.
 
     Written atomically: to a temporary file in the same directory, then ``os.replace``.
     """
     path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in SUFFIXES:
-        raise ValueError(f"path suffix {path.suffix!r} is invalid: accepted values are {SUFFIXES}")
+    suffix = check_animation_path(path)
     if not snapshots:
         raise ValueError("snapshots is empty: need at least one frame")
     if not (isinstance(fps, int) and fps > 0):
@@ -323,7 +343,15 @@ def write_episode(
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=suffix, dir=path.parent)
     os.close(fd)
     try:
-        frames = (render_frame(s, dpi=dpi) for s in snapshots)
+
+        def frames():
+            for k, s in enumerate(snapshots):
+                fr = render_frame(s, dpi=dpi)
+                if on_frame is not None:
+                    on_frame(k)
+                yield fr
+
+        frames = frames()
         (_write_gif if suffix == ".gif" else _write_mp4)(frames, tmp, fps)
         publish(tmp, path)
     except BaseException:

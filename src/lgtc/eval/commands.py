@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -11,6 +12,7 @@ import torch
 from tyro.conf import Positional
 
 from lgtc.checkpoint import atomic_write_text
+from lgtc.configio import to_dict
 from lgtc.env import EnvConfig, Policy
 from lgtc.eval.policy import NetPolicy, policy_from_checkpoint
 from lgtc.eval.rollout import run_episodes
@@ -23,6 +25,26 @@ def _task(cfg: EnvConfig, n_agents: int | None, n_consumers: int | None) -> EnvC
     if n_consumers is not None:
         kw["n_consumers"] = n_consumers
     return replace(cfg, **kw) if kw else cfg
+
+
+def env_differences(trained: EnvConfig, evaluated: EnvConfig) -> list[str]:
+    """``field: trained -> evaluated`` for every field of the task that differs."""
+    a, b = to_dict(trained), to_dict(evaluated)
+    return [f"{k}: {a[k]!r} -> {b[k]!r}" for k in a if a[k] != b[k]]
+
+
+def warn_if_other_task(trained: EnvConfig, evaluated: EnvConfig, what: str) -> list[str]:
+    """Print one warning line (stderr) when ``evaluated`` is not the task the checkpoint was
+    trained on; returns the differences."""
+    diff = env_differences(trained, evaluated)
+    if diff:
+        print(
+            f"lgtc: warning: {what} on another task than the checkpoint was trained on "
+            f"({'; '.join(diff)})",
+            file=sys.stderr,
+            flush=True,
+        )
+    return diff
 
 
 def compare(
@@ -77,6 +99,7 @@ def eval_command(
     """
     policy, cfg = policy_from_checkpoint(checkpoint)
     env_cfg = _task(cfg.env, n_agents, n_consumers)
+    warn_if_other_task(cfg.env, env_cfg, "evaluating")
     policies = {cfg.algo: policy}
     if baselines:
         policies.update(_baselines(env_cfg))
@@ -93,13 +116,16 @@ def render_command(
     seed: int = 0,
     n_agents: int | None = None,
     n_consumers: int | None = None,
+    progress: bool = True,
 ) -> str:
-    """Write an animation (GIF or MP4, by suffix) of one episode of a checkpoint's policy."""
+    """Write an animation (GIF or MP4, by suffix; MP4 needs the ``lgtc[mp4]`` extra) of one
+    episode of a checkpoint's policy, with a progress bar for the episode and the frames."""
     from lgtc.eval.animation import record_episode
 
     policy, cfg = policy_from_checkpoint(checkpoint)
     env_cfg = _task(cfg.env, n_agents, n_consumers)
-    record_episode(env_cfg, policy, seed, output)
+    warn_if_other_task(cfg.env, env_cfg, "rendering")
+    record_episode(env_cfg, policy, seed, output, progress=progress)
     print(f"wrote {output}")
     return output
 

@@ -120,3 +120,19 @@ def policy_from_checkpoint(path: str | Path) -> tuple[NetPolicy, TrainConfig]:
     """The deterministic ``NetPolicy`` of a checkpoint (squashed for SAC runs) and its config."""
     nets = load_networks(path)
     return nets.net_policy(), nets.cfg
+
+
+def evaluator(episodes: int, seed: int, batch_size: int = 10):
+    """``evaluate(trainer) -> metrics`` for ``lgtc.algos.runner.train``: the trainer's
+    deterministic policy on ``episodes`` fixed-seed episodes of its task (the same every
+    time), the means and standard deviations of ``run_episodes``' metrics."""
+    from lgtc.eval.rollout import run_episodes
+
+    def evaluate(tr) -> dict[str, float]:
+        r = run_episodes(
+            tr.cfg.env, NetPolicy.of(tr.policy, tr.cfg), episodes, seed, min(batch_size, episodes)
+        )
+        keys = ("return_per_agent", "demand_satisfied", "collisions")
+        return {k: float(r[k]) for m in keys for k in (m, f"{m}_std")}
+
+    return evaluate

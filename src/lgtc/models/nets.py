@@ -152,7 +152,14 @@ def clip_velocity(z: torch.Tensor, v_max: float) -> torch.Tensor:
     """
     vm = v_max * (1.0 - 8.0 * torch.finfo(z.dtype).eps)
     norm = torch.linalg.vector_norm(z, dim=-1, keepdim=True)
-    return z / torch.clamp(norm / vm, min=1.0)
+    out = z / torch.clamp(norm / vm, min=1.0)
+    big = ~torch.isfinite(norm)  # |z|_2 overflowed (z ~ 1e20 in float32): scale z first
+    if big.any():
+        unit = z / z.abs().amax(dim=-1, keepdim=True)
+        out = torch.where(
+            big, unit * (vm / torch.linalg.vector_norm(unit, dim=-1, keepdim=True)), out
+        )
+    return out
 
 
 class LGTCNet(nn.Module):
