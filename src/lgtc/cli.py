@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import sys
+import time
 from typing import Annotated
 
 import tyro
@@ -133,6 +134,29 @@ def check_train_flags(args: list[str]) -> str | None:
     return None
 
 
+def optional_value(args: list[str], flag: str, default: str) -> list[str]:
+    """``flag`` given without a value (last, or before another flag) gets ``default``:
+    ``--ray`` alone means ``--ray local``."""
+    out = []
+    for i, a in enumerate(args):
+        out.append(a)
+        if a == flag and (i + 1 == len(args) or args[i + 1].startswith("--")):
+            out.append(default)
+    return out
+
+
+def compare_with_preset(args: list[str]):
+    """``experiment compare`` with ``--preset NAME`` taken out of ``args``: the command whose
+    env, model, run, ppo and sac sections default to the preset's (then any flag overrides)."""
+    from dataclasses import replace
+
+    from lgtc.eval.experiments.compare import CompareArgs, make_compare_command
+
+    base, rest = pop_preset(args)
+    sections = {k: getattr(base, k) for k in ("env", "model", "run", "ppo", "sac")}
+    return make_compare_command(replace(CompareArgs(), **sections)), rest
+
+
 def experiment_main(argv: list[str]) -> None:
     """``lgtc experiment {compare,scaling,clustering,discharge,report,replot}``."""
     from lgtc.eval.experiments.clustering import clustering_command
@@ -141,6 +165,9 @@ def experiment_main(argv: list[str]) -> None:
     from lgtc.eval.experiments.reproduce import replot_command, report_command
     from lgtc.eval.experiments.scaling import scaling_command
 
+    if argv[:1] == ["compare"]:
+        compare_command, rest = compare_with_preset(optional_value(argv[1:], "--ray", "local"))
+        argv = ["compare", *rest]
     tyro.extras.subcommand_cli_from_dict(
         {
             "compare": compare_command,
@@ -153,6 +180,71 @@ def experiment_main(argv: list[str]) -> None:
         prog="lgtc experiment",
         args=argv,
     )
+
+
+def sweep_main(argv: list[str]) -> None:
+    """``lgtc sweep``: parse the sweep's own flags; the others are ``lgtc train``'s."""
+    import argparse
+
+    from lgtc.eval.experiments.sweep import __doc__ as doc
+    from lgtc.eval.experiments.sweep import run_sweep, sweep_table
+
+    p = argparse.ArgumentParser(
+        prog="lgtc sweep",
+        description=doc.split("\n\n")[0] + " Flags not listed here are `lgtc train` flags "
+        "shared by every trial (e.g. --run.total-steps 200000, --algo ippo, --preset paper).",
+    )
+    p.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="FIELD=V1,V2,..",
+        help="try every value of a config field (repeatable)",
+    )
+    p.add_argument(
+        "--random",
+        action="append",
+        default=[],
+        metavar="FIELD=DIST",
+        help="draw a field: uniform:LO:HI, loguniform:LO:HI or choice:V1,V2,..",
+    )
+    p.add_argument("--samples", type=int, default=1, help="draws of the --random fields")
+    p.add_argument("--search-seed", type=int, default=0, help="seed of the draws")
+    p.add_argument("--seeds", type=int, default=1, help="training seeds per setting")
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=20,
+        help="fixed-seed episodes of each trial's final evaluation",
+    )
+    p.add_argument("--eval-seed", type=int, default=100_000)
+    p.add_argument("--out", default=None, help="output folder (default sweeps/<time>)")
+    p.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="a cluster's address (ray start --head); default: a local Ray",
+    )
+    p.add_argument("--workers", type=int, default=1, help="trials at once on a local Ray")
+    args, train_args = p.parse_known_args(optional_value(argv, "--ray", "local"))  # fmt: skip
+    base, train_args = pop_preset(train_args)
+    out = args.out or time.strftime("sweeps/%Y%m%d-%H%M%S")
+    swept = [_flag_of(a) for a in args.grid + args.random]
+    if why := check_train_flags(train_args + swept):  # a swept field the method reads
+        raise UserError(why)
+    trials = run_sweep(
+        base, train_args, args.grid, args.random, out, seeds=args.seeds,
+        first_seed=args.first_seed, samples=args.samples, search_seed=args.search_seed,
+        eval_episodes=args.eval_episodes, eval_seed=args.eval_seed, ray_address=args.ray,
+        workers=args.workers,
+    )  # fmt: skip
+    print(sweep_table(trials) + f"[sweep] wrote {out}/sweep.json and sweep.md")
+
+
+def _flag_of(assign: str) -> str:
+    """``--FIELD`` of a ``FIELD=VALUES`` sweep argument."""
+    return "--" + assign.split("=", 1)[0].lstrip("-").replace("_", "-")
 
 
 def _one_line(event: object) -> str | None:
@@ -224,8 +316,6 @@ def _main(args: list[str]) -> None:
         experiment_main(args[1:])
         return
     if args[:1] == ["sweep"]:
-        from lgtc.eval.experiments.sweep import sweep_main
-
         sweep_main(args[1:])
         return
     train = train_command

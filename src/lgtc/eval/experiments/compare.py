@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing
+import os
 import shutil
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -32,7 +33,7 @@ import torch
 import tyro
 
 from lgtc.algos import ALGOS, PPOConfig, RunConfig, SACConfig, TrainConfig, Trainer
-from lgtc.algos.config import upgrade_config_dict
+from lgtc.algos.config import load_train_config, upgrade_config_dict
 from lgtc.checkpoint import CheckpointError, atomic_write_text, resolve_checkpoint
 from lgtc.configio import to_dict
 from lgtc.env import EnvConfig
@@ -46,6 +47,8 @@ METRICS = ("return_per_agent", "demand_satisfied", "collisions")
 #: Settings that must match for a stored run to be reused (``total_steps`` may grow).
 _KEY = ("algo", "seed", "eval_every", "eval_episodes", "eval_seed", "config")
 _require = requirer("CompareArgs")
+#: ``TrainConfig`` fields that do not change a run's results (not compared on reuse).
+_LIFECYCLE = ("logger", "keep_checkpoints")
 
 
 @dataclass(frozen=True)
@@ -84,6 +87,12 @@ class CompareArgs:
     than one, the costliest runs (SAC) start first. A run's result does not depend on it."""
     keep_checkpoints: bool = False
     """Keep every checkpoint of the runs (default: only the latest)."""
+    ray: str | None = None
+    """Run each (method, seed) as a Ray task instead of ``workers`` processes (the
+    ``lgtc[ray]`` extra): 'local' (``--ray`` alone) starts a Ray on this machine with
+    ``workers`` CPUs, bound to 127.0.0.1; an address (``HOST:6379``, 'auto') joins a cluster
+    started with ``ray start --head`` (``out`` must then be on a file system every node
+    sees). The runs and their results are the same as with ``--workers``."""
 
     def __post_init__(self) -> None:
         bad = [a for a in self.algos if a not in ALGOS]
@@ -145,8 +154,13 @@ def _settings(record: dict) -> dict:
     """The settings of a run record that must match for it to be reused."""
     out = {k: record.get(k) for k in _KEY}
     if isinstance(out["config"], dict):
-        out["config"] = upgrade_config_dict(out["config"])
+        try:  # every field, with the defaults of fields added since the record was written
+            out["config"] = json.loads(json.dumps(to_dict(load_train_config(out["config"]))))
+        except (ValueError, TypeError):
+            out["config"] = upgrade_config_dict(out["config"])
         out["config"].get("run", {}).pop("total_steps", None)  # the budget may grow
+        for k in _LIFECYCLE:
+            out["config"].pop(k, None)
     return out
 
 
@@ -206,8 +220,8 @@ def train_with_evals(cfg: TrainConfig, args: CompareArgs, json_path: str | Path)
 
     if not evals:  # the initial policy (the same whether or not the run has started)
         log(make_trainer(cfg), 0.0)
-    if meta is None:
-        train(cfg, on_iteration=on_iteration)
+    if meta is None:  # nothing to resume (a run killed before its first checkpoint restarts)
+        train(cfg, on_iteration=on_iteration, overwrite=True)
     else:
         stored = upgrade_config_dict(meta["config"])["run"]["total_steps"]
         if stored > total:
@@ -221,12 +235,21 @@ def train_with_evals(cfg: TrainConfig, args: CompareArgs, json_path: str | Path)
     return record
 
 
-def _run_job(job: tuple[TrainConfig, CompareArgs, Path]) -> str:
-    """One comparison run in a worker process (``job`` = ``train_with_evals``' arguments)."""
+def _run_job(job: tuple[TrainConfig, CompareArgs, Path]) -> dict:
+    """One comparison run in a worker process or a Ray task (``job`` = ``train_with_evals``'
+    arguments); its record."""
     cfg = job[0]
     torch.set_num_threads(max(cfg.threads, 1))
-    train_with_evals(*job)
-    return f"{cfg.algo} seed {cfg.seed}"
+    return train_with_evals(*job)
+
+
+def _run_ray_job(task: tuple[tuple[TrainConfig, CompareArgs, Path], str]) -> dict:
+    """``_run_job`` as a Ray task, in the driver's working directory (the paths of a job are
+    relative to it)."""
+    job, cwd = task
+    if os.path.isdir(cwd):
+        os.chdir(cwd)
+    return _run_job(job)
 
 
 # ---------------------------------------------------------------------- figures from JSON
@@ -323,7 +346,22 @@ def run_compare(args: CompareArgs, out: str | Path) -> dict[str, list[dict]]:
             name = f"{algo}_s{seed}"
             cfg = args.train_config(algo, seed, root / "train" / name)
             jobs.append((cfg, args, root / "runs" / f"{name}.json"))
-    if args.workers == 1:
+    if args.ray is not None:
+        from lgtc.eval.distributed import run_tasks, start_ray, stop_ray
+
+        started = start_ray(args.ray, num_cpus=args.workers)
+        try:
+            jobs.sort(key=lambda j: -j[0].spec.cost)
+            tasks = [(j, os.getcwd()) for j in jobs]
+            for ((cfg, _, path), _), record in run_tasks(_run_ray_job, tasks, args.threads):
+                atomic_write_text(path, json.dumps(record, indent=1))  # a node's record, here
+                print(f"[compare] finished {cfg.algo} seed {cfg.seed} on Ray "
+                      f"({(time.perf_counter() - t0) / 60:.1f} min)", flush=True)  # fmt: skip
+                plot_compare(root)
+                compare_table(root)
+        finally:
+            stop_ray(started)
+    elif args.workers == 1:
         for job in jobs:
             train_with_evals(*job)
             plot_compare(root)
@@ -332,8 +370,10 @@ def run_compare(args: CompareArgs, out: str | Path) -> dict[str, list[dict]]:
         jobs.sort(key=lambda j: -j[0].spec.cost)  # longest first (stable)
         ctx = multiprocessing.get_context("spawn")  # no forked torch thread pools
         with ProcessPoolExecutor(max_workers=args.workers, mp_context=ctx) as pool:
-            for fut in as_completed([pool.submit(_run_job, j) for j in jobs]):
-                done = fut.result()
+            futures = {pool.submit(_run_job, j): j[0] for j in jobs}
+            for fut in as_completed(futures):
+                fut.result()
+                done = f"{futures[fut].algo} seed {futures[fut].seed}"
                 print(f"[compare] finished {done} "
                       f"({(time.perf_counter() - t0) / 60:.1f} min)", flush=True)  # fmt: skip
                 plot_compare(root)
@@ -342,23 +382,34 @@ def run_compare(args: CompareArgs, out: str | Path) -> dict[str, list[dict]]:
     return load_runs(root)
 
 
-def compare_command(
-    args: Annotated[CompareArgs, tyro.conf.arg(name="")] = CompareArgs(),
-    out: str = "docs/results/compare",
-    plot_only: bool = False,
-) -> dict[str, list[dict]]:
-    """Paper Fig. 4: train every method for every seed on one task, evaluate periodically, and
-    draw the learning curves (every field of the arguments is a flag: ``--seeds``,
-    ``--run.total-steps``, ``--ppo.lr``...). Rerunning resumes.
+def make_compare_command(default: CompareArgs):
+    """The ``experiment compare`` command with ``default`` as the arguments every flag
+    overrides (``lgtc experiment compare --preset NAME`` starts from a preset's sections)."""
 
-    Args:
-        args: what to train and how to evaluate.
-        out: output folder (see the module docstring).
-        plot_only: only redraw the figure and the table from ``out/runs/*.json``.
-    """
-    if not plot_only:
-        run_compare(args, out)
-    fig = plot_compare(out)
-    table = compare_table(out)
-    print(table + f"[compare] wrote {fig} and {Path(out) / 'compare.md'}")
-    return load_runs(out)
+    def compare_command(
+        args: Annotated[CompareArgs, tyro.conf.arg(name="")] = default,
+        out: str = "docs/results/compare",
+        plot_only: bool = False,
+    ) -> dict[str, list[dict]]:
+        """Paper Fig. 4: train every method for every seed on one task, evaluate periodically,
+        and draw the learning curves (every field of the arguments is a flag: ``--seeds``,
+        ``--run.total-steps``, ``--ppo.lr``...; ``--preset NAME``, first, starts the env,
+        model, run, ppo and sac sections from a named recipe). Rerunning resumes. ``--ray
+        [ADDRESS]`` runs each (method, seed) as a Ray task.
+
+        Args:
+            args: what to train and how to evaluate.
+            out: output folder (see the module docstring).
+            plot_only: only redraw the figure and the table from ``out/runs/*.json``.
+        """
+        if not plot_only:
+            run_compare(args, out)
+        fig = plot_compare(out)
+        table = compare_table(out)
+        print(table + f"[compare] wrote {fig} and {Path(out) / 'compare.md'}")
+        return load_runs(out)
+
+    return compare_command
+
+
+compare_command = make_compare_command(CompareArgs())
