@@ -29,3 +29,16 @@ def is_int(v: object) -> bool:
 def is_number(v: object) -> bool:
     """A finite real number (bool excluded)."""
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def require_extra(module: str, extra: str, what: str) -> None:
+    """Import ``module``, or raise ``ValueError``: ``what`` needs it, installed by the
+    ``lgtc[extra]`` extra."""
+    import importlib
+
+    try:
+        importlib.import_module(module)
+    except ImportError:
+        raise ValueError(
+            f"{what} needs {module}, which is not installed: pip install 'lgtc[{extra}]'"
+        ) from None

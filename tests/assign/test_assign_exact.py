@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.util
+
 import numpy as np
 import pytest
 import torch
@@ -135,7 +137,8 @@ def test_fewer_active_than_consumers_drops_column_constraint() -> None:
     so = np.array([[0.5, 0.0], [0.5, 0.0]])
     de = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 1.0]])
     dist = np.array([[0.1, 1.0, 1.0], [0.1, 1.0, 1.0]])
-    for method in ("exact", "scip"):
+    scip = importlib.util.find_spec("pyscipopt") is not None  # the lgtc[scip] extra
+    for method in ("exact", "scip") if scip else ("exact",):
         res = _solve1(so, de, dist, np.ones(2, dtype=bool), method=method)
         assert res.assignment[0].tolist() == [0, 0]
         assert bool(res.optimal[0])

@@ -5,6 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+
+pytest.importorskip("pyscipopt", reason="the SCIP reference needs the lgtc[scip] extra")
+
 from assign_helpers import general_instance
 
 from lgtc.assign import solve_assignment

@@ -58,6 +58,7 @@ def test_gif_written_and_read_back(tmp_path):
 
 
 def test_mp4_written(tmp_path):
+    pytest.importorskip("imageio_ffmpeg", reason="MP4 needs the lgtc[mp4] extra")
     snaps = snapshots(3)
     out = write_episode(snaps, tmp_path / "ep.mp4", fps=10, dpi=40)
     assert out.stat().st_size > 0

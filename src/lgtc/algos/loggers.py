@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from lgtc.checkpoint import atomic_write_text
+from lgtc.validation import require_extra
 
 LOGGERS = ("tensorboard", "csv", "wandb", "mlflow")
 #: The extra that installs each optional logger.
@@ -203,16 +204,6 @@ class MlflowLogger:
         self.client.set_terminated(self.id)
 
 
-def _import_or_explain(name: str) -> None:
-    import importlib.util
-
-    if importlib.util.find_spec(name) is None:
-        raise ValueError(
-            f"TrainConfig.logger names {name!r}, which is not installed: "
-            f"pip install 'lgtc[{EXTRAS[name]}]'"
-        )
-
-
 def open_loggers(
     names: tuple[str, ...],
     run: Path,
@@ -224,7 +215,7 @@ def open_loggers(
     checkpoint a resumed run continues from (None for a new run)."""
     for n in names:
         if n in EXTRAS:
-            _import_or_explain(n)
+            require_extra(n, EXTRAS[n], f"TrainConfig.logger {n!r}")
     it, steps = resume if resume is not None else (None, None)
     make = {
         "csv": lambda: CsvLogger(run, fields, it),

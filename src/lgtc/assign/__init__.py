@@ -79,6 +79,11 @@ def solve_assignment(
 
         assign, obj, optimal, gap, _ = solve_exact(so, de, d, act, time_limit)
     else:
+        from lgtc.validation import require_extra
+
+        require_extra(
+            "pyscipopt", "scip", "method='scip' (the reference solver; 'exact' is the default)"
+        )
         from .scip import solve_scip
 
         assign, proven, lower = solve_scip(so, de, d, act, time_limit)

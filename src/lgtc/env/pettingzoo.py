@@ -24,10 +24,16 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
-import gymnasium
 import numpy as np
 import torch
-from pettingzoo import ParallelEnv
+
+try:
+    import gymnasium
+    from pettingzoo import ParallelEnv
+except ImportError as e:
+    raise ImportError(
+        f"lgtc.env.pettingzoo needs PettingZoo: pip install 'lgtc[pettingzoo]' ({e})"
+    ) from e
 
 from lgtc.env.config import EnvConfig
 from lgtc.env.core import ResourceEnv, radial_clip

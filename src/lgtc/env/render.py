@@ -37,6 +37,7 @@ from lgtc.checkpoint import publish
 from lgtc.env.config import PERSISTENT
 from lgtc.env.core import ResourceEnv
 from lgtc.env.graph import support_matrix
+from lgtc.validation import require_extra
 
 #: One colour per resource kind (cycled); no red, which marks consumers.
 KIND_COLORS = (
@@ -310,13 +311,7 @@ def check_animation_path(path: str | os.PathLike) -> str:
     if suffix not in SUFFIXES:
         raise ValueError(f"path suffix {suffix!r} is invalid: accepted values are {SUFFIXES}")
     if suffix == ".mp4":
-        import importlib.util
-
-        if importlib.util.find_spec("imageio_ffmpeg") is None:
-            raise ValueError(
-                "writing .mp4 needs imageio-ffmpeg, which is not installed: "
-                "pip install 'lgtc[mp4]', or write a .gif"
-            )
+        require_extra("imageio_ffmpeg", "mp4", "writing .mp4 (a .gif needs nothing more)")
     return suffix
 
 

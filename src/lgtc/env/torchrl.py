@@ -24,9 +24,13 @@ only those (``ResourceEnv.reset_where``); ``set_seed`` reseeds the scene generat
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import EnvBase
+
+try:
+    from tensordict import TensorDict, TensorDictBase
+    from torchrl.data import Bounded, Categorical, Composite, Unbounded
+    from torchrl.envs import EnvBase
+except ImportError as e:
+    raise ImportError(f"lgtc.env.torchrl needs torchrl: pip install 'lgtc[torchrl]' ({e})") from e
 
 from lgtc.env.config import EnvConfig
 from lgtc.env.core import ResourceEnv, radial_clip

@@ -10,18 +10,18 @@ file system), as for Ray Tune's ``storage_path``.
 
 from __future__ import annotations
 
-import importlib.util
 import os
 from collections.abc import Callable, Iterator
 from typing import Any
+
+from lgtc.validation import require_extra
 
 LOCAL = "local"
 
 
 def require_ray() -> None:
     """Raise a ``ValueError`` naming the extra when Ray is not installed."""
-    if importlib.util.find_spec("ray") is None:
-        raise ValueError("--ray needs Ray, which is not installed: pip install 'lgtc[ray]'")
+    require_extra("ray", "ray", "running on Ray (--ray, lgtc sweep)")
 
 
 def start_ray(address: str | None, num_cpus: int | None = None) -> bool:
