@@ -13,7 +13,8 @@ import torch
 def hide(monkeypatch, *modules: str) -> None:
     """Make ``import m`` fail for each module (and forget the lgtc modules that hold it)."""
     for m in modules:
-        monkeypatch.setitem(sys.modules, m, None)
+        for name in [n for n in sys.modules if n == m or n.startswith(m + ".")] or [m]:
+            monkeypatch.setitem(sys.modules, name, None)
     for name in [n for n in sys.modules if n in ("lgtc.assign.scip", "lgtc.env.torchrl", "lgtc.env.pettingzoo")]:  # fmt: skip
         monkeypatch.delitem(sys.modules, name)
 

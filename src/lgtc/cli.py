@@ -157,6 +157,21 @@ def compare_with_preset(args: list[str]):
     return make_compare_command(replace(CompareArgs(), **sections)), rest
 
 
+def compare_args(argv: list[str]):
+    """The ``CompareArgs`` and ``--out`` of an ``experiment compare`` command line (nothing
+    runs): what the README's command would compute."""
+    from lgtc.eval.experiments.compare import CompareArgs
+
+    command, rest = compare_with_preset(optional_value(argv, "--ray", "local"))
+    default = command.__defaults__[0]
+    out = "docs/results/compare"
+    if "--out" in rest:
+        i = rest.index("--out")
+        out, rest = rest[i + 1], rest[:i] + rest[i + 2 :]
+    args = tyro.cli(CompareArgs, default=default, args=rest)
+    return args, out
+
+
 def experiment_main(argv: list[str]) -> None:
     """``lgtc experiment {compare,scaling,clustering,discharge,report,replot}``."""
     from lgtc.eval.experiments.clustering import clustering_command

@@ -106,3 +106,19 @@ def test_workers_give_the_same_runs_as_one_process(out, tmp_path):
         replace(ARGS, algos=algos, workers=0)
     with pytest.raises(ValueError, match="algos"):
         replace(ARGS, algos=("ppo",))
+
+
+def test_the_figure_has_the_expert_and_the_heuristic_as_references(out):
+    from lgtc.control.expert import Expert
+    from lgtc.control.heuristic import NearestDemandHeuristic
+    from lgtc.eval.rollout import run_episodes
+
+    ref = json.loads((out / "reference.json").read_text())
+    for name, pol in (
+        ("expert", Expert(ARGS.env)),
+        ("heuristic", NearestDemandHeuristic(ARGS.env)),
+    ):
+        r = run_episodes(ARGS.env, pol, ARGS.eval_episodes, ARGS.eval_seed, ARGS.eval_batch)
+        assert ref[name]["demand_satisfied"] == r["demand_satisfied"]
+        assert ref[name]["collisions_std"] == r["collisions_std"]
+    assert (out / "compare.png").stat().st_size > 0

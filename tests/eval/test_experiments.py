@@ -218,3 +218,22 @@ def test_reproduce_writes_report(ckpt, tmp_path, monkeypatch):
     assert read_json(tmp_path / "rep2" / "reproduce.json")["compare_dir"] == str(compare)
     with pytest.raises(ValueError, match="compare_dir"):
         report_command(str(tmp_path / "rep2"), compare_dir=str(tmp_path / "none"))
+
+
+def test_labels_placed_next_to_crowded_points_do_not_overlap():
+    from matplotlib.text import Text
+
+    from lgtc.eval.plots import place_labels, plt
+
+    rng = np.random.default_rng(0)
+    xy = np.vstack([rng.normal(0.2, 0.03, (10, 2)), [[0.8, 0.8], [0.81, 0.8]]])
+    fig, ax = plt.subplots(figsize=(4, 4))
+    ax.scatter(*xy.T)
+    ax.set(xlim=(-1, 1), ylim=(-1, 1), aspect="equal")
+    labels = place_labels(ax, xy, [f"{i}: {-0.1 * i:.3f}" for i in range(len(xy))])
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    boxes = [Text.get_window_extent(t, r) for t in labels]
+    assert all(not a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1 :])
+    assert [t.xy for t in labels] == [tuple(p) for p in xy]  # each points at its own point
+    plt.close(fig)

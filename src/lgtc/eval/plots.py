@@ -9,6 +9,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 from lgtc.checkpoint import publish
 
@@ -104,3 +105,48 @@ def bar_chart(
     ax.set(ylabel=ylabel, title=title)
     ax.grid(axis="y", alpha=0.3)
     return save_figure(fig, path)
+
+
+#: Directions tried, in order, when placing a label next to its point.
+_DIRECTIONS = ((1, 1), (1, -1), (-1, 1), (-1, -1), (1, 0), (-1, 0), (0, 1), (0, -1))
+
+
+def place_labels(ax, xy: Sequence[Sequence[float]], texts: Sequence[str], fontsize: float = 6,
+                 step: float = 5.0, rings: int = 10, marker: float = 5.0) -> list:  # fmt: skip
+    """Annotate point ``xy[k]`` with ``texts[k]`` so that no two labels overlap and no label
+    covers a point: each label takes the first offset (8 directions, at growing distances of
+    ``step`` points, with a thin leader line past the first ring) whose box meets no label
+    placed before it and no point (a square of half-side ``marker`` points), the farthest one
+    if none is free. Call it once the axes' limits are final: the figure is drawn, then
+    its layout engine frozen, so that the measured boxes stay where they are. Returns the
+    ``Annotation`` objects."""
+    fig = ax.figure
+    fig.canvas.draw()
+    fig.set_layout_engine("none")
+    renderer = fig.canvas.get_renderer()
+    from matplotlib.text import Text
+    from matplotlib.transforms import Bbox
+
+    half = marker * fig.dpi / 72
+    pts = ax.transData.transform(np.asarray(xy, dtype=float).reshape(-1, 2))
+    obstacles = [Bbox.from_extents(px - half, py - half, px + half, py + half) for px, py in pts]
+    boxes, out = [], []
+    n = rings * len(_DIRECTIONS)
+    for (x, y), s in zip(xy, texts):
+        for k in range(n):
+            (dx, dy), r = _DIRECTIONS[k % len(_DIRECTIONS)], step * (1 + k // len(_DIRECTIONS))
+            t = ax.annotate(
+                s, (x, y), xytext=(dx * r, dy * r), textcoords="offset points",
+                fontsize=fontsize, ha="left" if dx > 0 else "right" if dx < 0 else "center",
+                va="bottom" if dy > 0 else "top" if dy < 0 else "center",
+                arrowprops={"arrowstyle": "-", "lw": 0.4, "color": "0.4"} if r > step else None,
+                zorder=6,
+            )  # fmt: skip
+            t.update_positions(renderer)
+            box = Text.get_window_extent(t, renderer).expanded(1.04, 1.08)  # text, not leader
+            if k == n - 1 or not any(box.overlaps(b) for b in boxes + obstacles):
+                break
+            t.remove()
+        boxes.append(box)
+        out.append(t)
+    return out

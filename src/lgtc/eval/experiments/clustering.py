@@ -199,7 +199,7 @@ def plot_clustering(results: str | Path, out: str | Path | None = None) -> list[
     state, ``clustering_states.png`` (normalized projections of the value network's state)."""
     from matplotlib.patches import Circle
 
-    from lgtc.eval.plots import plt, save_figure
+    from lgtc.eval.plots import place_labels, plt, save_figure
 
     d = read_json(results, EXPERIMENT)
     folder = Path(out) if out is not None else Path(results).parent
@@ -215,16 +215,12 @@ def plot_clustering(results: str | Path, out: str | Path | None = None) -> list[
     for m in range(len(cpos)):
         ax.add_patch(Circle(cpos[m, :2], rad[m] * np.sqrt(scale[m]), fc="pink", alpha=0.55, lw=0))
         ax.add_patch(Circle(cpos[m, :2], rad[m], fc="none", ec="#d62728", ls="--", lw=0.8))
-        ax.text(cpos[m, 0], cpos[m, 1] - 0.05, f"c{m}", ha="center", va="top", fontsize=7)
     ax.scatter(cpos[:, 0], cpos[:, 1], c="#d62728", s=30, zorder=3, label="consumers")
     for i, g in enumerate(groups):
         if g >= 0:
             ax.plot(*zip(pos[i, :2], cpos[g, :2]), color=cols[i], lw=0.6, alpha=0.6)
     sc = ax.scatter(pos[:, 0], pos[:, 1], c=rewards, cmap="viridis", s=60, edgecolors=cols,
                     linewidths=1.5, zorder=4)  # fmt: skip
-    for i in range(len(pos)):
-        ax.annotate(f"{rewards[i]:.3f}", pos[i, :2], xytext=(4, 4), textcoords="offset points",
-                    fontsize=6)  # fmt: skip
     fig.colorbar(sc, ax=ax, fraction=0.046, pad=0.02, label=f"reward (mean of last {d['reward_window']} steps)")  # fmt: skip
     ax.set(xlim=(-1.05, 1.05), ylim=(-1.05, 1.05), aspect="equal",
            title=f"final positions ({d['n_groups']} groups), ARI(reward) = {d['ari_reward']:.2f}")  # fmt: skip
@@ -241,6 +237,9 @@ def plot_clustering(results: str | Path, out: str | Path | None = None) -> list[
     ax_t.title.set_fontsize(9)
     ax_t.grid(alpha=0.3)
     ax_t.legend(fontsize=6, ncol=2)
+    # Consumer names, then each agent's index and reward, placed so that none overlap.
+    place_labels(ax, [*cpos[:, :2], *pos[:, :2]],
+                 [f"c{m}" for m in range(len(cpos))] + [f"{i}: {rewards[i]:.3f}" for i in range(len(pos))])  # fmt: skip
     files = [save_figure(fig, folder / "clustering_rewards.png")]
     if "value_projection_ones" in d:
         files.append(_plot_states(d, cols, folder))

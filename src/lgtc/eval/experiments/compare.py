@@ -7,7 +7,10 @@ the ordinary ``train`` run, observed between iterations. Layout of ``out``::
 
     runs/<algo>_s<seed>.json   per-evaluation metrics of one run (rewritten atomically)
     train/<algo>_s<seed>/      the run directory (checkpoints, progress.csv)
-    compare.png                Fig. 4: mean and std over seeds of return and demand satisfied
+    reference.json             the expert and the heuristic on the same evaluation episodes
+    compare.png                Fig. 4: mean (line) and ± one std over seeds (shading) of the
+                               return, demand satisfied and collisions, with the expert and
+                               the heuristic as reference lines
     compare.md                 final mean ± std per method
 
 A killed comparison resumes: complete runs are skipped, an incomplete one continues from its
@@ -164,6 +167,22 @@ def _settings(record: dict) -> dict:
     return out
 
 
+def record_header(cfg: TrainConfig, args: CompareArgs) -> dict:
+    """The settings a run record starts with (as read back from its JSON file)."""
+    full = {
+        "format": FORMAT, "algo": cfg.algo, "seed": cfg.seed, "total_steps": cfg.run.total_steps,
+        "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
+        "eval_seed": args.eval_seed, "config": to_dict(cfg),
+    }  # fmt: skip
+    return json.loads(json.dumps(full))  # tuples -> lists
+
+
+def same_settings(a: dict, b: dict) -> list[str]:
+    """The settings (``_KEY``) in which two run records differ."""
+    sa, sb = _settings(a), _settings(b)
+    return [k for k in _KEY if sa[k] != sb[k]]
+
+
 def train_with_evals(cfg: TrainConfig, args: CompareArgs, json_path: str | Path) -> dict:
     """Train ``cfg`` (its ``run.total_steps``) with an evaluation before training and at every
     ``eval_points``; write the record to ``json_path`` after each evaluation. A complete
@@ -172,17 +191,11 @@ def train_with_evals(cfg: TrainConfig, args: CompareArgs, json_path: str | Path)
 
     json_path, run_dir = Path(json_path), Path(cfg.run_dir)
     total = cfg.run.total_steps
-    full = {
-        "format": FORMAT, "algo": cfg.algo, "seed": cfg.seed, "total_steps": total,
-        "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
-        "eval_seed": args.eval_seed, "config": to_dict(cfg),
-    }  # fmt: skip
-    full = json.loads(json.dumps(full))  # tuples -> lists, as read back from the file
+    full = record_header(cfg, args)
     evals: list[dict] = []
     if json_path.exists():
         old = json.loads(json_path.read_text())
-        want, have = _settings(full), _settings(old)
-        diff = [k for k in _KEY if want[k] != have[k]]
+        diff = same_settings(full, old)
         if diff:
             raise ValueError(
                 f"{json_path} was made with other settings ({', '.join(diff)}): "
@@ -252,6 +265,35 @@ def _run_ray_job(task: tuple[tuple[TrainConfig, CompareArgs, Path], str]) -> dic
     return _run_job(job)
 
 
+REFERENCE = "reference.json"
+REFERENCE_FORMAT = "lgtc-compare-reference-v1"
+
+
+def write_reference(args: CompareArgs, out: str | Path) -> dict:
+    """The centralized expert and the scripted heuristic on the comparison's evaluation
+    episodes (its task, ``eval_episodes``, ``eval_seed``): the reference lines of Fig. 4,
+    written to ``out/reference.json`` (kept while these settings are the same)."""
+    from lgtc.control.expert import Expert
+    from lgtc.control.heuristic import NearestDemandHeuristic
+
+    path = Path(out) / REFERENCE
+    key = json.loads(json.dumps({"env": to_dict(args.env), "eval_episodes": args.eval_episodes,
+                                 "eval_seed": args.eval_seed}))  # fmt: skip
+    if path.exists():
+        old = json.loads(path.read_text())
+        if old.get("format") == REFERENCE_FORMAT and all(old.get(k) == v for k, v in key.items()):
+            return old
+    rec: dict = {"format": REFERENCE_FORMAT, **key}
+    for name, pol in (
+        ("expert", Expert(args.env)),
+        ("heuristic", NearestDemandHeuristic(args.env)),
+    ):
+        r = run_episodes(args.env, pol, args.eval_episodes, args.eval_seed, args.eval_batch)
+        rec[name] = {k: r[k] for m in METRICS for k in (m, f"{m}_std")}
+    atomic_write_text(path, json.dumps(rec, indent=1))
+    return rec
+
+
 # ---------------------------------------------------------------------- figures from JSON
 def load_runs(out: str | Path) -> dict[str, list[dict]]:
     """Every run record under ``out/runs``, grouped by algorithm (in ``ALGOS`` order)."""
@@ -279,11 +321,15 @@ def curves(records: list[dict], metric: str) -> tuple[list[int], list[float], li
 
 
 def plot_compare(out: str | Path, path: str | Path | None = None) -> Path:
-    """Redraw Fig. 4 from the JSON records only: mean (line) and std (band) over seeds of the
-    return per agent, the demand satisfied and the collisions against environment steps."""
+    """Redraw Fig. 4 from the JSON records only: mean (line) and ± one standard deviation
+    (shading) over seeds of the return per agent, the demand satisfied and the collisions
+    against environment steps; the expert and the heuristic (``reference.json``, when there)
+    as horizontal reference lines."""
     from lgtc.eval.plots import plt, save_figure
 
     runs = load_runs(out)
+    ref_path = Path(out) / REFERENCE
+    ref = json.loads(ref_path.read_text()) if ref_path.exists() else {}
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
     panels = (("return_per_agent", "episode return per agent"),
               ("demand_satisfied", "fraction of demand met"),
@@ -295,12 +341,21 @@ def plot_compare(out: str | Path, path: str | Path | None = None) -> Path:
             (line,) = ax.plot(s, m, label=label)
             ax.fill_between(s, [a - b for a, b in zip(m, sd)], [a + b for a, b in zip(m, sd)],
                             color=line.get_color(), alpha=0.2)  # fmt: skip
+        for name, style in (("expert", "--"), ("heuristic", ":")):
+            if name in ref:
+                ax.axhline(ref[name][metric], color="k", ls=style, lw=1.1,
+                           label=f"{name} ({'centralized' if name == 'expert' else 'scripted'})")  # fmt: skip
         ax.set(xlabel="environment steps (thousands)", ylabel=ylabel)
         ax.xaxis.set_major_formatter(lambda x, _pos: f"{x / 1000:g}")
         ax.grid(alpha=0.3)
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=max(len(labels), 1), fontsize=8)
-    fig.subplots_adjust(bottom=0.22, wspace=0.25)
+    fig.legend(handles, labels, loc="lower center", ncol=max(len(labels), 1), fontsize=8,
+               bbox_to_anchor=(0.5, 0.04))  # fmt: skip
+    n_eval = next((r[0].get("eval_episodes") for r in runs.values() if r), None)
+    fig.text(0.5, 0.005, "lines: mean over seeds; shading: ± one standard deviation over seeds"
+             + (f"; each point: the deterministic policy on the same {n_eval} episodes" if n_eval else ""),
+             ha="center", va="bottom", fontsize=8, color="0.3")  # fmt: skip
+    fig.subplots_adjust(bottom=0.26, wspace=0.25)
     axes[0].set_title("Return (deterministic policy)")
     axes[1].set_title("Demand satisfied")
     axes[1].set_ylim(bottom=0.0)
@@ -340,6 +395,7 @@ def run_compare(args: CompareArgs, out: str | Path) -> dict[str, list[dict]]:
     root = Path(out)
     torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
+    write_reference(args, root)
     jobs = []
     for algo in args.algos:
         for seed in range(args.first_seed, args.first_seed + args.seeds):
