@@ -76,3 +76,18 @@ def test_the_core_install_is_what_train_and_eval_import():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_a_scip_run_without_the_extra_is_refused_before_its_directory_is_made(
+    monkeypatch, tiny_config, tmp_path
+):
+    from dataclasses import replace
+
+    from lgtc.algos.runner import train
+
+    hide(monkeypatch, "pyscipopt")
+    cfg = tiny_config(tmp_path / "run", "ippo", total=64)
+    cfg = replace(cfg, env=replace(cfg.env, assign_solver="scip"))
+    with pytest.raises(ValueError, match=r"assign_solver='scip'.*lgtc\[scip\]"):
+        train(cfg)
+    assert not (tmp_path / "run").exists()

@@ -320,7 +320,9 @@ def main(argv: list[str] | None = None) -> None:
         from lgtc.checkpoint import CheckpointError
 
         msg = " ".join(str(e).split()) or type(e).__name__
-        plain = isinstance(e, (UserError, RunDirError, CheckpointError))
+        from lgtc.validation import MissingExtraError
+
+        plain = isinstance(e, (UserError, RunDirError, CheckpointError, MissingExtraError))
         hint = "" if plain else " (--debug for the traceback)"
         print(f"lgtc: error: {msg}{hint}", file=sys.stderr)
         raise SystemExit(2) from None

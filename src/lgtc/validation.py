@@ -31,14 +31,18 @@ def is_number(v: object) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
+class MissingExtraError(ValueError):
+    """An optional path was asked for without the extra that installs it."""
+
+
 def require_extra(module: str, extra: str, what: str) -> None:
-    """Import ``module``, or raise ``ValueError``: ``what`` needs it, installed by the
+    """Import ``module``, or raise ``MissingExtraError``: ``what`` needs it, installed by the
     ``lgtc[extra]`` extra."""
     import importlib
 
     try:
         importlib.import_module(module)
     except ImportError:
-        raise ValueError(
+        raise MissingExtraError(
             f"{what} needs {module}, which is not installed: pip install 'lgtc[{extra}]'"
         ) from None

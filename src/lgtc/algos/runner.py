@@ -39,6 +39,7 @@ from lgtc.algos.sac import SACTrainer
 from lgtc.algos.trainer import COMMON_FIELDS, Trainer
 from lgtc.checkpoint import atomic_write_text, load_checkpoint, save_checkpoint
 from lgtc.configio import to_dict
+from lgtc.validation import require_extra
 
 #: The trainer class of each ``AlgoSpec.trainer``.
 TRAINERS: dict[str, Callable[[TrainConfig], Trainer]] = {"ppo": PPOTrainer, "sac": SACTrainer}
@@ -240,6 +241,8 @@ def train(
         at: tuple[int, int] | None = (tr.iteration, tr.env_steps)
     else:
         assert cfg is not None
+        if cfg.env.assign_solver == "scip":  # before the run directory is made
+            require_extra("pyscipopt", "scip", "EnvConfig.assign_solver='scip'")
         run = Path(cfg.run_dir)
         prepare_run_dir(run, overwrite)
         tr, wall0, at = make_trainer(cfg), 0.0, None
