@@ -12,7 +12,7 @@ import lgtc.algos.runner as runner
 from lgtc.algos import TrainConfig
 from lgtc.algos.ppo import PPOTrainer
 from lgtc.algos.presets import preset
-from lgtc.cli import main, pop_preset
+from lgtc.cli import UserError, main, pop_preset
 
 
 def test_paper_preset_is_table_one_with_the_papers_network():
@@ -41,14 +41,19 @@ def test_cli_preset_is_the_base_that_flags_override(monkeypatch):
     assert cfg.model.encoder == "paper" and cfg.ppo.lr == 2e-4 and cfg.ppo.epochs == 3
     base, rest = pop_preset(["--preset=default", "--seed", "2"])
     assert base == TrainConfig() and rest == ["--seed", "2"]
-    with pytest.raises(SystemExit, match="preset='nope' is invalid"):
+    with pytest.raises(UserError, match="preset='nope' is invalid"):
         pop_preset(["--preset", "nope"])
-    with pytest.raises(SystemExit, match="--preset cannot be given with --resume"):
-        main(["train", "--resume", "runs/a", "--preset", "paper"])
 
 
 class _Done:
     iteration, env_steps = 0, 0
+
+
+def test_preset_with_resume_is_refused_in_one_line(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["train", "--resume", "runs/a", "--preset", "paper"])
+    assert e.value.code == 2
+    assert "--preset cannot be given with --resume" in capsys.readouterr().err
 
 
 def test_annealed_learning_rate_falls_linearly_to_zero(tiny_config, tmp_path):
