@@ -7,7 +7,10 @@ the ordinary ``train`` run, observed between iterations. Layout of ``out``::
 
     runs/<algo>_s<seed>.json   per-evaluation metrics of one run (rewritten atomically)
     train/<algo>_s<seed>/      the run directory (checkpoints, progress.csv)
-    compare.png                Fig. 4: mean and std over seeds of return and demand satisfied
+    reference.json             the expert and the heuristic on the same evaluation episodes
+    compare.png                Fig. 4: mean (line) and ± one std over seeds (shading) of the
+                               return, demand satisfied and collisions, with the expert and
+                               the heuristic as reference lines
     compare.md                 final mean ± std per method
 
 A killed comparison resumes: complete runs are skipped, an incomplete one continues from its
@@ -21,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing
+import os
 import shutil
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -32,7 +36,7 @@ import torch
 import tyro
 
 from lgtc.algos import ALGOS, PPOConfig, RunConfig, SACConfig, TrainConfig, Trainer
-from lgtc.algos.config import upgrade_config_dict
+from lgtc.algos.config import load_train_config, upgrade_config_dict
 from lgtc.checkpoint import CheckpointError, atomic_write_text, resolve_checkpoint
 from lgtc.configio import to_dict
 from lgtc.env import EnvConfig
@@ -46,6 +50,8 @@ METRICS = ("return_per_agent", "demand_satisfied", "collisions")
 #: Settings that must match for a stored run to be reused (``total_steps`` may grow).
 _KEY = ("algo", "seed", "eval_every", "eval_episodes", "eval_seed", "config")
 _require = requirer("CompareArgs")
+#: ``TrainConfig`` fields that do not change a run's results (not compared on reuse).
+_LIFECYCLE = ("logger", "keep_checkpoints")
 
 
 @dataclass(frozen=True)
@@ -84,6 +90,12 @@ class CompareArgs:
     than one, the costliest runs (SAC) start first. A run's result does not depend on it."""
     keep_checkpoints: bool = False
     """Keep every checkpoint of the runs (default: only the latest)."""
+    ray: str | None = None
+    """Run each (method, seed) as a Ray task instead of ``workers`` processes (the
+    ``lgtc[ray]`` extra): 'local' (``--ray`` alone) starts a Ray on this machine with
+    ``workers`` CPUs, bound to 127.0.0.1; an address (``HOST:6379``, 'auto') joins a cluster
+    started with ``ray start --head`` (``out`` must then be on a file system every node
+    sees). The runs and their results are the same as with ``--workers``."""
 
     def __post_init__(self) -> None:
         bad = [a for a in self.algos if a not in ALGOS]
@@ -145,9 +157,30 @@ def _settings(record: dict) -> dict:
     """The settings of a run record that must match for it to be reused."""
     out = {k: record.get(k) for k in _KEY}
     if isinstance(out["config"], dict):
-        out["config"] = upgrade_config_dict(out["config"])
+        try:  # every field, with the defaults of fields added since the record was written
+            out["config"] = json.loads(json.dumps(to_dict(load_train_config(out["config"]))))
+        except (ValueError, TypeError):
+            out["config"] = upgrade_config_dict(out["config"])
         out["config"].get("run", {}).pop("total_steps", None)  # the budget may grow
+        for k in _LIFECYCLE:
+            out["config"].pop(k, None)
     return out
+
+
+def record_header(cfg: TrainConfig, args: CompareArgs) -> dict:
+    """The settings a run record starts with (as read back from its JSON file)."""
+    full = {
+        "format": FORMAT, "algo": cfg.algo, "seed": cfg.seed, "total_steps": cfg.run.total_steps,
+        "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
+        "eval_seed": args.eval_seed, "config": to_dict(cfg),
+    }  # fmt: skip
+    return json.loads(json.dumps(full))  # tuples -> lists
+
+
+def same_settings(a: dict, b: dict) -> list[str]:
+    """The settings (``_KEY``) in which two run records differ."""
+    sa, sb = _settings(a), _settings(b)
+    return [k for k in _KEY if sa[k] != sb[k]]
 
 
 def train_with_evals(cfg: TrainConfig, args: CompareArgs, json_path: str | Path) -> dict:
@@ -158,17 +191,11 @@ def train_with_evals(cfg: TrainConfig, args: CompareArgs, json_path: str | Path)
 
     json_path, run_dir = Path(json_path), Path(cfg.run_dir)
     total = cfg.run.total_steps
-    full = {
-        "format": FORMAT, "algo": cfg.algo, "seed": cfg.seed, "total_steps": total,
-        "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
-        "eval_seed": args.eval_seed, "config": to_dict(cfg),
-    }  # fmt: skip
-    full = json.loads(json.dumps(full))  # tuples -> lists, as read back from the file
+    full = record_header(cfg, args)
     evals: list[dict] = []
     if json_path.exists():
         old = json.loads(json_path.read_text())
-        want, have = _settings(full), _settings(old)
-        diff = [k for k in _KEY if want[k] != have[k]]
+        diff = same_settings(full, old)
         if diff:
             raise ValueError(
                 f"{json_path} was made with other settings ({', '.join(diff)}): "
@@ -206,8 +233,8 @@ def train_with_evals(cfg: TrainConfig, args: CompareArgs, json_path: str | Path)
 
     if not evals:  # the initial policy (the same whether or not the run has started)
         log(make_trainer(cfg), 0.0, 0.0)
-    if meta is None:
-        train(cfg, on_iteration=on_iteration)
+    if meta is None:  # nothing to resume (a run killed before its first checkpoint restarts)
+        train(cfg, on_iteration=on_iteration, overwrite=True)
     else:
         stored = upgrade_config_dict(meta["config"])["run"]["total_steps"]
         if stored > total:
@@ -221,12 +248,50 @@ def train_with_evals(cfg: TrainConfig, args: CompareArgs, json_path: str | Path)
     return record
 
 
-def _run_job(job: tuple[TrainConfig, CompareArgs, Path]) -> str:
-    """One comparison run in a worker process (``job`` = ``train_with_evals``' arguments)."""
+def _run_job(job: tuple[TrainConfig, CompareArgs, Path]) -> dict:
+    """One comparison run in a worker process or a Ray task (``job`` = ``train_with_evals``'
+    arguments); its record."""
     cfg = job[0]
     torch.set_num_threads(max(cfg.threads, 1))
-    train_with_evals(*job)
-    return f"{cfg.algo} seed {cfg.seed}"
+    return train_with_evals(*job)
+
+
+def _run_ray_job(task: tuple[tuple[TrainConfig, CompareArgs, Path], str]) -> dict:
+    """``_run_job`` as a Ray task, in the driver's working directory (the paths of a job are
+    relative to it)."""
+    job, cwd = task
+    if os.path.isdir(cwd):
+        os.chdir(cwd)
+    return _run_job(job)
+
+
+REFERENCE = "reference.json"
+REFERENCE_FORMAT = "lgtc-compare-reference-v1"
+
+
+def write_reference(args: CompareArgs, out: str | Path) -> dict:
+    """The centralized expert and the scripted heuristic on the comparison's evaluation
+    episodes (its task, ``eval_episodes``, ``eval_seed``): the reference lines of Fig. 4,
+    written to ``out/reference.json`` (kept while these settings are the same)."""
+    from lgtc.control.expert import Expert
+    from lgtc.control.heuristic import NearestDemandHeuristic
+
+    path = Path(out) / REFERENCE
+    key = json.loads(json.dumps({"env": to_dict(args.env), "eval_episodes": args.eval_episodes,
+                                 "eval_seed": args.eval_seed}))  # fmt: skip
+    if path.exists():
+        old = json.loads(path.read_text())
+        if old.get("format") == REFERENCE_FORMAT and all(old.get(k) == v for k, v in key.items()):
+            return old
+    rec: dict = {"format": REFERENCE_FORMAT, **key}
+    for name, pol in (
+        ("expert", Expert(args.env)),
+        ("heuristic", NearestDemandHeuristic(args.env)),
+    ):
+        r = run_episodes(args.env, pol, args.eval_episodes, args.eval_seed, args.eval_batch)
+        rec[name] = {k: r[k] for m in METRICS for k in (m, f"{m}_std")}
+    atomic_write_text(path, json.dumps(rec, indent=1))
+    return rec
 
 
 # ---------------------------------------------------------------------- figures from JSON
@@ -256,11 +321,15 @@ def curves(records: list[dict], metric: str) -> tuple[list[int], list[float], li
 
 
 def plot_compare(out: str | Path, path: str | Path | None = None) -> Path:
-    """Redraw Fig. 4 from the JSON records only: mean (line) and std (band) over seeds of the
-    return per agent, the demand satisfied and the collisions against environment steps."""
+    """Redraw Fig. 4 from the JSON records only: mean (line) and ± one standard deviation
+    (shading) over seeds of the return per agent, the demand satisfied and the collisions
+    against environment steps; the expert and the heuristic (``reference.json``, when there)
+    as horizontal reference lines."""
     from lgtc.eval.plots import plt, save_figure
 
     runs = load_runs(out)
+    ref_path = Path(out) / REFERENCE
+    ref = json.loads(ref_path.read_text()) if ref_path.exists() else {}
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
     panels = (("return_per_agent", "episode return per agent"),
               ("demand_satisfied", "fraction of demand met"),
@@ -272,12 +341,21 @@ def plot_compare(out: str | Path, path: str | Path | None = None) -> Path:
             (line,) = ax.plot(s, m, label=label)
             ax.fill_between(s, [a - b for a, b in zip(m, sd)], [a + b for a, b in zip(m, sd)],
                             color=line.get_color(), alpha=0.2)  # fmt: skip
+        for name, style in (("expert", "--"), ("heuristic", ":")):
+            if name in ref:
+                ax.axhline(ref[name][metric], color="k", ls=style, lw=1.1,
+                           label=f"{name} ({'centralized' if name == 'expert' else 'scripted'})")  # fmt: skip
         ax.set(xlabel="environment steps (thousands)", ylabel=ylabel)
         ax.xaxis.set_major_formatter(lambda x, _pos: f"{x / 1000:g}")
         ax.grid(alpha=0.3)
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=max(len(labels), 1), fontsize=8)
-    fig.subplots_adjust(bottom=0.22, wspace=0.25)
+    fig.legend(handles, labels, loc="lower center", ncol=max(len(labels), 1), fontsize=8,
+               bbox_to_anchor=(0.5, 0.04))  # fmt: skip
+    n_eval = next((r[0].get("eval_episodes") for r in runs.values() if r), None)
+    fig.text(0.5, 0.005, "lines: mean over seeds; shading: ± one standard deviation over seeds"
+             + (f"; each point: the deterministic policy on the same {n_eval} episodes" if n_eval else ""),
+             ha="center", va="bottom", fontsize=8, color="0.3")  # fmt: skip
+    fig.subplots_adjust(bottom=0.26, wspace=0.25)
     axes[0].set_title("Return (deterministic policy)")
     axes[1].set_title("Demand satisfied")
     axes[1].set_ylim(bottom=0.0)
@@ -317,13 +395,29 @@ def run_compare(args: CompareArgs, out: str | Path) -> dict[str, list[dict]]:
     root = Path(out)
     torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
+    write_reference(args, root)
     jobs = []
     for algo in args.algos:
         for seed in range(args.first_seed, args.first_seed + args.seeds):
             name = f"{algo}_s{seed}"
             cfg = args.train_config(algo, seed, root / "train" / name)
             jobs.append((cfg, args, root / "runs" / f"{name}.json"))
-    if args.workers == 1:
+    if args.ray is not None:
+        from lgtc.eval.distributed import run_tasks, start_ray, stop_ray
+
+        started = start_ray(args.ray, num_cpus=args.workers)
+        try:
+            jobs.sort(key=lambda j: -j[0].spec.cost)
+            tasks = [(j, os.getcwd()) for j in jobs]
+            for ((cfg, _, path), _), record in run_tasks(_run_ray_job, tasks, args.threads):
+                atomic_write_text(path, json.dumps(record, indent=1))  # a node's record, here
+                print(f"[compare] finished {cfg.algo} seed {cfg.seed} on Ray "
+                      f"({(time.perf_counter() - t0) / 60:.1f} min)", flush=True)  # fmt: skip
+                plot_compare(root)
+                compare_table(root)
+        finally:
+            stop_ray(started)
+    elif args.workers == 1:
         for job in jobs:
             train_with_evals(*job)
             plot_compare(root)
@@ -332,8 +426,10 @@ def run_compare(args: CompareArgs, out: str | Path) -> dict[str, list[dict]]:
         jobs.sort(key=lambda j: -j[0].spec.cost)  # longest first (stable)
         ctx = multiprocessing.get_context("spawn")  # no forked torch thread pools
         with ProcessPoolExecutor(max_workers=args.workers, mp_context=ctx) as pool:
-            for fut in as_completed([pool.submit(_run_job, j) for j in jobs]):
-                done = fut.result()
+            futures = {pool.submit(_run_job, j): j[0] for j in jobs}
+            for fut in as_completed(futures):
+                fut.result()
+                done = f"{futures[fut].algo} seed {futures[fut].seed}"
                 print(f"[compare] finished {done} "
                       f"({(time.perf_counter() - t0) / 60:.1f} min)", flush=True)  # fmt: skip
                 plot_compare(root)
@@ -342,23 +438,34 @@ def run_compare(args: CompareArgs, out: str | Path) -> dict[str, list[dict]]:
     return load_runs(root)
 
 
-def compare_command(
-    args: Annotated[CompareArgs, tyro.conf.arg(name="")] = CompareArgs(),
-    out: str = "docs/results/compare",
-    plot_only: bool = False,
-) -> dict[str, list[dict]]:
-    """Paper Fig. 4: train every method for every seed on one task, evaluate periodically, and
-    draw the learning curves (every field of the arguments is a flag: ``--seeds``,
-    ``--run.total-steps``, ``--ppo.lr``...). Rerunning resumes.
+def make_compare_command(default: CompareArgs):
+    """The ``experiment compare`` command with ``default`` as the arguments every flag
+    overrides (``lgtc experiment compare --preset NAME`` starts from a preset's sections)."""
 
-    Args:
-        args: what to train and how to evaluate.
-        out: output folder (see the module docstring).
-        plot_only: only redraw the figure and the table from ``out/runs/*.json``.
-    """
-    if not plot_only:
-        run_compare(args, out)
-    fig = plot_compare(out)
-    table = compare_table(out)
-    print(table + f"[compare] wrote {fig} and {Path(out) / 'compare.md'}")
-    return load_runs(out)
+    def compare_command(
+        args: Annotated[CompareArgs, tyro.conf.arg(name="")] = default,
+        out: str = "docs/results/compare",
+        plot_only: bool = False,
+    ) -> dict[str, list[dict]]:
+        """Paper Fig. 4: train every method for every seed on one task, evaluate periodically,
+        and draw the learning curves (every field of the arguments is a flag: ``--seeds``,
+        ``--run.total-steps``, ``--ppo.lr``...; ``--preset NAME``, first, starts the env,
+        model, run, ppo and sac sections from a named recipe). Rerunning resumes. ``--ray
+        [ADDRESS]`` runs each (method, seed) as a Ray task.
+
+        Args:
+            args: what to train and how to evaluate.
+            out: output folder (see the module docstring).
+            plot_only: only redraw the figure and the table from ``out/runs/*.json``.
+        """
+        if not plot_only:
+            run_compare(args, out)
+        fig = plot_compare(out)
+        table = compare_table(out)
+        print(table + f"[compare] wrote {fig} and {Path(out) / 'compare.md'}")
+        return load_runs(out)
+
+    return compare_command
+
+
+compare_command = make_compare_command(CompareArgs())
