@@ -1,5 +1,6 @@
 """Fixtures of every test: one torch thread (the ops are small, and on a small shared machine
-OpenMP's thread hand-offs cost milliseconds per op), and a builder of tiny training configs."""
+OpenMP's thread hand-offs cost milliseconds per op), a builder of tiny training configs, and
+the ``lgtc train`` flags of a tiny task."""
 
 from __future__ import annotations
 
@@ -13,6 +14,20 @@ import torch
 from lgtc.algos import PPOConfig, RunConfig, SACConfig, TrainConfig
 from lgtc.env import EnvConfig
 from lgtc.models import ModelConfig
+
+
+@pytest.fixture
+def tiny_flags() -> list[str]:
+    """``lgtc train`` flags of a tiny task and network (3 agents, 2 consumers, 12-step episodes,
+    2 environments, 32-transition iterations), single-threaded, no progress bar."""
+    return [
+        "--env.n-agents", "3", "--env.n-consumers", "2", "--env.n-kinds", "2",
+        "--env.kinds-per-consumer", "1", "--env.max-steps", "12", "--model.n-kinds", "2",
+        "--model.feat-dim", "8", "--model.state-dim", "4", "--model.encoder-hidden", "8",
+        "--model.hidden", "16", "--run.num-envs", "2", "--run.iteration-steps", "32",
+        "--ppo.batch-size", "2", "--ppo.chunk-len", "4", "--ppo.epochs", "1",
+        "--no-progress", "--threads", "1",
+    ]  # fmt: skip
 
 
 @pytest.fixture(autouse=True)

@@ -9,14 +9,10 @@ import pytest
 
 from lgtc.cli import check_train_flags, main
 
-TINY = [
-    "--env.n-agents", "3", "--env.n-consumers", "2", "--env.n-kinds", "2",
-    "--env.kinds-per-consumer", "1", "--env.max-steps", "12", "--model.n-kinds", "2",
-    "--model.feat-dim", "8", "--model.state-dim", "4", "--model.encoder-hidden", "8",
-    "--model.hidden", "16", "--run.num-envs", "2", "--run.iteration-steps", "32",
-    "--ppo.batch-size", "2", "--ppo.chunk-len", "4", "--ppo.epochs", "1",
-    "--no-tensorboard", "--no-progress", "--threads", "1",
-]  # fmt: skip
+
+@pytest.fixture
+def tiny(tiny_flags) -> list[str]:
+    return [*tiny_flags, "--no-tensorboard"]
 
 
 @pytest.mark.parametrize(
@@ -44,9 +40,9 @@ def test_the_flags_a_method_reads_are_accepted():
     assert check_train_flags(["--resume", "runs/a", "--extend-to", "128"]) is None
 
 
-def test_train_extend_and_resume_from_the_command_line(tmp_path, capsys):
+def test_train_extend_and_resume_from_the_command_line(tmp_path, capsys, tiny):
     run = tmp_path / "run"
-    main(["train", "--algo", "ippo", "--run.total-steps", "32", "--run-dir", str(run), *TINY])
+    main(["train", "--algo", "ippo", "--run.total-steps", "32", "--run-dir", str(run), *tiny])
     assert "1 iterations, 32 env steps" in capsys.readouterr().out
     main(["train", "--resume", str(run), "--extend-to", "64"])
     assert "2 iterations, 64 env steps" in capsys.readouterr().out
@@ -92,9 +88,9 @@ def test_user_errors_are_one_line_and_exit_2(tmp_path, capsys):
         main(["eval", str(tmp_path / "bad"), "--debug"])
 
 
-def test_train_into_a_run_directory_refuses_then_overwrites(tmp_path, capsys):
+def test_train_into_a_run_directory_refuses_then_overwrites(tmp_path, capsys, tiny):
     run = tmp_path / "run"
-    argv = ["train", "--algo", "ippo", "--run.total-steps", "32", "--run-dir", str(run), *TINY]
+    argv = ["train", "--algo", "ippo", "--run.total-steps", "32", "--run-dir", str(run), *tiny]
     main(argv)
     capsys.readouterr()
     assert _fails(capsys, argv) == (
@@ -109,10 +105,10 @@ def test_train_into_a_run_directory_refuses_then_overwrites(tmp_path, capsys):
 
 
 def test_eval_warns_when_the_task_is_not_the_trained_one_and_render_shows_progress(
-    tmp_path, capsys
+    tmp_path, capsys, tiny
 ):
     run = tmp_path / "run"
-    main(["train", "--algo", "ippo", "--run.total-steps", "32", "--run-dir", str(run), *TINY])
+    main(["train", "--algo", "ippo", "--run.total-steps", "32", "--run-dir", str(run), *tiny])
     capsys.readouterr()
     main(["eval", str(run), "--episodes", "2", "--batch-size", "2", "--no-baselines"])
     assert capsys.readouterr().err == ""

@@ -22,14 +22,10 @@ from lgtc.eval.experiments.compare import compare_command
 from lgtc.eval.experiments.sweep import trial_config
 from lgtc.eval.policy import evaluator
 
-TINY = [
-    "--env.n-agents", "3", "--env.n-consumers", "2", "--env.n-kinds", "2",
-    "--env.kinds-per-consumer", "1", "--env.max-steps", "12", "--model.n-kinds", "2",
-    "--model.feat-dim", "8", "--model.state-dim", "4", "--model.encoder-hidden", "8",
-    "--model.hidden", "16", "--run.num-envs", "2", "--run.iteration-steps", "32",
-    "--run.total-steps", "64", "--ppo.batch-size", "2", "--ppo.chunk-len", "4",
-    "--ppo.epochs", "1", "--no-progress", "--threads", "1", "--logger", "csv", "--algo", "ippo",
-]  # fmt: skip
+
+@pytest.fixture
+def tiny(tiny_flags) -> list[str]:
+    return [*tiny_flags, "--run.total-steps", "64", "--logger", "csv", "--algo", "ippo"]
 
 
 @pytest.fixture(scope="module")
@@ -56,10 +52,10 @@ def test_compare_on_ray_gives_the_runs_of_workers(local_ray, tmp_path):
     assert (tmp_path / "r" / "compare.png").is_file()
 
 
-def test_sweep_reports_each_trials_final_demand_satisfied(local_ray, tmp_path, capsys):
+def test_sweep_reports_each_trials_final_demand_satisfied(local_ray, tmp_path, capsys, tiny):
     out = tmp_path / "sweep"
     main(["sweep", "--grid", "ppo.lr=1e-4,1e-2", "--seeds", "2", "--eval-episodes", "3",
-          "--eval-seed", "7", "--out", str(out), "--workers", "2", *TINY])  # fmt: skip
+          "--eval-seed", "7", "--out", str(out), "--workers", "2", *tiny])  # fmt: skip
     rec = json.loads((out / "sweep.json").read_text())
     trials = rec["trials"]
     assert sorted((t["values"]["ppo.lr"], t["values"]["seed"]) for t in trials) == [
@@ -68,7 +64,7 @@ def test_sweep_reports_each_trials_final_demand_satisfied(local_ray, tmp_path, c
     # A trial's figure is that of training and evaluating its config directly.
     t = next(t for t in trials if t["values"] == {"ppo.lr": "1e-2", "seed": 1})
     values = {"ppo.lr": "1e-2", "seed": 1, "run-dir": str(tmp_path / "direct")}
-    cfg = trial_config(TrainConfig(), TINY, values)
+    cfg = trial_config(TrainConfig(), tiny, values)
     direct = evaluator(3, 7)(train(cfg))
     assert t["metrics"]["demand_satisfied"] == pytest.approx(direct["demand_satisfied"], abs=1e-12)
     table = (out / "sweep.md").read_text()
@@ -76,13 +72,13 @@ def test_sweep_reports_each_trials_final_demand_satisfied(local_ray, tmp_path, c
     assert table in capsys.readouterr().out
 
 
-def test_random_search_draws_reproducibly(local_ray, tmp_path):
+def test_random_search_draws_reproducibly(local_ray, tmp_path, tiny):
     from lgtc.eval.experiments.sweep import run_sweep
 
     kw = dict(grid=[], random=["ppo.lr=loguniform:1e-4:1e-2", "ppo.clip=choice:0.1,0.3"],
               samples=2, eval_episodes=2, workers=2)  # fmt: skip
-    a = run_sweep(TrainConfig(), TINY, out=tmp_path / "a", **kw)
-    b = run_sweep(TrainConfig(), TINY, out=tmp_path / "b", **kw)
+    a = run_sweep(TrainConfig(), tiny, out=tmp_path / "a", **kw)
+    b = run_sweep(TrainConfig(), tiny, out=tmp_path / "b", **kw)
     lrs = [float(t["values"]["ppo.lr"]) for t in a]
     assert len(a) == 2 and all(1e-4 <= x <= 1e-2 for x in lrs) and lrs[0] != lrs[1]
     assert [t["values"] for t in a] == [t["values"] for t in b]
@@ -90,4 +86,4 @@ def test_random_search_draws_reproducibly(local_ray, tmp_path):
         t["metrics"]["demand_satisfied"] for t in b
     ]
     with pytest.raises(ValueError, match="loguniform"):
-        run_sweep(TrainConfig(), TINY, grid=[], random=["ppo.lr=normal:0:1"], out=tmp_path / "c")
+        run_sweep(TrainConfig(), tiny, grid=[], random=["ppo.lr=normal:0:1"], out=tmp_path / "c")
