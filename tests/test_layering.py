@@ -1,4 +1,4 @@
-"""The package's layering: assign -> env -> models / control -> algos -> eval -> cli. No module
+"""The package's layering: assign -> env -> models / control -> algos -> eval -> deploy -> cli. No module
 imports a room above its own (lazy imports inside functions included)."""
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ ALLOWED = {
     "control": {"assign", "env"},
     "algos": {"assign", "env", "models", "control"},
     "eval": {"assign", "env", "models", "control", "algos"},
+    "deploy": {"assign", "env", "models", "control", "algos", "eval"},
 }
 SHARED = {"validation", "checkpoint", "configio"}  # leaf modules any room may use
 

@@ -1,5 +1,5 @@
-"""The ``lgtc`` command line (tyro): ``lgtc {train,eval,render,expert,demo,reproduce} --help``
-and ``lgtc experiment {compare,scaling,clustering,discharge,report,replot} --help``."""
+"""The ``lgtc`` command line (tyro): ``lgtc {train,eval,render,expert,demo,reproduce,export}
+--help``, ``lgtc experiment {compare,scaling,clustering,discharge,report,replot} --help``."""
 
 from __future__ import annotations
 
@@ -144,6 +144,7 @@ def main(argv: list[str] | None = None) -> None:
         if why := check_train_flags(rest):
             raise SystemExit(f"lgtc train: error: {why}")
         train, args = make_train_command(default), ["train", *rest]
+    from lgtc.deploy.commands import export_command
     from lgtc.eval.commands import demo_command, eval_command, expert_command, render_command
     from lgtc.eval.experiments.reproduce import reproduce_command
 
@@ -155,6 +156,7 @@ def main(argv: list[str] | None = None) -> None:
             "expert": expert_command,
             "demo": demo_command,
             "reproduce": reproduce_command,
+            "export": export_command,
         },
         description="lgtc: LGTC-IPPO and friends. Also: lgtc experiment {compare,scaling,"
         "clustering,discharge,report,replot} --help",
