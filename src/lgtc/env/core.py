@@ -416,6 +416,23 @@ class ResourceEnv:
         keep = 1.0 - env_mask.to(self.dtype).unsqueeze(-1) * self._pers  # [B, K]
         self.supply[:, agent] = self.supply[:, agent] * keep
 
+    def disable(self, agent: int, env_mask: torch.Tensor | None = None) -> None:
+        """Take ``agent`` out of the game at once in the environments of ``env_mask[B]`` (all
+        if None): a drone that landed or was lost (the deployment runtime's rule for an agent
+        whose set-points stop). As for a discharged agent (docs/semantics.md §1), it stops,
+        leaves the communication graph, delivers nothing and gets no reward; the assignment is
+        recomputed where it was active."""
+        if not isinstance(agent, int) or not 0 <= agent < self.cfg.n_agents:
+            raise ValueError(
+                f"agent={agent!r} is invalid: accepted values are ints in [0, {self.cfg.n_agents})"
+            )
+        mask = torch.ones(self.B, dtype=torch.bool, device=self.device)
+        if env_mask is not None:
+            mask = env_mask.to(device=self.device, dtype=torch.bool)
+        changed = mask & self.active[:, agent]
+        self.active[:, agent] = self.active[:, agent] & ~mask
+        self._reassign(changed.nonzero().squeeze(-1))
+
     def _disable_empty(self) -> torch.Tensor:
         """Disable agents whose persistent supplies all reached zero (they carried some)."""
         had = (self.supply0 * self._pers).sum(-1) > 0
