@@ -1,5 +1,6 @@
 """The ``lgtc`` command line (tyro): ``lgtc {train,eval,render,expert,demo,reproduce,export}
---help``, ``lgtc experiment {compare,scaling,clustering,discharge,report,replot} --help``."""
+--help``, ``lgtc experiment {compare,scaling,clustering,discharge,report,replot} --help`` and
+``lgtc deploy sim --help``."""
 
 from __future__ import annotations
 
@@ -131,10 +132,20 @@ def experiment_main(argv: list[str]) -> None:
     )
 
 
+def deploy_main(argv: list[str]) -> None:
+    """``lgtc deploy sim``: the decentralized multi-process runtime (``lgtc.deploy``)."""
+    from lgtc.deploy.commands import deploy_sim_command
+
+    tyro.extras.subcommand_cli_from_dict({"sim": deploy_sim_command}, prog="lgtc deploy", args=argv)
+
+
 def main(argv: list[str] | None = None) -> None:
     args = sys.argv[1:] if argv is None else argv
     if args[:1] == ["experiment"]:
         experiment_main(args[1:])
+        return
+    if args[:1] == ["deploy"]:
+        deploy_main(args[1:])
         return
     train = train_command
     if args[:1] == ["train"]:
@@ -159,7 +170,7 @@ def main(argv: list[str] | None = None) -> None:
             "export": export_command,
         },
         description="lgtc: LGTC-IPPO and friends. Also: lgtc experiment {compare,scaling,"
-        "clustering,discharge,report,replot} --help",
+        "clustering,discharge,report,replot} --help; lgtc deploy sim --help",
         args=args,
     )
 

@@ -1,0 +1,352 @@
+"""One agent's process of the decentralized runtime: ``python -m lgtc.deploy.agent SPEC I``.
+
+Per tick (docs/deploy.md): read the tick, the pose and the supply; for each of the ``U``
+rounds, compute the message with the exported message graph and publish it, gather the
+neighbours' messages of this tick and round until every agent still heard from has sent (or
+until the round's deadline), then run the step graph; filter the action with the local CBF
+(own position and the neighbours' from their messages) and send the set-point.
+
+Lost messages [choice]: a neighbour whose message of this tick did not arrive by the
+deadline is represented by its last message if that is at most ``max_stale_ticks`` old (its
+stale position, features and state: the CBF keeps avoiding it), otherwise it is dropped from
+``S`` (the weights ``1 / deg`` are over the neighbours that remain). A sender is in range when
+the position in its message is within ``C`` (the radio range); message loss and latency are
+emulated at the receiver (``loss``: each message is dropped with that probability, seeded per
+agent; ``latency_ms``: a message becomes available that long after it arrives).
+
+Every tick is logged as one JSON line in ``log_path`` (ages of the messages used, how many
+were missing, compute time, when the set-point left relative to the tick's start).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """Everything an agent process needs (written as JSON by the supervisor)."""
+
+    run: str
+    """Run id of the Zenoh keys."""
+    n_agents: int
+    """N of the team (the roster an agent expects messages from at the start)."""
+    export_dir: str
+    """The exported policy (``lgtc export``)."""
+    listen: tuple[str, ...]
+    """Zenoh endpoints per agent (index i: agent i's), loopback."""
+    connect: tuple[str, ...]
+    """Endpoints every agent connects to (the simulator's)."""
+    dt: float
+    """Tick period (s)."""
+    comm_radius: float
+    """C: messages from senders farther than C are not heard."""
+    exchange_ms: float = 30.0
+    """Deadline of the message exchange, ms after the tick's start (split evenly over the U
+    rounds)."""
+    max_stale_ticks: int = 2
+    """A missing message is replaced by the sender's last one if at most this many ticks old."""
+    loss: float = 0.0
+    """Probability that a received message is dropped (emulated loss)."""
+    latency_ms: float = 0.0
+    """Emulated one-way latency of the agent-to-agent messages."""
+    seed: int = 0
+    """Seed of the loss emulation (agent i uses seed + 7919 i)."""
+    cbf: dict | None = field(default=None)
+    """``CBFConfig`` fields of the local safety filter, or None: no filter."""
+    log_dir: str = "."
+    """Where ``agent_<i>.jsonl`` goes."""
+    idle_timeout_s: float = 30.0
+    """Exit when no tick arrives for this long (the simulator is gone)."""
+    allow_lan: bool = False
+    """Allow non-loopback endpoints (a LAN deployment)."""
+
+    @staticmethod
+    def load(path: str | os.PathLike) -> AgentSpec:
+        d = json.loads(Path(path).read_text())
+        d["listen"], d["connect"] = tuple(d["listen"]), tuple(d["connect"])
+        return AgentSpec(**d)
+
+
+class Inbox:
+    """The neighbours' latest messages as received (after emulated loss and latency)."""
+
+    def __init__(self, me: int, loss: float, latency_s: float, seed: int) -> None:
+        from lgtc.deploy.transport import unpack_msg
+
+        self._unpack = unpack_msg
+        self.me, self.loss, self.latency = me, loss, latency_s
+        self.rng = np.random.default_rng(seed)
+        self.cond = threading.Condition()
+        self.latest: dict = {}  # sender -> MsgSample
+        self.pending: list = []  # (available_at, MsgSample) under emulated latency
+        self.lost = 0
+        self.received = 0
+
+    def on_sample(self, sample) -> None:
+        m = self._unpack(sample.payload.to_bytes())
+        if m.sender == self.me:
+            return
+        with self.cond:
+            self.received += 1
+            if self.loss > 0 and self.rng.random() < self.loss:
+                self.lost += 1
+                return
+            if self.latency > 0:
+                self.pending.append((time.time() + self.latency, m))
+            else:
+                self._store(m)
+            self.cond.notify_all()
+
+    def _store(self, m) -> None:
+        prev = self.latest.get(m.sender)
+        if prev is None or (m.episode, m.tick, m.round) > (prev.episode, prev.tick, prev.round):
+            self.latest[m.sender] = m
+
+    def _release(self, now: float) -> float | None:
+        """Move the pending messages due by ``now``; the next due time (or None)."""
+        keep, nxt = [], None
+        for due, m in self.pending:
+            if due <= now:
+                self._store(m)
+            else:
+                keep.append((due, m))
+                nxt = due if nxt is None else min(nxt, due)
+        self.pending = keep
+        return nxt
+
+    def gather(self, episode: int, tick: int, rnd: int, expected: set[int], deadline: float,
+               stop: threading.Event) -> tuple[dict, set[int]]:  # fmt: skip
+        """Wait until every sender of ``expected`` has a message of (episode, tick, round), or
+        until the wall-clock ``deadline``; ``(the latest message per sender, the senders whose
+        message of this tick and round is in)``."""
+        with self.cond:
+            while True:
+                now = time.time()
+                nxt = self._release(now)
+                fresh = {s for s, m in self.latest.items()
+                         if (m.episode, m.tick, m.round) == (episode, tick, rnd)}  # fmt: skip
+                if expected <= fresh or now >= deadline or stop.is_set():
+                    return dict(self.latest), fresh
+                wait = deadline - now if nxt is None else min(deadline, nxt) - now
+                self.cond.wait(max(1e-4, min(wait, 0.05)))
+
+    def reset(self) -> None:
+        with self.cond:
+            self.latest.clear()
+            self.pending.clear()
+
+
+def _neighbours(latest: dict, episode: int, tick: int, rnd: int, pos: np.ndarray, n: int,
+                radius: float, max_stale: int) -> tuple[list, list[int]]:  # fmt: skip
+    """The messages used this round: fresh, or stale up to ``max_stale`` ticks, from senders
+    within ``radius``; ``(messages sorted by sender, their ages in ticks)``."""
+    used, ages = [], []
+    for s in sorted(latest):
+        m = latest[s]
+        if m.episode != episode:
+            continue
+        age = tick - m.tick
+        fresh = age == 0 and m.round == rnd
+        if not fresh and age > max_stale:
+            continue
+        if np.linalg.norm(m.data[:n].astype(np.float64) - pos) > radius:
+            continue
+        used.append(m)
+        ages.append(age if fresh or age > 0 else 1)  # an older round of this tick: stale
+    return used, ages
+
+
+def run_agent(spec: AgentSpec, me: int) -> int:
+    """The agent loop (see the module docstring); returns the exit code."""
+    import torch
+    import zenoh
+
+    from lgtc.deploy.export import OnnxAgent
+    from lgtc.deploy.robot import SimRobot
+    from lgtc.deploy.transport import key, pack_msg, zenoh_config
+
+    torch.set_num_threads(1)
+    agent = OnnxAgent(spec.export_dir, threads=1)
+    man = agent.manifest
+    n, K, F, U = man["dim"], man["n_kinds"], man["state_dim"], man["unfolds"]
+    mode = np.asarray(man["kind_modes"], np.int64)
+    cbf = None
+    if spec.cbf is not None:
+        from lgtc.control.cbf import CBFConfig, CBFFilter
+
+        cbf = CBFFilter(CBFConfig(**spec.cbf))
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    log_path = Path(spec.log_dir) / f"agent_{me}.jsonl"
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    session = zenoh.open(zenoh_config([spec.listen[me]], list(spec.connect), spec.allow_lan))
+    inbox = Inbox(me, spec.loss, spec.latency_ms / 1e3, spec.seed + 7919 * me)
+    robot = SimRobot(session, spec.run, me, n, K)
+    subs = [
+        session.declare_subscriber(key(spec.run, "msg", "*"), inbox.on_sample),  # type: ignore[arg-type]
+        session.declare_subscriber(key(spec.run, "stop"), lambda _s: (stop.set(), robot.wake())),
+    ]
+    prio = zenoh.Priority.REAL_TIME
+    pub = session.declare_publisher(key(spec.run, "msg", me), express=True, priority=prio)
+    ready = session.declare_publisher(key(spec.run, "ready", me), express=True)
+    x = np.zeros(F, np.float32)
+    _warm_up(agent, cbf, n, K, F, mode, torch)
+    episode, heard, first = -1, {}, 0
+    others = set(range(spec.n_agents)) - {me}
+    code = 0
+    with open(log_path, "a", buffering=1) as log:
+        try:
+            # announce until the first tick (once every other agent's link is up)
+            t_ready = time.monotonic()
+            tk = None
+            while not stop.is_set() and tk is None:
+                if len(list(session.info.peers_zid())) >= spec.n_agents:
+                    ready.put(b"1")
+                tk = robot.wait_tick(0.1, stop)
+                if time.monotonic() - t_ready > spec.idle_timeout_s * 4:
+                    raise TimeoutError("no tick from the simulator")
+            last_tick_at = time.monotonic()
+            while not stop.is_set():
+                if tk is None:
+                    if time.monotonic() - last_tick_at > spec.idle_timeout_s:
+                        break
+                    tk = robot.wait_tick(0.2, stop)
+                    continue
+                last_tick_at = time.monotonic()
+                t_obs = time.time()
+                if tk.episode != episode:  # a new episode: x(0) = 0, forget the old messages
+                    episode, heard, first = tk.episode, {}, tk.tick
+                    x = np.zeros(F, np.float32)
+                    inbox.reset()
+                if not tk.active:  # landed: sends nothing, commands nothing
+                    x = np.zeros(F, np.float32)
+                    tk = robot.wait_tick(spec.idle_timeout_s, stop)
+                    continue
+                pos, sup = robot.read_pose(), robot.read_supply()
+                lost0 = inbox.lost
+                ages: list[int] = []
+                missing = 0
+                act = np.zeros(n, np.float32)
+                compute = 0.0
+                nbr_pos = np.zeros((0, n))
+                for rnd in range(U):
+                    c0 = time.perf_counter()
+                    m = agent.message(pos, sup, mode, x if F else None)
+                    compute += time.perf_counter() - c0
+                    pub.put(pack_msg(episode, tk.tick, rnd, me, time.time(), m))
+                    # expected: every agent heard from within max_stale ticks (all at the start)
+                    expected = {s for s in others if tk.tick - heard.get(s, first) <= spec.max_stale_ticks}  # fmt: skip
+                    deadline = tk.t_start + spec.exchange_ms / 1e3 * (rnd + 1) / U
+                    latest, fresh = inbox.gather(episode, tk.tick, rnd, expected, deadline, stop)
+                    for s, mm in latest.items():
+                        if mm.episode == episode:
+                            heard[s] = max(heard.get(s, mm.tick), mm.tick)
+                    used, ages = _neighbours(latest, episode, tk.tick, rnd, pos, n,
+                                             spec.comm_radius, spec.max_stale_ticks)  # fmt: skip
+                    missing = len(expected - fresh)
+                    c0 = time.perf_counter()
+                    D = len(m)
+                    nm = np.stack([u.data for u in used]) if used else np.zeros((0, D), np.float32)
+                    nw = np.full(len(used), 1.0 / max(1, len(used)), np.float32)
+                    act, xn = agent.step(pos, sup, tk.consumer_pos, tk.consumer_demand,
+                                         tk.consumer_radius, mode, nm, nw, x if F else None)  # fmt: skip
+                    if F:
+                        x = xn
+                    nbr_pos = nm[:, :n].astype(np.float64)
+                    compute += time.perf_counter() - c0
+                c0 = time.perf_counter()
+                u = act.astype(np.float64)
+                if cbf is not None:
+                    u = _filtered(cbf, pos, u, nbr_pos, torch)
+                compute += time.perf_counter() - c0
+                robot.send_velocity(u)
+                t_cmd = time.time()
+                rec = {
+                    "ep": episode, "tick": tk.tick,
+                    "obs_ms": round(1e3 * (t_obs - tk.t_start), 3),
+                    "cmd_ms": round(1e3 * (t_cmd - tk.t_start), 3),
+                    "compute_ms": round(1e3 * compute, 3), "nbrs": len(ages),
+                    "ages": ages, "missing": missing, "lost": inbox.lost - lost0,
+                    "cbf_dev": round(float(np.abs(u - act).max()), 6),
+                    "u": np.round(u, 6).tolist(),
+                }  # fmt: skip
+                log.write(json.dumps(rec) + "\n")
+                tk = robot.wait_tick(spec.idle_timeout_s, stop)
+        except Exception as e:  # reported through the exit code and the log
+            log.write(json.dumps({"error": repr(e)}) + "\n")
+            code = 1
+        finally:
+            for s in subs:
+                s.undeclare()
+            robot.close()
+            session.close()
+    return code
+
+
+def _warm_up(agent, cbf, n: int, K: int, F: int, mode: np.ndarray, torch) -> None:
+    """First calls of the graphs and the filter (allocations, kernel choice) before the run."""
+    z = np.zeros(n, np.float32)
+    for J in (0, 1, 3):
+        m = agent.message(z, np.ones(K), mode, np.zeros(F) if F else None)
+        nm = np.tile(m, (J, 1))
+        agent.step(z, np.ones(K), np.ones((2, n)), np.ones((2, K)), np.full(2, 0.1), mode, nm,
+                   np.full(J, 1.0 / max(J, 1)), np.zeros(F) if F else None)  # fmt: skip
+        if cbf is not None:
+            _filtered(cbf, z.astype(np.float64), np.ones(n) * 0.5, 0.05 * np.ones((J, n)), torch)
+
+
+def _filtered(cbf, pos: np.ndarray, u: np.ndarray, nbr_pos: np.ndarray, torch) -> np.ndarray:
+    """The local CBF filter on the agent's own row: itself and its neighbours' positions.
+
+    Fast path (exact): with no neighbour inside the filter's pruning radius and no wall
+    constraint tighter than the speed limit, the filter has no constraint that can be active
+    and returns ``u`` itself (radially clipped to ``v_max``, its last operation); that is
+    computed here without building the problem."""
+    c = cbf.cfg
+    near = len(nbr_pos) and (((nbr_pos - pos) ** 2).sum(-1) < c.pruning_radius**2).any()
+    wall = False
+    if c.arena is not None:
+        lo, hi = (-c.arena - pos) / c.dt, (c.arena - pos) / c.dt
+        wall = bool((lo > -c.v_max).any() or (hi < c.v_max).any())
+    if not near and not wall:
+        speed = float(np.sqrt((u * u).sum()))
+        return u * (c.v_max / max(speed, c.v_max))
+    L = 1 + len(nbr_pos)
+    p = torch.from_numpy(np.concatenate([pos[None], nbr_pos]).astype(np.float64)).unsqueeze(0)
+    ur = torch.zeros(1, L, len(pos), dtype=torch.float64)
+    ur[0, 0] = torch.from_numpy(u)
+    g = torch.zeros(1, L, L, dtype=torch.float64)
+    g[0, 0, 1:] = 1.0
+    return cbf.filter(p, ur, g)[0, 0].numpy()
+
+
+def _die_with_parent() -> None:
+    """Linux: get SIGKILL when the supervisor dies (no orphans even if it is killed)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 2:
+        raise SystemExit("usage: python -m lgtc.deploy.agent SPEC.json AGENT_INDEX")
+    _die_with_parent()
+    spec = AgentSpec.load(args[0])
+    sys.exit(run_agent(spec, int(args[1])))
+
+
+if __name__ == "__main__":
+    main()

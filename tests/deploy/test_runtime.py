@@ -1,0 +1,227 @@
+"""The decentralized runtime (``lgtc deploy sim``): real processes over Zenoh on loopback at
+N = 4, short episodes; message loss, latency and an agent kill (docs/deploy.md)."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("onnxruntime")
+pytest.importorskip("zenoh")
+
+from lgtc.deploy.runtime import DeployConfig, group_alive, parse_kill, run_deploy
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    """A tiny trained LGTC-IPPO run (K = 2 kinds; deployed at N = 4)."""
+    from lgtc.algos import PPOConfig, RunConfig, TrainConfig
+    from lgtc.algos.runner import train
+    from lgtc.env import EnvConfig
+    from lgtc.models import ModelConfig
+
+    run = tmp_path_factory.mktemp("ckpt") / "run"
+    cfg = TrainConfig(
+        env=EnvConfig(n_agents=4, n_consumers=2, n_kinds=2, max_steps=30, kinds_per_consumer=1),
+        model=ModelConfig(n_kinds=2, feat_dim=16, state_dim=8, encoder_hidden=16, hidden=(32,)),
+        run=RunConfig(total_steps=128, num_envs=4, iteration_steps=64),
+        ppo=PPOConfig(batch_size=4, chunk_len=4, epochs=1),
+        seed=1, run_dir=str(run), tensorboard=False, progress=False,
+    )  # fmt: skip
+    train(cfg)
+    return str(run)
+
+
+def _sockets(pid: int) -> list[tuple[str, str]]:
+    """(local, remote) addresses of the inet sockets process ``pid`` holds (Linux /proc)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            t = os.readlink(fd)
+        except OSError:
+            continue
+        if t.startswith("socket:["):
+            inodes.add(t[8:-1])
+    out = []
+    for table in ("tcp", "tcp6", "udp", "udp6"):
+        p = Path(f"/proc/{pid}/net/{table}")
+        if not p.exists():
+            continue
+        for line in p.read_text().splitlines()[1:]:
+            f = line.split()
+            if f[9] in inodes:
+                out.append((_addr(f[1]), _addr(f[2])))
+    return out
+
+
+def _addr(hexaddr: str) -> str:
+    import ipaddress
+
+    h, port = hexaddr.split(":")
+    raw = bytes.fromhex(h)
+    if len(raw) == 4:
+        ip = ipaddress.IPv4Address(raw[::-1])
+    else:  # /proc stores IPv6 as four little-endian words
+        ip = ipaddress.IPv6Address(b"".join(raw[i : i + 4][::-1] for i in range(0, 16, 4)))
+        if ip.ipv4_mapped:
+            ip = ip.ipv4_mapped
+    return f"{ip}:{int(port, 16)}"
+
+
+def _loopback_or_unbound(addr: str) -> bool:
+    import ipaddress
+
+    host, port = addr.rsplit(":", 1)
+    ip = ipaddress.ip_address(host)
+    return ip.is_loopback or (ip.is_unspecified and port == "0")
+
+
+def _env_cfg(res: dict):
+    from lgtc.configio import from_dict
+    from lgtc.env import EnvConfig
+
+    return from_dict(EnvConfig, res["env"])
+
+
+def _records(out: Path, i: int) -> list[dict]:
+    return [json.loads(x) for x in (out / "agents" / f"agent_{i}.jsonl").read_text().splitlines()]
+
+
+def test_four_agent_processes_run_talk_and_stop(checkpoint, tmp_path):
+    """Processes start, exchange messages over loopback only, match the batched per-agent
+    protocol, stop cleanly and leave nothing running; results JSON and GIF are written."""
+    import torch
+
+    from lgtc.control.cbf import CBFConfig, CBFFilter, SafePolicy
+    from lgtc.eval.policy import load_networks
+    from lgtc.eval.rollout import run_episodes
+
+    seen: dict = {}
+
+    def on_running(pids):
+        seen["pids"] = pids
+        seen["sockets"] = {pid: _sockets(pid) for pid in pids}
+
+    out = tmp_path / "run"
+    res = run_deploy(DeployConfig(checkpoint, out=str(out), steps=24, seed=5), on_running)
+    r = res["runtime"]
+    assert r["exit_codes"] == [0, 0, 0, 0]
+    assert not r["processes_left"]
+    assert not group_alive(seen["pids"][0])  # the agents' group id is the first agent's pid
+    assert not any(Path(f"/proc/{pid}").exists() for pid in seen["pids"])  # exited and reaped
+    # every socket of every agent is on loopback (listening sockets bound to 127.0.0.1)
+    socks = [s for v in seen["sockets"].values() for s in v]
+    assert socks, "the agents hold sockets while running"
+    bad = [s for s in socks if not (_loopback_or_unbound(s[0]) and _loopback_or_unbound(s[1]))]
+    assert bad == []
+    # they talked: every agent logged every tick and used neighbours' messages
+    assert r["agent_ticks"] == 4 * 24
+    assert sum(r["message_age_ticks"].values()) > 0
+    assert r["messages_lost"] == 0
+    assert (out / "episode.gif").stat().st_size > 0
+    saved = json.loads((out / "results.json").read_text())
+    assert saved["deploy-sim"]["episodes"] == 1 and len(saved["deploy-sim"]["per_episode"]["demand_satisfied"]) == 1  # fmt: skip
+    # the same episode in the batched simulator with the same filter
+    nets = load_networks(checkpoint)
+    env_cfg = nets.cfg.env.__class__(**{**nets.cfg.env.__dict__, "max_steps": 24})
+    cbf = CBFFilter(CBFConfig.from_env(env_cfg))
+    torch.set_num_threads(1)
+    traj = []
+    ref = run_episodes(env_cfg, SafePolicy(nets.net_policy(), cbf), 1, 5, 1,
+                       on_step=lambda s: traj.append(s.env.pos[0].numpy().copy()))  # fmt: skip
+    sim = [json.loads(x) for x in (out / "sim.jsonl").read_text().splitlines()]
+    pos = np.array([s["pos"] for s in sim])
+    assert pos.shape == (24, 4, 2) and np.abs(pos[-1] - pos[0]).max() > 0.05  # they moved
+    got = res["deploy-sim"]["demand_satisfied"]
+    if (
+        r["deadline_misses"] == 0
+        and r["stale_fraction"] == 0
+        and r["messages_missing_at_deadline"] == 0
+    ):
+        # nothing was late: the decentralized run is the batched one up to float rounding
+        assert np.abs(pos - np.array(traj)).max() < 1e-4
+        assert got == pytest.approx(ref["demand_satisfied"], abs=1e-4)
+    else:  # a loaded machine: late ticks change the trajectory; still a sane episode
+        assert 0 <= got <= 1
+
+
+def test_message_loss_and_latency(checkpoint, tmp_path):
+    out = tmp_path / "loss"
+    cfg = DeployConfig(checkpoint, out=str(out), steps=24, message_loss=0.3, latency_ms=2.0,
+                       max_stale_ticks=2, gif=False, seed=2)  # fmt: skip
+    r = run_deploy(cfg)["runtime"]
+    assert r["exit_codes"] == [0, 0, 0, 0] and not r["processes_left"]
+    recs = [x for i in range(4) for x in _records(out, i)]
+    lost = sum(x["lost"] for x in recs)
+    assert lost == r["messages_lost"] > 0
+    # each agent hears 3 others per tick: the drop rate is about 0.3
+    rate = lost / (3 * len(recs))
+    assert 0.15 < rate < 0.45, rate
+    ages = [a for x in recs for a in x["ages"]]
+    assert max(ages) <= 2  # the lost-message rule: stale up to max_stale_ticks, then dropped
+    assert any(a > 0 for a in ages)  # lost messages were replaced by stale ones
+    assert r["stale_fraction"] > 0
+
+
+def test_killed_agent_is_landed_and_dropped(checkpoint, tmp_path):
+    out = tmp_path / "kill"
+    cfg = DeployConfig(checkpoint, out=str(out), steps=40, kill_agent="1@0.5s",
+                       setpoint_timeout_s=0.3, max_stale_ticks=2, gif=False, seed=3)  # fmt: skip
+    res = run_deploy(cfg)
+    r = res["runtime"]
+    assert r["exit_codes"][1] == -9 and [c for i, c in enumerate(r["exit_codes"]) if i != 1] == [0, 0, 0]  # fmt: skip
+    assert not r["processes_left"]
+    assert r["kill"]["agent"] == 1 and r["kill"]["tick"] == 10
+    assert r["disabled_by_timeout"] == [[1]]
+    sim = [json.loads(x) for x in (out / "sim.jsonl").read_text().splitlines()]
+    off = next(s["tick"] for s in sim if s["active"] == 3)
+    assert 10 < off <= 10 + 0.3 / 0.05 + 2  # landed once its set-points stopped for 0.3 s
+    assert all(s["active"] == 3 for s in sim[off:])
+    # the killed agent's log stops at the kill; the others stop waiting for it
+    assert max(x["tick"] for x in _records(out, 1)) < 10
+    for i in (0, 2, 3):
+        late = [x for x in _records(out, i) if x["tick"] >= 10 + 2 + 2]
+        assert late and all(x["missing"] == 0 for x in late)
+    assert r["killed_agent_misses"] >= 1
+
+
+def test_bad_config_is_refused():
+    with pytest.raises(ValueError, match="message_loss"):
+        DeployConfig("x", message_loss=1.0)
+    with pytest.raises(ValueError, match="dynamics"):
+        DeployConfig("x", dynamics="boat")
+    with pytest.raises(ValueError, match="AGENT@SECONDS"):
+        DeployConfig("x", kill_agent="three")
+    with pytest.raises(ValueError, match="episodes"):
+        DeployConfig("x", kill_agent="1@2s", episodes=2)
+    assert parse_kill("3@50s") == (3, 50.0) and parse_kill("0@1.5") == (0, 1.5)
+    assert np.isfinite(parse_kill("2@0")[1])
+
+
+def test_quadrotor_dynamics_in_the_runtime(checkpoint, tmp_path):
+    """The simulator flies MuJoCo quadrotors: the environment follows the bodies, whose
+    speed lags the set-points (at the first tick a body has barely moved)."""
+    out = tmp_path / "quad"
+    res = run_deploy(DeployConfig(checkpoint, out=str(out), steps=20, dynamics="quadrotor",
+                                  gif=False, seed=5))  # fmt: skip
+    r = res["runtime"]
+    assert r["exit_codes"] == [0, 0, 0, 0] and not r["processes_left"]
+    sim = [json.loads(x) for x in (out / "sim.jsonl").read_text().splitlines()]
+    pos = np.array([s["pos"] for s in sim])
+    cmd: dict = {}
+    for i in range(4):
+        for x in _records(out, i):
+            cmd[(x["tick"], i)] = x
+    u0 = np.array([cmd[(0, i)]["u"] for i in range(4)])
+    assert np.linalg.norm(u0, axis=-1).max() > 1e-3
+    # sim.jsonl's positions are after each tick's step; the start is the seed's scene
+    from lgtc.env import ResourceEnv
+
+    p0 = ResourceEnv(_env_cfg(res), 1, seed=5).pos[0].numpy()
+    first = np.linalg.norm(pos[0] - p0, axis=-1)
+    assert (first < 0.5 * 0.05 * np.linalg.norm(u0, axis=-1) + 1e-6).all()  # lag: < half
+    assert np.abs(pos[-1] - p0).max() > 1e-3  # they fly
