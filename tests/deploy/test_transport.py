@@ -10,7 +10,7 @@ import pytest
 
 pytest.importorskip("zenoh")
 
-from lgtc.deploy.agent import Inbox, _neighbours
+from lgtc.deploy.agent import AgentSpec, Inbox, _expected, _neighbours
 from lgtc.deploy.robot import Robot, SimRobot
 from lgtc.deploy.transport import (
     endpoint,
@@ -155,3 +155,17 @@ def test_cbf_fast_path_equals_the_filter():
         g[0, 0, 1:] = 1
         ref = f.filter(p, ur, g)[0, 0].numpy()
         np.testing.assert_allclose(_filtered(f, pos, u, nb, torch), ref, atol=1e-12)
+
+
+def test_a_round_waits_only_for_possible_neighbours():
+    spec = AgentSpec(run="r", n_agents=5, export_dir=".", listen=(), connect=(), dt=0.05,
+                     comm_radius=1.0, max_stale_ticks=2)  # fmt: skip
+    others, pos = {1, 2, 3, 4}, np.zeros(2)
+    assert _expected(others, {}, {}, 10, 11, pos, spec, 1.0) == others  # episode start
+    assert _expected(others, {}, {}, 10, 13, pos, spec, 1.0) == set()  # never heard: gone
+    heard = {1: 20, 2: 20, 3: 17, 4: 20}
+    where = {1: np.array([0.5, 0]), 2: np.array([1.05, 0]), 3: np.array([0.1, 0]),
+             4: np.array([1.5, 0])}  # fmt: skip
+    # 1 in range; 2 just outside C but may have come within it; 3 silent for 4 ticks (gone);
+    # 4 too far to be a neighbour now
+    assert _expected(others, heard, where, 0, 21, pos, spec, 1.0) == {1, 2}

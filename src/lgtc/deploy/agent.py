@@ -50,7 +50,7 @@ class AgentSpec:
     """Tick period (s)."""
     comm_radius: float
     """C: messages from senders farther than C are not heard."""
-    exchange_ms: float = 30.0
+    exchange_ms: float = 20.0
     """Deadline of the message exchange, ms after the tick's start (split evenly over the U
     rounds)."""
     max_stale_ticks: int = 2
@@ -146,6 +146,27 @@ class Inbox:
             self.pending.clear()
 
 
+def _expected(others: set[int], heard: dict, where: dict, first: int, tick: int,
+              pos: np.ndarray, spec: AgentSpec, v_max: float) -> set[int]:  # fmt: skip
+    """The senders a round waits for: every other agent at the start of the episode; then
+    those heard from within ``max_stale_ticks`` whose last known position could now be within
+    ``C`` (both may have moved ``v_max dt`` per tick since)."""
+    out = set()
+    for s in others:
+        last = heard.get(s)
+        if last is None:
+            if tick - first <= spec.max_stale_ticks:
+                out.add(s)
+            continue
+        age = tick - last
+        if age > spec.max_stale_ticks:
+            continue
+        reach = spec.comm_radius + 2 * v_max * spec.dt * (age + 1)
+        if np.linalg.norm(where[s] - pos) <= reach:
+            out.add(s)
+    return out
+
+
 def _neighbours(latest: dict, episode: int, tick: int, rnd: int, pos: np.ndarray, n: int,
                 radius: float, max_stale: int) -> tuple[list, list[int]]:  # fmt: skip
     """The messages used this round: fresh, or stale up to ``max_stale`` ticks, from senders
@@ -201,7 +222,8 @@ def run_agent(spec: AgentSpec, me: int) -> int:
     ready = session.declare_publisher(key(spec.run, "ready", me), express=True)
     x = np.zeros(F, np.float32)
     _warm_up(agent, cbf, n, K, F, mode, torch)
-    episode, heard, first = -1, {}, 0
+    episode, heard, where, first = -1, {}, {}, 0
+    vmax = float(man["v_max"])
     others = set(range(spec.n_agents)) - {me}
     code = 0
     with open(log_path, "a", buffering=1) as log:
@@ -225,7 +247,7 @@ def run_agent(spec: AgentSpec, me: int) -> int:
                 last_tick_at = time.monotonic()
                 t_obs = time.time()
                 if tk.episode != episode:  # a new episode: x(0) = 0, forget the old messages
-                    episode, heard, first = tk.episode, {}, tk.tick
+                    episode, heard, where, first = tk.episode, {}, {}, tk.tick
                     x = np.zeros(F, np.float32)
                     inbox.reset()
                 if not tk.active:  # landed: sends nothing, commands nothing
@@ -244,13 +266,12 @@ def run_agent(spec: AgentSpec, me: int) -> int:
                     m = agent.message(pos, sup, mode, x if F else None)
                     compute += time.perf_counter() - c0
                     pub.put(pack_msg(episode, tk.tick, rnd, me, time.time(), m))
-                    # expected: every agent heard from within max_stale ticks (all at the start)
-                    expected = {s for s in others if tk.tick - heard.get(s, first) <= spec.max_stale_ticks}  # fmt: skip
+                    expected = _expected(others, heard, where, first, tk.tick, pos, spec, vmax)
                     deadline = tk.t_start + spec.exchange_ms / 1e3 * (rnd + 1) / U
                     latest, fresh = inbox.gather(episode, tk.tick, rnd, expected, deadline, stop)
                     for s, mm in latest.items():
-                        if mm.episode == episode:
-                            heard[s] = max(heard.get(s, mm.tick), mm.tick)
+                        if mm.episode == episode and mm.tick >= heard.get(s, -1):
+                            heard[s], where[s] = mm.tick, mm.data[:n].astype(np.float64)
                     used, ages = _neighbours(latest, episode, tk.tick, rnd, pos, n,
                                              spec.comm_radius, spec.max_stale_ticks)  # fmt: skip
                     missing = len(expected - fresh)

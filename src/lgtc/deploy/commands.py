@@ -78,7 +78,7 @@ def deploy_sim_command(
     latency_ms: float = 0.0,
     kill_agent: str | None = None,
     cbf: bool = True,
-    exchange_ms: float = 30.0,
+    exchange_ms: float = 20.0,
     max_stale_ticks: int = 2,
     setpoint_timeout_s: float = 0.5,
     gif: bool = True,

@@ -4,8 +4,8 @@ An agent process talks to its body through one small class, ``Robot``: send a ve
 set-point, read the pose, read the supply. Everything else the agent needs per tick (the
 tick clock, the consumers' observation, whether it is still flying) comes from a
 ``TaskFeed``. ``SimRobot`` is both, over Zenoh, for the simulator process
-(``lgtc.deploy.sim``); a Crazyflie (cflib) or ROS 2 back end implements ``Robot`` in one
-file: ``send_velocity`` -> the firmware's world-frame velocity set-point, ``read_pose`` -> the
+(``lgtc.deploy.runtime``); a Crazyflie (cflib, ``lgtc.deploy.crazyflie``) or ROS 2 back end
+implements ``Robot`` in one file: ``send_velocity`` -> the firmware's world-frame velocity set-point, ``read_pose`` -> the
 state estimate (Lighthouse / motion capture), ``read_supply`` -> the payload or battery the
 task assigns; its ``TaskFeed`` is a local 20 Hz clock plus the task server's consumer topic.
 """

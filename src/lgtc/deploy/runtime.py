@@ -101,8 +101,9 @@ class DeployConfig:
     """'A@Ts': SIGKILL agent A's process T seconds into the (single) episode."""
     cbf: bool = True
     """Filter each agent's command with the local CBF (own and neighbours' positions)."""
-    exchange_ms: float = 30.0
-    """Deadline of the neighbour exchange within a tick (ms after its start)."""
+    exchange_ms: float = 20.0
+    """Deadline of the neighbour exchange within a tick (ms after its start); the rest of the
+    50 ms is left to the step graph and the filter of every agent sharing the CPU."""
     max_stale_ticks: int = 2
     """A lost message is replaced by the sender's last one up to this age (ticks), then the
     sender is dropped from S."""
@@ -559,6 +560,10 @@ def run_deploy(cfg: DeployConfig, on_running: Callable[[list[int]], None] | None
         export_policy(nets.policy, nets.cfg.env, export_dir, squash=nets.cfg.spec.squash,
                       config=to_dict(nets.cfg), source=nets.path)  # fmt: skip
     manifest = load_manifest(export_dir)
+    _require(
+        cfg.exchange_ms < 1e3 * env_cfg.dt, "exchange_ms",
+        f"a number < the tick period {1e3 * env_cfg.dt:g} ms", cfg.exchange_ms,
+    )  # fmt: skip
     N = env_cfg.n_agents
     run = uuid.uuid4().hex[:12]
     ports = free_ports(N + 1)
