@@ -175,6 +175,7 @@ def runtime_figures(checkpoint: str, out: Path, episodes: int, seed: int) -> dic
         "deadline_misses_loss20_all": r20["runtime"]["miss_ticks"],
         "runtime_ticks": r0["runtime"]["ticks"],
         "setpoint_ms_p99_loss0": r0["runtime"]["setpoint_ms_p99"],
+        "agent_cpu_ms_per_tick_p50": r0["runtime"]["agent_cpu_ms_per_tick_p50"],
         "stale_fraction_loss20": r20["runtime"]["stale_fraction"],
         "min_pairwise_distance_runtime": round(r0["runtime"]["min_pairwise_distance"], 4),
         "processes_left": r0["runtime"]["processes_left"] or r20["runtime"]["processes_left"],
@@ -270,6 +271,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", required=True, help="run or checkpoint directory")
     ap.add_argument("--out", default=None, help="output directory (default: a temporary one)")
+    ap.add_argument("--summary", default=None, help="also write the JSON line to this file")
     ap.add_argument("--parts", nargs="+", default=list(PARTS), choices=PARTS)
     ap.add_argument("--episodes", type=int, default=10, help="parity episodes")
     ap.add_argument("--reps", type=int, default=500, help="ticks per timing round")
@@ -284,6 +286,7 @@ def main() -> None:
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="lgtc-deploy-bench-"))
     out.mkdir(parents=True, exist_ok=True)
     result: dict = {"checkpoint": str(args.checkpoint), "out": str(out)}
+    load0 = round(os.getloadavg()[0], 2)
     if "export" in args.parts:
         result.update(export_figures(args.checkpoint, out, args.episodes, args.reps, args.rounds))
     if "runtime" in args.parts:
@@ -295,9 +298,14 @@ def main() -> None:
     if "quadrotor" in args.parts:
         result.update(quadrotor_figures(args.checkpoint, out, args.runtime_episodes, args.seed))
     result.update(
-        cpu_count=os.cpu_count(), load_avg_1min=round(os.getloadavg()[0], 2),
+        cpu_count=os.cpu_count(), load_avg_1min_start=load0,
+        load_avg_1min=round(os.getloadavg()[0], 2),
         torch=torch.__version__, python=sys.version.split()[0],
     )  # fmt: skip
+    if args.summary:
+        from lgtc.checkpoint import atomic_write_text
+
+        atomic_write_text(args.summary, json.dumps(result, indent=1) + "\n")
     print(json.dumps(result))
 
 

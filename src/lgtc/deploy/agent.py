@@ -15,7 +15,8 @@ emulated at the receiver (``loss``: each message is dropped with that probabilit
 agent; ``latency_ms``: a message becomes available that long after it arrives).
 
 Every tick is logged as one JSON line in ``log_path`` (ages of the messages used, how many
-were missing, compute time, when the set-point left relative to the tick's start).
+were missing, compute time, when the set-point left relative to the tick's start, the
+set-point, the process's CPU time since the previous record: Zenoh threads included).
 """
 
 from __future__ import annotations
@@ -238,6 +239,7 @@ def run_agent(spec: AgentSpec, me: int) -> int:
                 if time.monotonic() - t_ready > spec.idle_timeout_s * 4:
                     raise TimeoutError("no tick from the simulator")
             last_tick_at = time.monotonic()
+            cpu0 = time.process_time()
             while not stop.is_set():
                 if tk is None:
                     if time.monotonic() - last_tick_at > spec.idle_timeout_s:
@@ -300,7 +302,9 @@ def run_agent(spec: AgentSpec, me: int) -> int:
                     "ages": ages, "missing": missing, "lost": inbox.lost - lost0,
                     "cbf_dev": round(float(np.abs(u - act).max()), 6),
                     "u": np.round(u, 6).tolist(),
+                    "cpu_ms": round(1e3 * (time.process_time() - cpu0), 3),
                 }  # fmt: skip
+                cpu0 = time.process_time()
                 log.write(json.dumps(rec) + "\n")
                 tk = robot.wait_tick(spec.idle_timeout_s, stop)
         except Exception as e:  # reported through the exit code and the log
@@ -327,28 +331,47 @@ def _warm_up(agent, cbf, n: int, K: int, F: int, mode: np.ndarray, torch) -> Non
 
 
 def _filtered(cbf, pos: np.ndarray, u: np.ndarray, nbr_pos: np.ndarray, torch) -> np.ndarray:
-    """The local CBF filter on the agent's own row: itself and its neighbours' positions.
+    """The local CBF filter (``lgtc.control.cbf``) on the agent's own row: its own position
+    and command and its neighbours' positions.
 
-    Fast path (exact): with no neighbour inside the filter's pruning radius and no wall
-    constraint tighter than the speed limit, the filter has no constraint that can be active
-    and returns ``u`` itself (radially clipped to ``v_max``, its last operation); that is
-    computed here without building the problem."""
+    The constraint rows are the filter's (``CBFFilter.solve``): a neighbour closer than the
+    pruning radius gives ``2 (p_i - p_j)^T u >= -(gamma / 2) (|p_i - p_j|^2 - d_s^2)``, a wall
+    closer than ``v_max dt`` gives ``u_k >= (-arena - p_k) / dt`` or ``-u_k >= (p_k - arena) /
+    dt``; walls first, then neighbours by distance. They go to the filter's exact projection
+    (``cbf.project``), then its final radial clip. With no row (the usual case away from
+    walls and neighbours) the result is ``u`` itself, radially clipped, computed here. This is
+    the batched filter's per-agent computation without building the team's ``[N, N]``
+    problem (tested against ``CBFFilter.filter``)."""
+    from lgtc.control.cbf import project
+
     c = cbf.cfg
-    near = len(nbr_pos) and (((nbr_pos - pos) ** 2).sum(-1) < c.pruning_radius**2).any()
-    wall = False
+    n = len(pos)
+    rows_a, rows_b = [], []
     if c.arena is not None:
         lo, hi = (-c.arena - pos) / c.dt, (c.arena - pos) / c.dt
-        wall = bool((lo > -c.v_max).any() or (hi < c.v_max).any())
-    if not near and not wall:
-        speed = float(np.sqrt((u * u).sum()))
-        return u * (c.v_max / max(speed, c.v_max))
-    L = 1 + len(nbr_pos)
-    p = torch.from_numpy(np.concatenate([pos[None], nbr_pos]).astype(np.float64)).unsqueeze(0)
-    ur = torch.zeros(1, L, len(pos), dtype=torch.float64)
-    ur[0, 0] = torch.from_numpy(u)
-    g = torch.zeros(1, L, L, dtype=torch.float64)
-    g[0, 0, 1:] = 1.0
-    return cbf.filter(p, ur, g)[0, 0].numpy()
+        eye = np.eye(n)
+        for k in range(n):
+            if lo[k] > -c.v_max:
+                rows_a.append(eye[k])
+                rows_b.append(lo[k])
+        for k in range(n):
+            if hi[k] < c.v_max:
+                rows_a.append(-eye[k])
+                rows_b.append(-hi[k])
+    if len(nbr_pos):
+        delta = pos[None] - nbr_pos  # [J, n]
+        d2 = (delta * delta).sum(-1)
+        for j in np.argsort(d2, kind="stable"):
+            if d2[j] < c.pruning_radius**2:
+                rows_a.append(2.0 * delta[j])
+                rows_b.append(-(c.gamma / 2.0) * (d2[j] - c.safe_distance**2))
+    if rows_a:
+        a = torch.from_numpy(np.asarray(rows_a, dtype=np.float64)).unsqueeze(0)
+        b = torch.from_numpy(np.asarray(rows_b, dtype=np.float64)).unsqueeze(0)
+        ur = torch.from_numpy(np.asarray(u, dtype=np.float64)).unsqueeze(0)
+        u = project(ur, a, b, c.v_max, c.tol)[0][0].numpy()
+    speed = float(np.sqrt((u * u).sum()))
+    return u * (c.v_max / max(speed, c.v_max))
 
 
 def _die_with_parent() -> None:

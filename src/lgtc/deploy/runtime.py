@@ -499,7 +499,7 @@ def simulate(
 # ----- the run ------------------------------------------------------------------------------------------
 def _agent_stats(log_dir: Path, N: int) -> dict:
     ages: dict[int, int] = {}
-    compute, cmd_ms, missing, lost, ticks, errors = [], [], 0, 0, 0, []
+    compute, cmd_ms, missing, lost, ticks, errors, cpu = [], [], 0, 0, 0, [], []
     for i in range(N):
         p = log_dir / f"agent_{i}.jsonl"
         if not p.is_file():
@@ -516,6 +516,7 @@ def _agent_stats(log_dir: Path, N: int) -> dict:
             for a in r["ages"]:
                 ages[a] = ages.get(a, 0) + 1
             compute.append(r["compute_ms"])
+            cpu.append(r.get("cpu_ms", 0.0))
             cmd_ms.append(r["cmd_ms"])
             missing += r["missing"]
             lost += r["lost"]
@@ -533,6 +534,7 @@ def _agent_stats(log_dir: Path, N: int) -> dict:
         "compute_ms_p50": q(compute, 50), "compute_ms_p99": q(compute, 99),
         "setpoint_ms_p50": q(cmd_ms, 50), "setpoint_ms_p99": q(cmd_ms, 99),
         "setpoint_ms_max": round(max(cmd_ms), 3) if cmd_ms else None,
+        "agent_cpu_ms_per_tick_p50": q(cpu, 50),
         "errors": errors,
     }  # fmt: skip
 
