@@ -259,7 +259,7 @@ def run_agent(spec: AgentSpec, me: int) -> int:
                 pos, sup = robot.read_pose(), robot.read_supply()
                 lost0 = inbox.lost
                 ages: list[int] = []
-                missing = 0
+                missing_ids: list[int] = []
                 act = np.zeros(n, np.float32)
                 compute = 0.0
                 nbr_pos = np.zeros((0, n))
@@ -276,7 +276,7 @@ def run_agent(spec: AgentSpec, me: int) -> int:
                             heard[s], where[s] = mm.tick, mm.data[:n].astype(np.float64)
                     used, ages = _neighbours(latest, episode, tk.tick, rnd, pos, n,
                                              spec.comm_radius, spec.max_stale_ticks)  # fmt: skip
-                    missing = len(expected - fresh)
+                    missing_ids = sorted(expected - fresh)
                     c0 = time.perf_counter()
                     D = len(m)
                     nm = np.stack([u.data for u in used]) if used else np.zeros((0, D), np.float32)
@@ -299,7 +299,7 @@ def run_agent(spec: AgentSpec, me: int) -> int:
                     "obs_ms": round(1e3 * (t_obs - tk.t_start), 3),
                     "cmd_ms": round(1e3 * (t_cmd - tk.t_start), 3),
                     "compute_ms": round(1e3 * compute, 3), "nbrs": len(ages),
-                    "ages": ages, "missing": missing, "lost": inbox.lost - lost0,
+                    "ages": ages, "missing": len(missing_ids), "missing_ids": missing_ids, "lost": inbox.lost - lost0,
                     "cbf_dev": round(float(np.abs(u - act).max()), 6),
                     "u": np.round(u, 6).tolist(),
                     "cpu_ms": round(1e3 * (time.process_time() - cpu0), 3),
