@@ -7,7 +7,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 # Every extra of pyproject.toml that the test suite exercises.
-EXTRAS := dev,scip,mp4,pettingzoo,torchrl,ray,wandb,mlflow
+EXTRAS := dev,scip,mp4,pettingzoo,torchrl,ray,wandb,mlflow,deploy,crazyflie
 
 .PHONY: demo test lint bench clean
 

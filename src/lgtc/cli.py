@@ -1,5 +1,6 @@
-"""The ``lgtc`` command line (tyro): ``lgtc {train,eval,render,expert,demo,reproduce,sweep}
---help`` and ``lgtc experiment {compare,scaling,clustering,discharge,report,replot} --help``.
+"""The ``lgtc`` command line (tyro): ``lgtc {train,eval,render,expert,demo,reproduce,export,
+sweep} --help``, ``lgtc experiment {compare,scaling,clustering,discharge,report,replot} --help``
+and ``lgtc deploy sim --help``.
 
 A user error (a bad flag value, a missing or corrupt run directory, N < M, a run directory
 that already holds a run) prints one line, ``lgtc: error: ...``, and exits with status 2;
@@ -197,6 +198,13 @@ def experiment_main(argv: list[str]) -> None:
     )
 
 
+def deploy_main(argv: list[str]) -> None:
+    """``lgtc deploy sim``: the decentralized multi-process runtime (``lgtc.deploy``)."""
+    from lgtc.deploy.commands import deploy_sim_command
+
+    tyro.extras.subcommand_cli_from_dict({"sim": deploy_sim_command}, prog="lgtc deploy", args=argv)
+
+
 def sweep_main(argv: list[str]) -> None:
     """``lgtc sweep``: parse the sweep's own flags; the others are ``lgtc train``'s."""
     import argparse
@@ -335,6 +343,9 @@ def _main(args: list[str]) -> None:
     if args[:1] == ["sweep"]:
         sweep_main(args[1:])
         return
+    if args[:1] == ["deploy"]:
+        deploy_main(args[1:])
+        return
     train = train_command
     if args[:1] == ["train"]:
         if "--resume" in _flag_names(args[1:]) and "--preset" in _flag_names(args[1:]):
@@ -343,6 +354,7 @@ def _main(args: list[str]) -> None:
         if why := check_train_flags(rest):
             raise UserError(why)
         train, args = make_train_command(default), ["train", *rest]
+    from lgtc.deploy.commands import export_command
     from lgtc.eval.commands import demo_command, eval_command, expert_command, render_command
     from lgtc.eval.experiments.reproduce import reproduce_command
 
@@ -354,9 +366,10 @@ def _main(args: list[str]) -> None:
             "expert": expert_command,
             "demo": demo_command,
             "reproduce": reproduce_command,
+            "export": export_command,
         },
         description="lgtc: LGTC-IPPO and friends. Also: lgtc experiment {compare,scaling,"
-        "clustering,discharge,report,replot} --help, lgtc sweep --help",
+        "clustering,discharge,report,replot} --help, lgtc sweep --help, lgtc deploy sim --help",
         args=args,
     )
 

@@ -1,0 +1,396 @@
+"""One agent's process of the decentralized runtime: ``python -m lgtc.deploy.agent SPEC I``.
+
+Per tick (docs/deploy.md): read the tick, the pose and the supply; for each of the ``U``
+rounds, compute the message with the exported message graph and publish it, gather the
+neighbours' messages of this tick and round until every agent still heard from has sent (or
+until the round's deadline), then run the step graph; filter the action with the local CBF
+(own position and the neighbours' from their messages) and send the set-point.
+
+Lost messages [choice]: a neighbour whose message of this tick did not arrive by the
+deadline is represented by its last message if that is at most ``max_stale_ticks`` old (its
+stale position, features and state: the CBF keeps avoiding it), otherwise it is dropped from
+``S`` (the weights ``1 / deg`` are over the neighbours that remain). A sender is in range when
+the position in its message is within ``C`` (the radio range); message loss and latency are
+emulated at the receiver (``loss``: each message is dropped with that probability, seeded per
+agent; ``latency_ms``: a message becomes available that long after it arrives).
+
+Every tick is logged as one JSON line in ``log_path`` (ages of the messages used, how many
+were missing, compute time, when the set-point left relative to the tick's start, the
+set-point, the process's CPU time since the previous record: Zenoh threads included).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """Everything an agent process needs (written as JSON by the supervisor)."""
+
+    run: str
+    """Run id of the Zenoh keys."""
+    n_agents: int
+    """N of the team (the roster an agent expects messages from at the start)."""
+    export_dir: str
+    """The exported policy (``lgtc export``)."""
+    listen: tuple[str, ...]
+    """Zenoh endpoints per agent (index i: agent i's), loopback."""
+    connect: tuple[str, ...]
+    """Endpoints every agent connects to (the simulator's)."""
+    dt: float
+    """Tick period (s)."""
+    comm_radius: float
+    """C: messages from senders farther than C are not heard."""
+    exchange_ms: float = 20.0
+    """Deadline of the message exchange, ms after the tick's start (split evenly over the U
+    rounds)."""
+    max_stale_ticks: int = 2
+    """A missing message is replaced by the sender's last one if at most this many ticks old."""
+    loss: float = 0.0
+    """Probability that a received message is dropped (emulated loss)."""
+    latency_ms: float = 0.0
+    """Emulated one-way latency of the agent-to-agent messages."""
+    seed: int = 0
+    """Seed of the loss emulation (agent i uses seed + 7919 i)."""
+    cbf: dict | None = field(default=None)
+    """``CBFConfig`` fields of the local safety filter, or None: no filter."""
+    log_dir: str = "."
+    """Where ``agent_<i>.jsonl`` goes."""
+    idle_timeout_s: float = 30.0
+    """Exit when no tick arrives for this long (the simulator is gone)."""
+    allow_lan: bool = False
+    """Allow non-loopback endpoints (a LAN deployment)."""
+
+    @staticmethod
+    def load(path: str | os.PathLike) -> AgentSpec:
+        d = json.loads(Path(path).read_text())
+        d["listen"], d["connect"] = tuple(d["listen"]), tuple(d["connect"])
+        return AgentSpec(**d)
+
+
+class Inbox:
+    """The neighbours' latest messages as received (after emulated loss and latency)."""
+
+    def __init__(self, me: int, loss: float, latency_s: float, seed: int) -> None:
+        from lgtc.deploy.transport import unpack_msg
+
+        self._unpack = unpack_msg
+        self.me, self.loss, self.latency = me, loss, latency_s
+        self.rng = np.random.default_rng(seed)
+        self.cond = threading.Condition()
+        self.latest: dict = {}  # sender -> MsgSample
+        self.pending: list = []  # (available_at, MsgSample) under emulated latency
+        self.lost = 0
+        self.received = 0
+
+    def on_sample(self, sample) -> None:
+        m = self._unpack(sample.payload.to_bytes())
+        if m.sender == self.me:
+            return
+        with self.cond:
+            self.received += 1
+            if self.loss > 0 and self.rng.random() < self.loss:
+                self.lost += 1
+                return
+            if self.latency > 0:
+                self.pending.append((time.time() + self.latency, m))
+            else:
+                self._store(m)
+            self.cond.notify_all()
+
+    def _store(self, m) -> None:
+        prev = self.latest.get(m.sender)
+        if prev is None or (m.episode, m.tick, m.round) > (prev.episode, prev.tick, prev.round):
+            self.latest[m.sender] = m
+
+    def _release(self, now: float) -> float | None:
+        """Move the pending messages due by ``now``; the next due time (or None)."""
+        keep, nxt = [], None
+        for due, m in self.pending:
+            if due <= now:
+                self._store(m)
+            else:
+                keep.append((due, m))
+                nxt = due if nxt is None else min(nxt, due)
+        self.pending = keep
+        return nxt
+
+    def gather(self, episode: int, tick: int, rnd: int, expected: set[int], deadline: float,
+               stop: threading.Event) -> tuple[dict, set[int]]:  # fmt: skip
+        """Wait until every sender of ``expected`` has a message of (episode, tick, round), or
+        until the wall-clock ``deadline``; ``(the latest message per sender, the senders whose
+        message of this tick and round is in)``."""
+        with self.cond:
+            while True:
+                now = time.time()
+                nxt = self._release(now)
+                fresh = {s for s, m in self.latest.items()
+                         if (m.episode, m.tick, m.round) == (episode, tick, rnd)}  # fmt: skip
+                if expected <= fresh or now >= deadline or stop.is_set():
+                    return dict(self.latest), fresh
+                wait = deadline - now if nxt is None else min(deadline, nxt) - now
+                self.cond.wait(max(1e-4, min(wait, 0.05)))
+
+    def reset(self) -> None:
+        with self.cond:
+            self.latest.clear()
+            self.pending.clear()
+
+
+def _expected(others: set[int], heard: dict, where: dict, first: int, tick: int,
+              pos: np.ndarray, spec: AgentSpec, v_max: float) -> set[int]:  # fmt: skip
+    """The senders a round waits for: every other agent at the start of the episode; then
+    those heard from within ``max_stale_ticks`` whose last known position could now be within
+    ``C`` (both may have moved ``v_max dt`` per tick since)."""
+    out = set()
+    for s in others:
+        last = heard.get(s)
+        if last is None:
+            if tick - first <= spec.max_stale_ticks:
+                out.add(s)
+            continue
+        age = tick - last
+        if age > spec.max_stale_ticks:
+            continue
+        reach = spec.comm_radius + 2 * v_max * spec.dt * (age + 1)
+        if np.linalg.norm(where[s] - pos) <= reach:
+            out.add(s)
+    return out
+
+
+def _neighbours(latest: dict, episode: int, tick: int, rnd: int, pos: np.ndarray, n: int,
+                radius: float, max_stale: int) -> tuple[list, list[int]]:  # fmt: skip
+    """The messages used this round: fresh, or stale up to ``max_stale`` ticks, from senders
+    within ``radius``; ``(messages sorted by sender, their ages in ticks)``."""
+    used, ages = [], []
+    for s in sorted(latest):
+        m = latest[s]
+        if m.episode != episode:
+            continue
+        age = tick - m.tick
+        fresh = age == 0 and m.round == rnd
+        if not fresh and age > max_stale:
+            continue
+        if np.linalg.norm(m.data[:n].astype(np.float64) - pos) > radius:
+            continue
+        used.append(m)
+        ages.append(age if fresh or age > 0 else 1)  # an older round of this tick: stale
+    return used, ages
+
+
+def run_agent(spec: AgentSpec, me: int) -> int:
+    """The agent loop (see the module docstring); returns the exit code."""
+    import torch
+    import zenoh
+
+    from lgtc.deploy.export import OnnxAgent
+    from lgtc.deploy.robot import SimRobot
+    from lgtc.deploy.transport import key, pack_msg, zenoh_config
+
+    torch.set_num_threads(1)
+    agent = OnnxAgent(spec.export_dir, threads=1)
+    man = agent.manifest
+    n, K, F, U = man["dim"], man["n_kinds"], man["state_dim"], man["unfolds"]
+    mode = np.asarray(man["kind_modes"], np.int64)
+    cbf = None
+    if spec.cbf is not None:
+        from lgtc.control.cbf import CBFConfig, CBFFilter
+
+        cbf = CBFFilter(CBFConfig(**spec.cbf))
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    log_path = Path(spec.log_dir) / f"agent_{me}.jsonl"
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    session = zenoh.open(zenoh_config([spec.listen[me]], list(spec.connect), spec.allow_lan))
+    inbox = Inbox(me, spec.loss, spec.latency_ms / 1e3, spec.seed + 7919 * me)
+    robot = SimRobot(session, spec.run, me, n, K)
+    subs = [
+        session.declare_subscriber(key(spec.run, "msg", "*"), inbox.on_sample),  # type: ignore[arg-type]
+        session.declare_subscriber(key(spec.run, "stop"), lambda _s: (stop.set(), robot.wake())),
+    ]
+    prio = zenoh.Priority.REAL_TIME
+    pub = session.declare_publisher(key(spec.run, "msg", me), express=True, priority=prio)
+    ready = session.declare_publisher(key(spec.run, "ready", me), express=True)
+    x = np.zeros(F, np.float32)
+    _warm_up(agent, cbf, n, K, F, mode, torch)
+    episode, heard, where, first = -1, {}, {}, 0
+    vmax = float(man["v_max"])
+    others = set(range(spec.n_agents)) - {me}
+    code = 0
+    with open(log_path, "a", buffering=1) as log:
+        try:
+            # announce until the first tick (once every other agent's link is up)
+            t_ready = time.monotonic()
+            tk = None
+            while not stop.is_set() and tk is None:
+                if len(list(session.info.peers_zid())) >= spec.n_agents:
+                    ready.put(b"1")
+                tk = robot.wait_tick(0.1, stop)
+                if time.monotonic() - t_ready > spec.idle_timeout_s * 4:
+                    raise TimeoutError("no tick from the simulator")
+            last_tick_at = time.monotonic()
+            cpu0 = time.process_time()
+            while not stop.is_set():
+                if tk is None:
+                    if time.monotonic() - last_tick_at > spec.idle_timeout_s:
+                        break
+                    tk = robot.wait_tick(0.2, stop)
+                    continue
+                last_tick_at = time.monotonic()
+                t_obs = time.time()
+                if tk.episode != episode:  # a new episode: x(0) = 0, forget the old messages
+                    episode, heard, where, first = tk.episode, {}, {}, tk.tick
+                    x = np.zeros(F, np.float32)
+                    inbox.reset()
+                if not tk.active:  # landed: sends nothing, commands nothing
+                    x = np.zeros(F, np.float32)
+                    tk = robot.wait_tick(spec.idle_timeout_s, stop)
+                    continue
+                pos, sup = robot.read_pose(), robot.read_supply()
+                lost0 = inbox.lost
+                ages: list[int] = []
+                missing_ids: list[int] = []
+                act = np.zeros(n, np.float32)
+                compute = 0.0
+                nbr_pos = np.zeros((0, n))
+                for rnd in range(U):
+                    c0 = time.perf_counter()
+                    m = agent.message(pos, sup, mode, x if F else None)
+                    compute += time.perf_counter() - c0
+                    pub.put(pack_msg(episode, tk.tick, rnd, me, time.time(), m))
+                    expected = _expected(others, heard, where, first, tk.tick, pos, spec, vmax)
+                    deadline = tk.t_start + spec.exchange_ms / 1e3 * (rnd + 1) / U
+                    latest, fresh = inbox.gather(episode, tk.tick, rnd, expected, deadline, stop)
+                    for s, mm in latest.items():
+                        if mm.episode == episode and mm.tick >= heard.get(s, -1):
+                            heard[s], where[s] = mm.tick, mm.data[:n].astype(np.float64)
+                    used, ages = _neighbours(latest, episode, tk.tick, rnd, pos, n,
+                                             spec.comm_radius, spec.max_stale_ticks)  # fmt: skip
+                    missing_ids = sorted(expected - fresh)
+                    c0 = time.perf_counter()
+                    D = len(m)
+                    nm = np.stack([u.data for u in used]) if used else np.zeros((0, D), np.float32)
+                    nw = np.full(len(used), 1.0 / max(1, len(used)), np.float32)
+                    act, xn = agent.step(pos, sup, tk.consumer_pos, tk.consumer_demand,
+                                         tk.consumer_radius, mode, nm, nw, x if F else None)  # fmt: skip
+                    if F:
+                        x = xn
+                    nbr_pos = nm[:, :n].astype(np.float64)
+                    compute += time.perf_counter() - c0
+                c0 = time.perf_counter()
+                u = act.astype(np.float64)
+                if cbf is not None:
+                    u = _filtered(cbf, pos, u, nbr_pos, torch)
+                compute += time.perf_counter() - c0
+                robot.send_velocity(u)
+                t_cmd = time.time()
+                rec = {
+                    "ep": episode, "tick": tk.tick,
+                    "obs_ms": round(1e3 * (t_obs - tk.t_start), 3),
+                    "cmd_ms": round(1e3 * (t_cmd - tk.t_start), 3),
+                    "compute_ms": round(1e3 * compute, 3), "nbrs": len(ages),
+                    "ages": ages, "missing": len(missing_ids), "missing_ids": missing_ids, "lost": inbox.lost - lost0,
+                    "cbf_dev": round(float(np.abs(u - act).max()), 6),
+                    "u": np.round(u, 6).tolist(),
+                    "cpu_ms": round(1e3 * (time.process_time() - cpu0), 3),
+                }  # fmt: skip
+                cpu0 = time.process_time()
+                log.write(json.dumps(rec) + "\n")
+                tk = robot.wait_tick(spec.idle_timeout_s, stop)
+        except Exception as e:  # reported through the exit code and the log
+            log.write(json.dumps({"error": repr(e)}) + "\n")
+            code = 1
+        finally:
+            for s in subs:
+                s.undeclare()
+            robot.close()
+            session.close()
+    return code
+
+
+def _warm_up(agent, cbf, n: int, K: int, F: int, mode: np.ndarray, torch) -> None:
+    """First calls of the graphs and the filter (allocations, kernel choice) before the run."""
+    z = np.zeros(n, np.float32)
+    for J in (0, 1, 3):
+        m = agent.message(z, np.ones(K), mode, np.zeros(F) if F else None)
+        nm = np.tile(m, (J, 1))
+        agent.step(z, np.ones(K), np.ones((2, n)), np.ones((2, K)), np.full(2, 0.1), mode, nm,
+                   np.full(J, 1.0 / max(J, 1)), np.zeros(F) if F else None)  # fmt: skip
+        if cbf is not None:
+            _filtered(cbf, z.astype(np.float64), np.ones(n) * 0.5, 0.05 * np.ones((J, n)), torch)
+
+
+def _filtered(cbf, pos: np.ndarray, u: np.ndarray, nbr_pos: np.ndarray, torch) -> np.ndarray:
+    """The local CBF filter (``lgtc.control.cbf``) on the agent's own row: its own position
+    and command and its neighbours' positions.
+
+    The constraint rows are the filter's (``CBFFilter.solve``): a neighbour closer than the
+    pruning radius gives ``2 (p_i - p_j)^T u >= -(gamma / 2) (|p_i - p_j|^2 - d_s^2)``, a wall
+    closer than ``v_max dt`` gives ``u_k >= (-arena - p_k) / dt`` or ``-u_k >= (p_k - arena) /
+    dt``; walls first, then neighbours by distance. They go to the filter's exact projection
+    (``cbf.project``), then its final radial clip. With no row (the usual case away from
+    walls and neighbours) the result is ``u`` itself, radially clipped, computed here. This is
+    the batched filter's per-agent computation without building the team's ``[N, N]``
+    problem (tested against ``CBFFilter.filter``)."""
+    from lgtc.control.cbf import project
+
+    c = cbf.cfg
+    n = len(pos)
+    rows_a, rows_b = [], []
+    if c.arena is not None:
+        lo, hi = (-c.arena - pos) / c.dt, (c.arena - pos) / c.dt
+        eye = np.eye(n)
+        for k in range(n):
+            if lo[k] > -c.v_max:
+                rows_a.append(eye[k])
+                rows_b.append(lo[k])
+        for k in range(n):
+            if hi[k] < c.v_max:
+                rows_a.append(-eye[k])
+                rows_b.append(-hi[k])
+    if len(nbr_pos):
+        delta = pos[None] - nbr_pos  # [J, n]
+        d2 = (delta * delta).sum(-1)
+        for j in np.argsort(d2, kind="stable"):
+            if d2[j] < c.pruning_radius**2:
+                rows_a.append(2.0 * delta[j])
+                rows_b.append(-(c.gamma / 2.0) * (d2[j] - c.safe_distance**2))
+    if rows_a:
+        a = torch.from_numpy(np.asarray(rows_a, dtype=np.float64)).unsqueeze(0)
+        b = torch.from_numpy(np.asarray(rows_b, dtype=np.float64)).unsqueeze(0)
+        ur = torch.from_numpy(np.asarray(u, dtype=np.float64)).unsqueeze(0)
+        u = project(ur, a, b, c.v_max, c.tol)[0][0].numpy()
+    speed = float(np.sqrt((u * u).sum()))
+    return u * (c.v_max / max(speed, c.v_max))
+
+
+def _die_with_parent() -> None:
+    """Linux: get SIGKILL when the supervisor dies (no orphans even if it is killed)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 2:
+        raise SystemExit("usage: python -m lgtc.deploy.agent SPEC.json AGENT_INDEX")
+    _die_with_parent()
+    spec = AgentSpec.load(args[0])
+    sys.exit(run_agent(spec, int(args[1])))
+
+
+if __name__ == "__main__":
+    main()
