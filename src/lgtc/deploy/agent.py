@@ -1,4 +1,4 @@
-"""One agent's process of the decentralized runtime: ``python -m lgtc.deploy.agent SPEC I``.
+"""One agent's process of the decentralized runtime: ``python -m lgtc.deploy.agent AGENT_JSON I``.
 
 Per tick (docs/deploy.md): read the tick, the pose and the supply; for each of the ``U``
 rounds, compute the message with the exported message graph and publish it, gather the
@@ -386,7 +386,7 @@ def _die_with_parent() -> None:
 def main(argv: list[str] | None = None) -> None:
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 2:
-        raise SystemExit("usage: python -m lgtc.deploy.agent SPEC.json AGENT_INDEX")
+        raise SystemExit("usage: python -m lgtc.deploy.agent AGENT_JSON AGENT_INDEX")
     _die_with_parent()
     spec = AgentSpec.load(args[0])
     sys.exit(run_agent(spec, int(args[1])))
