@@ -129,6 +129,11 @@ class EnvConfig:
     """Decay of a delivering persistent supply per second (discharging variant only)."""
     drain_events: tuple[tuple[int, int], ...] = ()
     """Scripted drains (step, agent): at that step the agent's persistent supplies drop to 0."""
+    random_drain_prob: float = 0.0
+    """Discharging variant: the probability that an episode has one random drain, at a step
+    drawn uniformly in [T/4, 3T/4), of an agent drawn among those carrying a persistent kind
+    (it lands: its consumer must be covered by another agent). 0: none (training on such
+    episodes teaches reallocation; docs/design.md)."""
     assign_solver: str = "exact"
     """Assignment solver for rw_id: 'exact' (fast, proven optimal) or 'scip' (PySCIPOpt reference)."""
     assign_demand_floor: float = 0.01
@@ -250,6 +255,18 @@ class EnvConfig:
                 f"pairs (step in [0, {self.max_steps}), agent in [0, {self.n_agents}))",
                 ev,
             )
+        _require(
+            _finite(self.random_drain_prob) and 0 <= self.random_drain_prob <= 1,
+            "random_drain_prob",
+            "a number in [0, 1]",
+            self.random_drain_prob,
+        )
+        _require(
+            self.random_drain_prob == 0 or self.discharging,
+            "random_drain_prob",
+            "0 unless discharging=True",
+            self.random_drain_prob,
+        )
         _require(
             not self.drain_events or self.discharging,
             "drain_events",

@@ -107,6 +107,8 @@ class ResourceEnv:
         self.pers_met_sum = torch.zeros(B, **f)  # sum over steps of persistent demand met
         self.pers_delivered = torch.zeros(B, N, **f)  # persistent quantity each agent delivers
         self.collisions = torch.zeros(B, dtype=torch.long, device=self.device)
+        self.drain_step = torch.full((B,), -1, dtype=torch.long, device=self.device)  # random
+        self.drain_agent = torch.zeros(B, dtype=torch.long, device=self.device)
 
     def reset(self, seed: int | None = None, env_index: int | None = None) -> Obs:
         """Reset all environments, or only ``env_index``; ``seed`` reseeds the generator first.
@@ -172,6 +174,7 @@ class ResourceEnv:
         self.steps[idx] = 0
         self.pers_met_sum[idx] = 0.0
         self.collisions[idx] = 0
+        self._draw_drains(idx)
         at = at_consumer(self._dist(idx), self.radius[idx], self.active[idx])
         out, deliv = self._outstanding(at, self.supply[idx], idx)
         self.outstanding[idx] = out
@@ -192,7 +195,7 @@ class ResourceEnv:
     _STATE = (
         "pos", "supply", "supply0", "consumer_pos", "demand0", "remaining", "radius", "active",
         "contributed", "assignment", "assign_optimal", "steps", "outstanding", "pers_met_sum",
-        "pers_delivered", "collisions",
+        "pers_delivered", "collisions", "drain_step", "drain_agent",
     )  # fmt: skip
 
     def state_dict(self) -> dict[str, torch.Tensor]:
@@ -201,10 +204,14 @@ class ResourceEnv:
         sd["generator"] = self.gen.get_state()
         return sd
 
+    #: State added after checkpoints were first written: restored when present, else derived.
+    _LATER = ("pers_delivered", "drain_step", "drain_agent")
+
     def load_state_dict(self, sd: dict[str, torch.Tensor]) -> None:
         """Restore ``state_dict()``. A state saved before ``pers_delivered`` existed gets it
-        recomputed from the positions and supplies (exact unless discharging)."""
-        missing = [k for k in (*self._STATE, "generator") if k not in sd and k != "pers_delivered"]
+        recomputed from the positions and supplies (exact unless discharging); one saved before
+        random drains existed has none pending."""
+        missing = [k for k in (*self._STATE, "generator") if k not in sd and k not in self._LATER]
         if missing:
             raise ValueError(f"environment state is missing {missing}")
         for k in self._STATE:
@@ -415,14 +422,38 @@ class ResourceEnv:
 
     # ------------------------------------------------------------------ discharging
     def _apply_drains(self) -> torch.Tensor:
-        """Scripted drains of ``cfg.drain_events`` due at the current step; ``[B]`` bool."""
+        """Scripted drains of ``cfg.drain_events`` and random ones (``random_drain_prob``) due
+        at the current step; ``[B]`` bool."""
         drained = torch.zeros(self.B, dtype=torch.bool, device=self.device)
         for step, agent in self.cfg.drain_events:
             due = self.steps == step
             if due.any():
                 self.drain(due, agent)
                 drained |= due
+        due = self.steps == self.drain_step
+        if due.any():
+            b = due.nonzero().squeeze(-1)
+            self.supply[b, self.drain_agent[b]] *= 1.0 - self._pers  # [b, K]
+            drained |= due
         return drained
+
+    def _draw_drains(self, idx: torch.Tensor) -> None:
+        """The random drain of each new episode ``idx`` (``cfg.random_drain_prob``): its step
+        (``-1``: none) and its agent, among those carrying a persistent kind. Nothing is drawn
+        when the probability is 0, so the generator's stream is the same as without it."""
+        self.drain_step[idx] = -1
+        p, T = self.cfg.random_drain_prob, self.cfg.max_steps
+        if p == 0:
+            return
+        n = len(idx)
+        has = torch.rand(n, generator=self.gen) < p
+        step = T // 4 + (torch.rand(n, generator=self.gen) * (T // 2)).long()
+        carries = (self.supply[idx] * self._pers).sum(-1) > 0  # [n, N]
+        score = torch.rand(carries.shape, generator=self.gen).to(self.device)
+        agent = score.masked_fill(~carries, -1.0).argmax(-1)
+        has = has.to(self.device) & carries.any(-1)
+        self.drain_step[idx] = torch.where(has, step.to(self.device), self.drain_step[idx])
+        self.drain_agent[idx] = agent
 
     def drain(self, env_mask: torch.Tensor, agent: int) -> None:
         """Drop ``agent``'s persistent supplies to zero in the environments of ``env_mask[B]``
