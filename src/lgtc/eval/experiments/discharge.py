@@ -123,13 +123,14 @@ def discharge_task(
     drain: tuple[int, int] | None,
 ) -> EnvConfig:
     """The scenario's ``EnvConfig``: the training task with N, M, one carried / demanded kind,
-    ``battery`` persistent, ``discharging=True``, ``max_steps=steps`` and the drain event."""
+    ``battery`` persistent, ``discharging=True``, ``max_steps=steps`` and the drain event
+    (the scripted one only: no random drains even if the training task had them)."""
     modes = list(train_env.kind_modes)
     modes[battery] = PERSISTENT
     return replace(
         train_env, n_agents=n_agents, n_consumers=n_consumers, modes=tuple(modes),
         kinds_per_consumer=1, kinds_per_agent=1, discharging=True, discharge_rate=0.0,
-        drain_events=() if drain is None else (drain,), max_steps=steps,
+        drain_events=() if drain is None else (drain,), random_drain_prob=0.0, max_steps=steps,
     )  # fmt: skip
 
 
