@@ -72,3 +72,24 @@ def test_extending_is_checked(tiny_config, tmp_path):
         train(TrainConfig(), resume=tmp_path / "a")
     tr = train(resume=tmp_path / "a")  # finished: nothing to do, nothing changed
     assert tr.iteration == 2 and tr.cfg.run.total_steps == 128
+
+
+def test_training_time_leaves_out_the_hook(tmp_path, tiny_config):
+    """``wall_s`` / ``cpu_s`` count the iterations only: time spent in ``on_iteration`` (an
+    evaluation, say) is not training time."""
+    import time
+
+    seen: list[tuple[float, float]] = []
+
+    def slow_hook(tr, logs):
+        seen.append((logs["wall_s"], logs["cpu_s"]))
+        t = time.process_time()
+        while time.process_time() - t < 1.0:  # busy: CPU and wall time both pass
+            pass
+
+    train(tiny_config(tmp_path / "a", total=3 * 64), on_iteration=slow_hook)
+    assert len(seen) == 3
+    (w0, c0), (w2, c2) = seen[0], seen[-1]
+    # Two 1-second hook calls lie between the first and the last iteration's figures; two tiny
+    # iterations take a small fraction of that.
+    assert 0 < w2 - w0 < 1.0 and 0 < c2 - c0 < 1.0

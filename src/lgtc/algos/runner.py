@@ -257,13 +257,17 @@ def train(
         from tqdm import tqdm
 
         bar = tqdm(total=n_iter * it_steps, initial=tr.env_steps, unit="step", dynamic_ncols=True)
-    t_start, c_start = time.perf_counter(), time.process_time()
+    t_start = time.perf_counter()
     last: dict[str, float] = {}
     try:
         while tr.iteration < n_iter:
+            # The run's time is its iterations' (collect + update): checkpoints, evaluations and
+            # the hook are not training time.
+            w, c = time.perf_counter(), time.process_time()
             logs = iterate(tr)
-            logs["wall_s"] = wall0 + time.perf_counter() - t_start
-            logs["cpu_s"] = cpu0 + time.process_time() - c_start  # this process's CPU time
+            wall0 += time.perf_counter() - w
+            cpu0 += time.process_time() - c
+            logs["wall_s"], logs["cpu_s"] = wall0, cpu0  # cpu_s: this process's CPU time
             if logs.get("episodes", 0) > 0:
                 last.update({k: logs[k] for k in ("episode_return", "demand_satisfied")})
             for lg in loggers:
