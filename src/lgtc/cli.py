@@ -73,19 +73,19 @@ def pop_preset(args: list[str]) -> tuple[TrainConfig, list[str]]:
     config and the remaining arguments. Without it, the default config."""
     from lgtc.algos.presets import PRESETS, preset
 
-    rest, name = [], "default"
-    it = iter(range(len(args)))
-    for i in it:
+    rest, name, i = [], "default", 0
+    while i < len(args):
         a = args[i]
         if a == "--preset":
             if i + 1 >= len(args):
                 raise UserError(f"--preset needs one of {tuple(PRESETS)}")
-            name = args[i + 1]
-            next(it, None)
-        elif a.startswith("--preset="):
+            name, i = args[i + 1], i + 2
+            continue
+        if a.startswith("--preset="):
             name = a.split("=", 1)[1]
         else:
             rest.append(a)
+        i += 1
     try:
         return preset(name), rest
     except ValueError as e:
@@ -348,11 +348,9 @@ def _main(args: list[str]) -> None:
         return
     train = train_command
     if args[:1] == ["train"]:
-        if "--resume" in _flag_names(args[1:]) and "--preset" in _flag_names(args[1:]):
-            raise UserError("--preset cannot be given with --resume")
-        default, rest = pop_preset(args[1:])
-        if why := check_train_flags(rest):
+        if why := check_train_flags(args[1:]):  # --preset included: not with --resume
             raise UserError(why)
+        default, rest = pop_preset(args[1:])
         train, args = make_train_command(default), ["train", *rest]
     from lgtc.deploy.commands import export_command
     from lgtc.eval.commands import demo_command, eval_command, expert_command, render_command

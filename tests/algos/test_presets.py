@@ -12,7 +12,7 @@ import lgtc.algos.runner as runner
 from lgtc.algos import TrainConfig
 from lgtc.algos.ppo import PPOTrainer
 from lgtc.algos.presets import preset
-from lgtc.cli import UserError, main, pop_preset
+from lgtc.cli import UserError, check_train_flags, main, pop_preset
 
 
 def test_paper_preset_is_table_one_with_the_papers_network():
@@ -54,6 +54,7 @@ def test_preset_with_resume_is_refused_in_one_line(capsys):
         main(["train", "--resume", "runs/a", "--preset", "paper"])
     assert e.value.code == 2
     assert "--preset cannot be given with --resume" in capsys.readouterr().err
+    assert check_train_flags(["--preset", "paper", "--ppo.lr", "1e-3"]) is None
 
 
 def test_annealed_learning_rate_falls_linearly_to_zero(tiny_config, tmp_path):
