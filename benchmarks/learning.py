@@ -4,6 +4,10 @@ Trains, over ``--seeds`` seeds on the default task (N = 10, M = 4), one torch th
 ``--workers`` runs at once:
 
 - ``lgtc-ippo``: LGTC-IPPO with the default recipe (``lgtc.algos.presets``, docs/design.md);
+- ``guided``: the same, taught by the centralized expert while the imitation weight decays
+  (preset ``guided``: ``--teacher expert``); its final policies are also run zero-shot at
+  ``N = 40`` and at ``M = 10`` (``lgtc experiment scaling``, 10 trials, beside the expert) and
+  in the discharging scenario (``lgtc experiment discharge``: the reallocation time);
 - ``ippo``: the consensus-free network with the same encoder and recipe (does the consensus
   state help?);
 - ``paper``: LGTC-IPPO with the paper's literal network and Table I's settings
@@ -17,7 +21,12 @@ run), ``<out>/learning.png`` (curves with the expert and the heuristic as refere
 and ``--summary`` (default ``docs/results/learning.json``); the last printed line is that
 JSON object. Ratios ``*_over_expert`` are final demand satisfied over the expert's (mean over
 seeds); ``train_minutes`` is the mean wall time of the LGTC-IPPO runs (one core each) and
-``train_cpu_minutes`` their mean CPU time.
+``train_cpu_minutes`` their mean CPU time; ``guided_*`` are the same figures of the guided
+runs, ``n40_over_expert`` / ``m10_over_expert`` their zero-shot demand satisfied over the
+expert's at that size, ``reallocation_s`` their mean reallocation time after the drain (over
+the seeds that re-cover; ``reallocation_recovered`` says how many did). Runs whose record is
+complete in ``<out>/runs`` with the same settings are not trained again (``lgtc experiment
+compare``'s reuse rule).
 
     python benchmarks/learning.py --seeds 3 --workers 2
 """
@@ -32,7 +41,9 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 from pathlib import Path
 
-METHODS = ("lgtc-ippo", "ippo", "paper")
+METHODS = ("lgtc-ippo", "guided", "ippo", "paper")
+#: The preset of each method (``lgtc.algos.presets``).
+PRESET = {"lgtc-ippo": "default", "guided": "guided", "ippo": "default", "paper": "paper"}
 
 
 def _args(method: str, steps: int, eval_every: int, episodes: int, eval_seed: int):
@@ -40,9 +51,9 @@ def _args(method: str, steps: int, eval_every: int, episodes: int, eval_seed: in
     from lgtc.algos.presets import preset
     from lgtc.eval.experiments.compare import CompareArgs
 
-    base = preset("paper" if method == "paper" else "default")
+    base = preset(PRESET[method])
     algo = "ippo" if method == "ippo" else "lgtc-ippo"
-    return algo, CompareArgs(
+    return algo, base.teacher, CompareArgs(
         algos=(algo,), eval_every=eval_every, eval_episodes=episodes, eval_seed=eval_seed,
         env=base.env, model=base.model, run=replace(base.run, total_steps=steps), ppo=base.ppo,
         threads=1,
@@ -55,9 +66,11 @@ def _job(method: str, seed: int, steps: int, a: argparse.Namespace) -> str:
     from lgtc.eval.experiments.compare import train_with_evals
 
     torch.set_num_threads(1)
-    algo, args = _args(method, steps, a.eval_every, a.episodes, a.eval_seed)
+    algo, teacher, args = _args(method, steps, a.eval_every, a.episodes, a.eval_seed)
     out = Path(a.out)
-    cfg = args.train_config(algo, seed, out / "train" / f"{method}_s{seed}")
+    cfg = replace(
+        args.train_config(algo, seed, out / "train" / f"{method}_s{seed}"), teacher=teacher
+    )
     train_with_evals(cfg, args, out / "runs" / f"{method}_s{seed}.json")
     return f"{method} seed {seed}"
 
@@ -73,6 +86,27 @@ def _filtered(run_dir: Path, episodes: int, seed: int) -> dict:
     return run_episodes(cfg.env, safe, episodes, seed, 25)
 
 
+def _beyond(run_dir: Path) -> dict:
+    """Zero-shot sizes and the discharging scenario of one final policy, beside the expert."""
+    from lgtc.eval.experiments.discharge import DischargeArgs, run_discharge
+    from lgtc.eval.experiments.scaling import ScalingArgs, run_scaling
+
+    sc = run_scaling(str(run_dir), ScalingArgs(agents=(40,), consumers=(10,)), verbose=False)
+    out: dict = {}
+    for key, sweep in (("n40", "agents"), ("m10", "consumers")):
+        rows = sc["sweeps"][sweep]["methods"]
+        pol = next(v for k, v in rows.items() if k != "expert")[0]
+        out[key] = pol["demand_satisfied"]
+        out[f"{key}_expert"] = rows["expert"][0]["demand_satisfied"]
+        out[f"{key}_collisions"] = pol["collisions"]
+    dis = run_discharge(str(run_dir), DischargeArgs(), verbose=False)["runs"]
+    pol = next(v for k, v in dis.items() if k != "expert")
+    out["reallocation_s"] = pol["reallocation_time_s"]
+    out["expert_reallocation_s"] = dis["expert"]["reallocation_time_s"]
+    out["discharge_demand_satisfied"] = pol["demand_satisfied"]
+    return out
+
+
 def _plot(records: dict[str, list[dict]], refs: dict[str, dict], path: Path) -> None:
     import matplotlib
 
@@ -83,6 +117,7 @@ def _plot(records: dict[str, list[dict]], refs: dict[str, dict], path: Path) -> 
         "lgtc-ippo": "LGTC-IPPO",
         "ippo": "IPPO (same encoder)",
         "paper": "paper network, Table I",
+        "guided": "LGTC-IPPO, expert-guided",
     }
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
     for ax, key, title in zip(
@@ -119,12 +154,13 @@ def _plot(records: dict[str, list[dict]], refs: dict[str, dict], path: Path) -> 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--steps", type=int, default=614_400, help="budget of lgtc-ippo and ippo")
+    ap.add_argument("--steps", type=int, default=921_600, help="budget of lgtc-ippo, guided, ippo")
     ap.add_argument("--paper-steps", type=int, default=294_912, help="budget of the paper preset")
     ap.add_argument("--eval-every", type=int, default=49_152)
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--eval-seed", type=int, default=100_000)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--first", default="paper", help="the method whose runs start first")
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--out", default="docs/results/learning_runs")
     ap.add_argument("--summary", default="docs/results/learning.json")
@@ -148,7 +184,7 @@ def main() -> None:
     jobs = [
         (m, s, a.paper_steps if m == "paper" else a.steps) for m in methods for s in range(a.seeds)
     ]
-    jobs.sort(key=lambda j: j[0] != "paper")  # the longest runs first
+    jobs.sort(key=lambda j: METHODS.index(j[0]) + (-10 if j[0] == a.first else 0))
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=a.workers, mp_context=ctx) as pool:
         for fut in as_completed([pool.submit(_job, *j, a) for j in jobs]):
@@ -202,6 +238,26 @@ def main() -> None:
         summary["cbf_return"] = statistics.fmean(r["return_per_agent"] for r in cbf)
         summary["cbf_over_unfiltered"] = (
             summary["cbf_demand_satisfied"] / summary["lgtc_ippo_demand_satisfied"]
+        )
+    if "guided" in records:
+        beyond = [_beyond(Path(a.out, "train", f"guided_s{s}")) for s in range(a.seeds)]
+        for key in ("n40", "m10"):
+            summary[f"{key}_demand_satisfied"] = statistics.fmean(b[key] for b in beyond)
+            summary[f"{key}_expert_demand_satisfied"] = beyond[0][f"{key}_expert"]
+            summary[f"{key}_over_expert"] = (
+                summary[f"{key}_demand_satisfied"] / summary[f"{key}_expert_demand_satisfied"]
+            )
+            summary[f"{key}_collisions_per_episode"] = statistics.fmean(
+                b[f"{key}_collisions"] for b in beyond
+            )
+        times = [b["reallocation_s"] for b in beyond]
+        got = [t for t in times if t is not None]
+        summary["reallocation_s_per_seed"] = times
+        summary["reallocation_recovered"] = f"{len(got)} of {len(times)}"
+        summary["reallocation_s"] = statistics.fmean(got) if got else None
+        summary["expert_reallocation_s"] = beyond[0]["expert_reallocation_s"]
+        summary["discharge_demand_satisfied"] = statistics.fmean(
+            b["discharge_demand_satisfied"] for b in beyond
         )
     summary["experiment_minutes"] = (time.perf_counter() - t0) / 60
     _plot(records, refs, Path(a.out) / "learning.png")

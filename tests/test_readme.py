@@ -1,5 +1,6 @@
-"""The README's commands and snippets: the comparison command is the one that produced
-``docs/results/compare``, and the PettingZoo and TorchRL snippets run as written."""
+"""The README's commands and snippets: each comparison command is the one that produced its
+folder (``docs/results/compare``, ``docs/results/compare_paper``), and the PettingZoo and
+TorchRL snippets run as written."""
 
 from __future__ import annotations
 
@@ -14,13 +15,21 @@ ROOT = Path(__file__).parents[1]
 README = (ROOT / "README.md").read_text()
 
 
-def test_the_readme_compare_command_produced_docs_results_compare(monkeypatch):
+COMPARE_LINES = [
+    ln for ln in README.splitlines() if ln.startswith(".venv/bin/lgtc experiment compare")
+]
+
+
+def test_the_readme_names_both_comparisons():
+    outs = {ln.split("--out ")[1].split()[0] if "--out " in ln else "-" for ln in COMPARE_LINES}
+    assert outs == {"-", "docs/results/compare_paper"}
+
+
+@pytest.mark.parametrize("line", COMPARE_LINES, ids=["default", "paper"])
+def test_each_readme_compare_command_produced_its_folder(monkeypatch, line):
     from lgtc.cli import compare_args
     from lgtc.eval.experiments.compare import record_header, same_settings
 
-    line = next(
-        ln for ln in README.splitlines() if ln.startswith(".venv/bin/lgtc experiment compare")
-    )
     argv = shlex.split(line.split("#", 1)[0])[3:]
     monkeypatch.chdir(ROOT)
     args, out = compare_args(argv)

@@ -9,8 +9,8 @@ from dataclasses import replace
 import pytest
 import torch
 
-from lgtc.algos import TrainConfig
-from lgtc.algos.losses import attention_imitation
+from lgtc.algos import PPOConfig, TrainConfig
+from lgtc.algos.losses import action_imitation, attention_imitation
 from lgtc.algos.ppo import PPOTrainer
 from lgtc.algos.runner import train
 
@@ -93,8 +93,50 @@ def test_guided_run_resumes_bit_for_bit(tiny_config, tmp_path):
         assert torch.equal(a, b)
 
 
+def test_action_imitation_weighs_moving_and_still_steps_equally():
+    mean = torch.tensor([[[0.5, 0.0], [0.0, 0.0], [0.1, 0.0], [0.0, 0.2]]])  # [1, N=4, 2]
+    target = torch.tensor([[[1.0, 0.0], [1.0, 0.0], [0.0, 0.0], [0.0, 0.0]]])  # 2 move, 2 hold
+    loss, d = action_imitation(mean, target, None, scale=1.0)
+    moving, still = (0.25 + 1.0) / 2, (0.01 + 0.04) / 2
+    assert loss.item() == pytest.approx((moving + still) / 2)
+    assert d["moving_share"].item() == pytest.approx(0.5)
+    loss, _ = action_imitation(mean, target, torch.tensor([[True, False, True, True]]), scale=2.0)
+    assert loss.item() == pytest.approx((0.25 + (0.01 + 0.04) / 2) / 2 / 4)
+    still_only, _ = action_imitation(mean[:, 2:], target[:, 2:], None, scale=1.0)
+    assert still_only.item() == pytest.approx(still)  # no moving sample: the still mean alone
+
+
+def test_action_labels_are_the_experts_velocities(tiny_config, tmp_path):
+    from lgtc.control.expert import Expert
+
+    cfg = _guided(tiny_config, tmp_path, imitation_target="action")
+    tr = PPOTrainer(cfg)
+    expected = Expert(cfg.env).act(tr.env)
+    ro = tr.collect()
+    assert ro.teacher is None and ro.teacher_action is not None
+    assert ro.teacher_action.shape == ro.actions.shape
+    assert torch.equal(ro.teacher_action[0], expected)  # the state the student acted in at t=0
+    assert (ro.teacher_action.norm(dim=-1) <= cfg.env.v_max + 1e-6).all()
+    logs = tr.update(ro)
+    assert logs["action_imitation_loss"] > 0 and logs["imitation_loss"] == 0.0
+    both = PPOTrainer(_guided(tiny_config, tmp_path / "b", imitation_target="both")).collect()
+    assert both.teacher is not None and both.teacher_action is not None
+
+
+def test_guided_run_with_action_labels_resumes_bit_for_bit(tiny_config, tmp_path):
+    kw = {"imitation_steps": 128, "imitation_target": "both"}
+    full = train(_guided(tiny_config, tmp_path / "full", **kw))
+    part = tmp_path / "part"
+    train(_guided(tiny_config, part, total=64, **kw))
+    resumed = train(resume=part, extend_to=3 * 64)
+    for a, b in zip(full.policy.parameters(), resumed.policy.parameters()):
+        assert torch.equal(a, b)
+
+
 def test_teacher_is_for_the_ppo_methods_only(tiny_config, tmp_path):
     with pytest.raises(ValueError, match="teacher"):
         tiny_config(tmp_path, algo="vdn-sac", teacher="expert")
     with pytest.raises(ValueError, match="teacher"):
         TrainConfig(teacher="oracle")
+    with pytest.raises(ValueError, match="imitation_target"):
+        PPOConfig(imitation_target="velocity")

@@ -50,6 +50,7 @@ class Rollout:
     x_pi: torch.Tensor  # [T, B, N, F] policy state before each step
     x_v: torch.Tensor  # [T, B, N, F] value state before each step
     teacher: torch.Tensor | None = None  # [T, B, N] long, the teacher's consumer (-1: none)
+    teacher_action: torch.Tensor | None = None  # [T, B, N, n] the expert's velocity
     advantages: torch.Tensor | None = None  # [T, B, N] once computed (``PPOTrainer.update``)
     returns: torch.Tensor | None = None  # [T, B, N] value targets, likewise
 

@@ -29,6 +29,8 @@ _require = requirer("PPOConfig")
 _require_sac = requirer("SACConfig")
 _require_train = requirer("TrainConfig")
 
+#: What a guided student imitates (``PPOConfig.imitation_target``).
+IMITATION_TARGETS = ("consumer", "action", "both")
 #: Teachers of ``TrainConfig.teacher``.
 TEACHERS = ("expert",)
 
@@ -103,6 +105,12 @@ class PPOConfig:
     imitation_coef: float = 1.0
     """With ``TrainConfig.teacher``: the initial weight of the imitation term (the attention's
     cross-entropy on the teacher's consumer) added to the PPO loss."""
+    imitation_target: str = "consumer"
+    """With ``TrainConfig.teacher``: what the student imitates: 'consumer' (the attention's
+    cross-entropy on the teacher's consumer), 'action' (the policy mean's squared error to the
+    expert's velocity, moving and still steps weighted equally: ``losses.action_imitation``)
+    or 'both' (their sum). 'action' runs the expert, with its joint avoidance QP, at every
+    rollout step while the weight is above 0."""
     imitation_steps: int = 300_000
     """With ``TrainConfig.teacher``: environment steps over which the imitation weight decays
     linearly to 0; from then on the loss is the paper's PPO loss."""
@@ -129,6 +137,12 @@ class PPOConfig:
             "imitation_coef",
             "a finite number >= 0",
             self.imitation_coef,
+        )
+        _require(
+            self.imitation_target in IMITATION_TARGETS,
+            "imitation_target",
+            f"one of {IMITATION_TARGETS}",
+            self.imitation_target,
         )
         _require(
             _is_int(self.imitation_steps) and self.imitation_steps >= 1,
@@ -252,10 +266,16 @@ class TrainConfig:
     """SAC hyper-parameters (read by the 'sac' trainer: vdn-sac, qmix-sac)."""
     teacher: str | None = None
     """A teacher for the PPO methods: 'expert' labels every state the student visits with the
-    Eq. QP assignment (the centralized expert's choice of consumer), and the attention Xi is
-    trained towards it with a weight decaying to 0 (``ppo.imitation_coef``,
-    ``ppo.imitation_steps``). The student's observation and messages never contain it. None:
-    pure RL (paper)."""
+    centralized expert's choice of consumer (the Eq. QP assignment) and/or its velocity
+    (``ppo.imitation_target``), and the student is trained towards them with a weight decaying
+    to 0 (``ppo.imitation_coef``, ``ppo.imitation_steps``). The student's observation and
+    messages never contain them. None: pure RL (paper)."""
+    mixed_sizes: tuple[tuple[int, int], ...] = ()
+    """Further team sizes ``(N, M)`` trained in turn with the task's own (PPO methods): each
+    size has its own batch of ``run.num_envs`` environments, whose episodes carry on across
+    iterations, and iteration ``k`` collects from size ``k mod (1 + len)`` (the task's first).
+    The networks are the same for every size (equivariant in agents and consumers); the
+    evaluations stay on the task. Empty: the task only (paper)."""
     seed: int = 0
     """Seed of parameters, environments and action sampling."""
     run_dir: str = "runs/lgtc-ippo"
@@ -320,6 +340,23 @@ class TrainConfig:
                 f"TrainConfig.model (dim={self.model.dim}, n_kinds={self.model.n_kinds}) must match "
                 f"env (dim={self.env.dim}, n_kinds={self.env.n_kinds})"
             )
+        sizes = self.mixed_sizes
+        _require_train(
+            isinstance(sizes, tuple)
+            and all(
+                isinstance(p, tuple) and len(p) == 2 and all(_is_int(v) and v >= 1 for v in p)
+                for p in sizes
+            )
+            and (not sizes or self.spec.trainer == "ppo"),
+            "mixed_sizes",
+            "a tuple of (n_agents, n_consumers) pairs of integers >= 1, for the ppo methods",
+            sizes,
+        )
+        for n, m in sizes:  # each size must be a valid task
+            try:
+                replace(self.env, n_agents=n, n_consumers=m)
+            except ValueError as e:
+                raise ValueError(f"TrainConfig.mixed_sizes: ({n}, {m}) is invalid: {e}") from e
         _require_train(
             self.teacher is None or (self.teacher in TEACHERS and self.spec.trainer == "ppo"),
             "teacher",
@@ -343,6 +380,13 @@ class TrainConfig:
     def loggers(self) -> tuple[str, ...]:
         """The names in ``logger`` (without 'tensorboard' when ``tensorboard`` is False)."""
         return tuple(n for n in self.logger.split(",") if self.tensorboard or n != "tensorboard")
+
+    @property
+    def team_envs(self) -> tuple[EnvConfig, ...]:
+        """The tasks trained in turn: the task, then every ``mixed_sizes`` size of it."""
+        return (self.env,) + tuple(
+            replace(self.env, n_agents=n, n_consumers=m) for n, m in self.mixed_sizes
+        )
 
     @property
     def model_config(self) -> ModelConfig:

@@ -86,6 +86,33 @@ def attention_imitation(
     return loss, {"agreement": agree}
 
 
+def action_imitation(
+    mean: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None, scale: float
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Squared error of the policy's mean velocity to a teacher's, ``|mu - u*|^2 / scale^2``,
+    averaged separately over the samples where the teacher moves (``|u*| > 0.05 scale``) and
+    where it holds still, then the two averages averaged: most of the expert's actions are
+    near zero, and a plain mean would mostly teach standing still.
+
+    Args:
+        mean: ``[..., N, n]`` the policy's mean action (before the velocity clip).
+        target: ``[..., N, n]`` the teacher's action.
+        mask: ``[..., N]`` bool (e.g. active agents), or None.
+        scale: the speed that normalizes the error (``v_max``).
+
+    Returns the loss and ``moving_share``, the share of the valid samples in which the
+    teacher moves.
+    """
+    err = ((mean - target) ** 2).sum(-1) / scale**2  # [..., N]
+    moving = target.norm(dim=-1) > 0.05 * scale
+    m = torch.ones_like(moving) if mask is None else mask
+    parts = [masked_mean(err, sel) for sel in (m & moving, m & ~moving) if sel.any()]
+    loss = torch.stack(parts).mean() if parts else err.sum() * 0.0
+    with torch.no_grad():
+        share = masked_mean(moving.to(err.dtype), m)
+    return loss, {"moving_share": share}
+
+
 def normalize_advantages(adv: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
     """Zero-mean, unit-std advantages over the valid samples (standard PPO practice)."""
     if mask is None:

@@ -16,6 +16,7 @@ import torch
 from lgtc.algos.buffer import Rollout
 from lgtc.algos.config import TrainConfig
 from lgtc.algos.losses import (
+    action_imitation,
     attention_imitation,
     clipped_surrogate,
     normalize_advantages,
@@ -25,6 +26,7 @@ from lgtc.algos.registry import learned_reward
 from lgtc.algos.returns import gae
 from lgtc.algos.trainer import EpisodeStats
 from lgtc.checkpoint import optimizer_from_flat, optimizer_to_flat, prefixed, unprefixed
+from lgtc.control.expert import Expert
 from lgtc.env import Obs, ResourceEnv
 from lgtc.models import LGTCNet, clip_velocity
 
@@ -37,7 +39,7 @@ class PPOTrainer:
     log_fields = (
         "policy_loss", "value_loss", "regularizer", "entropy", "approx_kl", "clip_frac",
         "explained_variance", "action_std", "grad_norm_policy", "grad_norm_value",
-        "imitation_coef", "imitation_loss", "teacher_agreement",
+        "imitation_coef", "imitation_loss", "action_imitation_loss", "teacher_agreement",
     )  # fmt: skip
 
     def __init__(self, cfg: TrainConfig) -> None:
@@ -52,47 +54,72 @@ class PPOTrainer:
             [{"params": self.policy.parameters()}, {"params": self.value.parameters()}],
             lr=cfg.ppo.lr,
         )
-        B, N = cfg.run.num_envs, cfg.env.n_agents
-        self.env = ResourceEnv(cfg.env, batch_size=B, seed=cfg.seed)
         self.gen = torch.Generator().manual_seed(cfg.seed + 7919)
-        self.obs = self.env.observe()
-        self.x_pi = self.policy.initial_state(B, N)
-        self.x_v = self.value.initial_state(B, N)
-        self.first = torch.ones(B, dtype=torch.bool)
+        # one team of environments per trained size (``mixed_sizes``); team 0 is the task's,
+        # seeded as a single-size run is
+        self.teams = [self._new_team(e, cfg.seed + 104_729 * k) for k, e in enumerate(cfg.team_envs)]
+        self._team = 0
+        self._use(0)
         self.iteration = 0
         self.env_steps = 0
-        self.stats = EpisodeStats(B)
+
+    def _new_team(self, env_cfg, seed: int) -> dict:
+        B, N = self.cfg.run.num_envs, env_cfg.n_agents
+        env = ResourceEnv(env_cfg, batch_size=B, seed=seed)
+        return {
+            "env": env, "obs": env.observe(), "x_pi": self.policy.initial_state(B, N),
+            "x_v": self.value.initial_state(B, N), "first": torch.ones(B, dtype=torch.bool),
+            "stats": EpisodeStats(B),
+        }  # fmt: skip
+
+    def _use(self, k: int) -> None:
+        """Make team ``k`` the current one (``env``, ``obs``, the recurrent states, ``first``
+        and ``stats`` are the current team's), saving the current one's rollout state."""
+        cur = self.teams[self._team]
+        if hasattr(self, "env"):
+            cur.update(obs=self.obs, x_pi=self.x_pi, x_v=self.x_v, first=self.first)
+        t = self.teams[k]
+        self.env, self.obs, self.stats = t["env"], t["obs"], t["stats"]
+        self.x_pi, self.x_v, self.first = t["x_pi"], t["x_v"], t["first"]
+        self._team = k
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> tuple[dict[str, torch.Tensor], dict]:
         """Everything the run depends on, for an exact resume: weights, Adam moments, RNG
         states, the environments' state and the recurrent team states."""
         opt_t, opt_meta = optimizer_to_flat(self.opt)
+        self._use(self._team)  # the current team's state into its dict
         t = {
             **prefixed("policy", self.policy.state_dict()),
             **prefixed("value", self.value.state_dict()),
             **prefixed("opt", opt_t),
-            **prefixed("env", self.env.state_dict()),
             "trainer.gen": self.gen.get_state(),
             "trainer.torch_rng": torch.get_rng_state(),
-            "trainer.x_pi": self.x_pi,
-            "trainer.x_v": self.x_v,
-            "trainer.first": self.first,
-            **prefixed("trainer", self.stats.state_tensors()),
         }
+        for k, team in enumerate(self.teams):  # team 0 under the single-size run's names
+            env, tr = ("env", "trainer") if k == 0 else (f"team{k}.env", f"team{k}")
+            t.update(prefixed(env, team["env"].state_dict()))
+            t.update({f"{tr}.x_pi": team["x_pi"], f"{tr}.x_v": team["x_v"],
+                      f"{tr}.first": team["first"]})  # fmt: skip
+            t.update(prefixed(tr, team["stats"].state_tensors()))
         return t, {"optimizer": opt_meta}
 
     def load_state_dict(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
         self.policy.load_state_dict(unprefixed("policy", tensors))
         self.value.load_state_dict(unprefixed("value", tensors))
         optimizer_from_flat(self.opt, unprefixed("opt", tensors), meta["optimizer"])
-        self.env.load_state_dict(unprefixed("env", tensors))
         self.gen.set_state(tensors["trainer.gen"])
         torch.set_rng_state(tensors["trainer.torch_rng"])
-        self.x_pi, self.x_v = tensors["trainer.x_pi"], tensors["trainer.x_v"]
-        self.first = tensors["trainer.first"]
-        self.stats.load_state_tensors(unprefixed("trainer", tensors))
-        self.obs = self.env.observe()
+        for k, team in enumerate(self.teams):
+            env, tr = ("env", "trainer") if k == 0 else (f"team{k}.env", f"team{k}")
+            team["env"].load_state_dict(unprefixed(env, tensors))
+            team["x_pi"], team["x_v"] = tensors[f"{tr}.x_pi"], tensors[f"{tr}.x_v"]
+            team["first"] = tensors[f"{tr}.first"]
+            team["stats"].load_state_tensors(unprefixed(tr, tensors))
+            team["obs"] = team["env"].observe()
+        t = self.teams[self._team]  # the loaded state becomes the current team's
+        self.env, self.obs, self.stats = t["env"], t["obs"], t["stats"]
+        self.x_pi, self.x_v, self.first = t["x_pi"], t["x_v"], t["first"]
 
     def status(self) -> dict[str, float]:
         return {}
@@ -101,18 +128,26 @@ class PPOTrainer:
     @torch.no_grad()
     def collect(self) -> Rollout:
         """Roll the policy out for ``run.steps_per_env`` steps of every environment."""
+        self._use(self.iteration % len(self.teams))  # mixed sizes: this iteration's team
         with self.policy.frozen(), self.value.frozen():
             return self._collect(self.cfg.run.steps_per_env)
 
     def _collect(self, T: int) -> Rollout:
         env = self.env
         seq, acts, logps, vals, rews, terms, truncs, firsts = [], [], [], [], [], [], [], []
-        xs_pi, xs_v, final_v, labels = [], [], [], []
+        xs_pi, xs_v, final_v, labels, moves = [], [], [], [], []
         guided = self.imitation_coef() > 0
+        target = self.cfg.ppo.imitation_target
+        want_c, want_a = guided and target != "action", guided and target != "consumer"
+        # a fresh expert per rollout: its slot cache starts empty at every iteration, so a
+        # resumed run labels exactly as an uninterrupted one
+        expert = Expert(env.cfg) if want_a else None
         for _ in range(T):
             obs = self.obs
-            if guided:  # the teacher's consumer for the state the student acts in
+            if want_c:  # the teacher's consumer for the state the student acts in
                 labels.append(env.assignment.clone())
+            if expert is not None:  # the expert's velocity in that state
+                moves.append(expert.act(env))
             seq.append(obs)
             xs_pi.append(self.x_pi)
             xs_v.append(self.x_v)
@@ -150,7 +185,8 @@ class PPOTrainer:
             next_values=next_values, rewards=torch.stack(rews), terminated=torch.stack(terms),
             truncated=torch.stack(truncs), first=torch.stack(firsts), valid=stacked.active,
             x_pi=torch.stack(xs_pi), x_v=torch.stack(xs_v),
-            teacher=torch.stack(labels) if guided else None,
+            teacher=torch.stack(labels) if want_c else None,
+            teacher_action=torch.stack(moves) if want_a else None,
         )  # fmt: skip
 
     def _scalar_value(self, out: torch.Tensor, aux) -> torch.Tensor:
@@ -219,11 +255,15 @@ class PPOTrainer:
         if self.spec.regularizer:
             reg = self.policy.regularizer(aux_pi) + self.value.regularizer(aux_v)
         loss = pg + vl + p.reg_alpha * reg - p.ent_coef * ent
-        coef, il, agree = self.imitation_coef(), torch.zeros(()), torch.full((), float("nan"))
+        coef, nan = self.imitation_coef(), torch.full((), float("nan"))
+        il, al, agree = torch.zeros(()), torch.zeros(()), nan
         if mb.teacher is not None and coef > 0:
             il, dil = attention_imitation(aux_pi.xi, mb.teacher, valid)
-            loss = loss + coef * il
             agree = dil["agreement"]
+        if mb.teacher_action is not None and coef > 0:
+            al, _ = action_imitation(pout.mean, mb.teacher_action, valid, self.cfg.env.v_max)
+        if coef > 0:
+            loss = loss + coef * (il + al)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         gn_pi = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), p.max_grad_norm)
@@ -235,7 +275,8 @@ class PPOTrainer:
             "approx_kl": dpg["approx_kl"].item(), "clip_frac": dpg["clip_frac"].item(),
             "explained_variance": dv["explained_variance"].item(),
             "action_std": pout.std.mean().item(), "imitation_coef": coef,
-            "imitation_loss": il.item(), "teacher_agreement": agree.item(),
+            "imitation_loss": il.item(), "action_imitation_loss": al.item(),
+            "teacher_agreement": agree.item(),
         }  # fmt: skip
 
 

@@ -6,6 +6,10 @@
 - ``"default"``: ``TrainConfig()``, the recipe that learns best per CPU-minute on the default
   task (the agent-relative encoder, a smaller and faster network and update; the evidence is
   the table of experiments in docs/design.md).
+- ``"guided"``: ``"default"`` with the centralized expert as teacher (``teacher="expert"``):
+  while the imitation weight decays linearly to 0 over the run, the student also imitates the
+  expert's consumer and velocity in the states it visits (docs/design.md, teacher-student
+  training); the final loss is the paper's. Its run is 921,600 steps (about 8 CPU-minutes).
 
 ``lgtc train --preset paper`` starts from a preset; any other flag then overrides it.
 """
@@ -24,7 +28,14 @@ PAPER = TrainConfig(
     ppo=PPOConfig(lr=2e-4, epochs=4, batch_size=64, chunk_len=8),
 )
 
-PRESETS: dict[str, TrainConfig] = {"default": TrainConfig(), "paper": PAPER}
+#: The default recipe taught by the centralized expert while the imitation weight decays.
+GUIDED = TrainConfig(
+    teacher="expert",
+    run=RunConfig(total_steps=921_600),
+    ppo=PPOConfig(imitation_target="both", imitation_steps=921_600),
+)
+
+PRESETS: dict[str, TrainConfig] = {"default": TrainConfig(), "guided": GUIDED, "paper": PAPER}
 
 
 def preset(name: str) -> TrainConfig:

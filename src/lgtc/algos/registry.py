@@ -95,7 +95,7 @@ ALGOS: dict[str, AlgoSpec] = {
     )
 }  # fmt: skip
 """Every method, in the order of tables and legends. ``cost``: measured in
-docs/results/compare (an IPPO run of 270k steps took 4.6 minutes)."""
+docs/results/compare_paper (an IPPO run of 270k steps took 4.6 minutes)."""
 
 
 def algo_spec(name: str) -> AlgoSpec:

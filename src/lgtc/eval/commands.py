@@ -198,21 +198,24 @@ def expert_command(
 def demo_command(
     out: str = "out",
     minutes: float = 15.0,
-    total_steps: int = 614_400,
+    total_steps: int | None = None,
+    recipe: str = "guided",
     episodes: int = 50,
     seed: int = 0,
     threads: int = 1,
 ) -> Path:
-    """Train LGTC-IPPO with the default recipe (``lgtc.algos.presets``) on the default task
-    (N=10, M=4, 2 kinds per consumer) within a CPU budget, evaluate it against the expert and
-    the heuristic on the same episodes, and write the learning curve, a bar chart of demand
+    """Train LGTC-IPPO with the best recipe (``lgtc.algos.presets``: 'guided', taught by the
+    centralized expert while the imitation weight decays to 0) on the default task (N=10,
+    M=4, 2 kinds per consumer) within a CPU budget, evaluate it against the expert and the
+    heuristic on the same episodes, and write the learning curve, a bar chart of demand
     satisfied, an animation and the figures as JSON into one new folder under ``out``.
 
     Args:
         out: parent folder; the demo writes ``out/demo-<time>/``.
         minutes: wall-clock training budget (training stops after the iteration crossing it).
-        total_steps: training budget in environment transitions (whichever comes first; the
-            default recipe trains 614,400 steps in about 6 minutes of one core).
+        total_steps: training budget in environment transitions (whichever comes first;
+            default: the recipe's, 921,600 steps for 'guided', about 8 minutes of one core).
+        recipe: the preset trained ('guided', 'default' or 'paper').
         episodes: evaluation episodes per method.
         seed: training seed.
         threads: torch threads (1: on small shared machines more threads stall, see
@@ -223,16 +226,18 @@ def demo_command(
     from lgtc.eval.animation import record_episode
     from lgtc.eval.plots import bar_chart, learning_curve
 
+    base = preset(recipe)  # a bad name fails before anything is written
     torch.set_num_threads(threads)
     folder = Path(out) / time.strftime("demo-%Y%m%d-%H%M%S")
     folder.mkdir(parents=True, exist_ok=False)
-    base = preset("default")
+    steps = base.run.total_steps if total_steps is None else total_steps
     cfg = replace(
         base, run_dir=str(folder / "run"), seed=seed, max_minutes=minutes, threads=threads,
-        run=replace(base.run, total_steps=total_steps),
+        run=replace(base.run, total_steps=steps),
     )  # fmt: skip
     print(
-        f"[demo] training LGTC-IPPO for up to {minutes} min / {total_steps} steps -> {folder / 'run'}"
+        f"[demo] training LGTC-IPPO ({recipe!r} recipe) for up to {minutes} min / {steps} steps "
+        f"-> {folder / 'run'}"
     )
     t0 = time.perf_counter()
     tr = train(cfg)

@@ -51,7 +51,7 @@ METRICS = ("return_per_agent", "demand_satisfied", "collisions")
 _KEY = ("algo", "seed", "eval_every", "eval_episodes", "eval_seed", "config")
 _require = requirer("CompareArgs")
 #: ``TrainConfig`` fields that do not change a run's results (not compared on reuse).
-_LIFECYCLE = ("logger", "keep_checkpoints")
+_LIFECYCLE = ("logger", "keep_checkpoints", "run_dir")
 
 
 @dataclass(frozen=True)
