@@ -37,7 +37,9 @@ def test_guided_preset_is_the_default_recipe_with_the_expert_as_teacher():
     g, d = preset("guided"), TrainConfig()
     assert g.teacher == "expert" and g.ppo.imitation_target == "both"
     assert replace(g, teacher=None, ppo=d.ppo, run=d.run) == d  # the same task and network
-    assert replace(g.ppo, imitation_target="consumer", imitation_steps=d.ppo.imitation_steps) == d.ppo
+    assert (
+        replace(g.ppo, imitation_target="consumer", imitation_steps=d.ppo.imitation_steps) == d.ppo
+    )
     assert replace(g.run, total_steps=d.run.total_steps) == d.run
     assert g.ppo.imitation_coef > 0 and g.ppo.imitation_steps == g.run.total_steps  # 0 at the end
 

@@ -384,9 +384,8 @@ class TrainConfig:
     @property
     def team_envs(self) -> tuple[EnvConfig, ...]:
         """The tasks trained in turn: the task, then every ``mixed_sizes`` size of it."""
-        return (self.env,) + tuple(
-            replace(self.env, n_agents=n, n_consumers=m) for n, m in self.mixed_sizes
-        )
+        sizes = [replace(self.env, n_agents=n, n_consumers=m) for n, m in self.mixed_sizes]
+        return (self.env, *sizes)
 
     @property
     def model_config(self) -> ModelConfig:

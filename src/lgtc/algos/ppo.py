@@ -57,7 +57,9 @@ class PPOTrainer:
         self.gen = torch.Generator().manual_seed(cfg.seed + 7919)
         # one team of environments per trained size (``mixed_sizes``); team 0 is the task's,
         # seeded as a single-size run is
-        self.teams = [self._new_team(e, cfg.seed + 104_729 * k) for k, e in enumerate(cfg.team_envs)]
+        self.teams = [
+            self._new_team(e, cfg.seed + 104_729 * k) for k, e in enumerate(cfg.team_envs)
+        ]
         self._team = 0
         self._use(0)
         self.iteration = 0
