@@ -20,7 +20,8 @@ behind the decentralized CBF safety filter. Writes ``<out>/runs/*.json`` (one re
 run), ``<out>/learning.png`` (curves with the expert and the heuristic as reference lines)
 and ``--summary`` (default ``docs/results/learning.json``); the last printed line is that
 JSON object. Ratios ``*_over_expert`` are final demand satisfied over the expert's (mean over
-seeds); ``train_minutes`` is the mean wall time of the LGTC-IPPO runs (one core each) and
+seeds), ``*_collisions_over_heuristic`` their colliding pair-steps per episode over the
+heuristic's; ``train_minutes`` is the mean wall time of the LGTC-IPPO runs (one core each) and
 ``train_cpu_minutes`` their mean CPU time; ``guided_*`` are the same figures of the guided
 runs, ``n40_over_expert`` / ``m10_over_expert`` their zero-shot demand satisfied over the
 expert's at that size, ``reallocation_s`` their mean reallocation time after the drain (over
@@ -222,6 +223,9 @@ def main() -> None:
         summary[f"{key}_demand_satisfied_std"] = statistics.pstdev(sat)
         summary[f"{key}_return"] = statistics.fmean(f["return_per_agent"] for f in fin)
         summary[f"{key}_collisions_per_episode"] = statistics.fmean(f["collisions"] for f in fin)
+        summary[f"{key}_collisions_over_heuristic"] = (
+            summary[f"{key}_collisions_per_episode"] / refs["heuristic"]["collisions"]
+        )
         summary[f"{key}_train_minutes"] = statistics.fmean(f["wall_s"] / 60 for f in fin)
         summary[f"{key}_train_cpu_minutes"] = statistics.fmean(f["cpu_s"] / 60 for f in fin)
         summary[f"{key}_env_steps"] = fin[0]["env_steps"]
