@@ -61,7 +61,7 @@ class PPOTrainer:
             self._new_team(e, cfg.seed + 104_729 * k) for k, e in enumerate(cfg.team_envs)
         ]
         self._team = 0
-        self._use(0)
+        self._load(0)
         self.iteration = 0
         self.env_steps = 0
 
@@ -75,11 +75,14 @@ class PPOTrainer:
         }  # fmt: skip
 
     def _use(self, k: int) -> None:
-        """Make team ``k`` the current one (``env``, ``obs``, the recurrent states, ``first``
-        and ``stats`` are the current team's), saving the current one's rollout state."""
+        """Make team ``k`` the current one, saving the current one's rollout state first."""
         cur = self.teams[self._team]
-        if hasattr(self, "env"):
-            cur.update(obs=self.obs, x_pi=self.x_pi, x_v=self.x_v, first=self.first)
+        cur.update(obs=self.obs, x_pi=self.x_pi, x_v=self.x_v, first=self.first)
+        self._load(k)
+
+    def _load(self, k: int) -> None:
+        """Team ``k``'s state as the current one (``env``, ``obs``, the recurrent states,
+        ``first`` and ``stats`` are always the current team's)."""
         t = self.teams[k]
         self.env, self.obs, self.stats = t["env"], t["obs"], t["stats"]
         self.x_pi, self.x_v, self.first = t["x_pi"], t["x_v"], t["first"]
@@ -119,9 +122,7 @@ class PPOTrainer:
             team["first"] = tensors[f"{tr}.first"]
             team["stats"].load_state_tensors(unprefixed(tr, tensors))
             team["obs"] = team["env"].observe()
-        t = self.teams[self._team]  # the loaded state becomes the current team's
-        self.env, self.obs, self.stats = t["env"], t["obs"], t["stats"]
-        self.x_pi, self.x_v, self.first = t["x_pi"], t["x_v"], t["first"]
+        self._load(self._team)  # the loaded state becomes the current team's
 
     def status(self) -> dict[str, float]:
         return {}
