@@ -42,9 +42,8 @@ def test_mixed_run_resumes_bit_for_bit(tiny_config, tmp_path):
 
 
 def test_a_run_without_mixed_sizes_is_the_single_size_run(tiny_config, tmp_path):
-    one = train(tiny_config(tmp_path / "a"))
+    assert len(PPOTrainer(tiny_config(tmp_path / "a")).teams) == 1
     mixed = train(tiny_config(tmp_path / "b", mixed_sizes=((4, 2),), total=64))
-    assert len(one.teams) == 1
     # the first iteration of a mixed run is the task's, identical to the single-size run's
     first = train(tiny_config(tmp_path / "c", total=64))
     for a, b in zip(first.policy.parameters(), mixed.policy.parameters()):
