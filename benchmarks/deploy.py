@@ -189,10 +189,10 @@ def kill_figures(checkpoint: str, out: Path, scenario: str, kill_s: float, durat
     from lgtc.control.cbf import CBFConfig, CBFFilter, SafePolicy
     from lgtc.deploy.runtime import DeployConfig, deploy_task
     from lgtc.env import ResourceEnv
-    from lgtc.eval.experiments.discharge import pick_drained_agent
-    from lgtc.eval.experiments.metrics import reallocation_time
+    from lgtc.eval.metrics import reallocation_time
     from lgtc.eval.policy import load_networks
     from lgtc.eval.rollout import run_steps
+    from lgtc.experiments.discharge import pick_drained_agent
 
     export_dir = _ensure_export(checkpoint, out)
     nets = load_networks(checkpoint)

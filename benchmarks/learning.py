@@ -50,7 +50,7 @@ PRESET = {"lgtc-ippo": "default", "guided": "guided", "ippo": "default", "paper"
 def _args(method: str, steps: int, eval_every: int, episodes: int, eval_seed: int):
     """The comparison arguments of one method (its network, run length and PPO settings)."""
     from lgtc.algos.presets import preset
-    from lgtc.eval.experiments.compare import CompareArgs
+    from lgtc.experiments.compare import CompareArgs
 
     base = preset(PRESET[method])
     algo = "ippo" if method == "ippo" else "lgtc-ippo"
@@ -64,7 +64,7 @@ def _args(method: str, steps: int, eval_every: int, episodes: int, eval_seed: in
 def _job(method: str, seed: int, steps: int, a: argparse.Namespace) -> str:
     import torch
 
-    from lgtc.eval.experiments.compare import train_with_evals
+    from lgtc.experiments.compare import train_with_evals
 
     torch.set_num_threads(1)
     algo, teacher, args = _args(method, steps, a.eval_every, a.episodes, a.eval_seed)
@@ -89,8 +89,8 @@ def _filtered(run_dir: Path, episodes: int, seed: int) -> dict:
 
 def _beyond(run_dir: Path) -> dict:
     """Zero-shot sizes and the discharging scenario of one final policy, beside the expert."""
-    from lgtc.eval.experiments.discharge import DischargeArgs, run_discharge
-    from lgtc.eval.experiments.scaling import ScalingArgs, run_scaling
+    from lgtc.experiments.discharge import DischargeArgs, run_discharge
+    from lgtc.experiments.scaling import ScalingArgs, run_scaling
 
     sc = run_scaling(str(run_dir), ScalingArgs(agents=(40,), consumers=(10,)), verbose=False)
     out: dict = {}

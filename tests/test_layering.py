@@ -1,4 +1,5 @@
-"""The package's layering: assign -> env -> models / control -> algos -> eval -> deploy -> cli. No module
+"""The package's layering: assign -> env -> models / control -> algos -> eval -> deploy ->
+experiments -> cli. No module
 imports a room above its own (lazy imports inside functions included)."""
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ ALLOWED = {
     "algos": {"assign", "env", "models", "control"},
     "eval": {"assign", "env", "models", "control", "algos"},
     "deploy": {"assign", "env", "models", "control", "algos", "eval"},
+    # what studies a policy sits above what runs it (the generic loop in eval, the runtime)
+    "experiments": {"assign", "env", "models", "control", "algos", "eval", "deploy"},
 }
 SHARED = {"validation", "checkpoint", "configio"}  # leaf modules any room may use
 

@@ -28,7 +28,7 @@ def test_the_readme_names_both_comparisons():
 @pytest.mark.parametrize("line", COMPARE_LINES, ids=["default", "paper"])
 def test_each_readme_compare_command_produced_its_folder(monkeypatch, line):
     from lgtc.cli import compare_args
-    from lgtc.eval.experiments.compare import record_header, same_settings
+    from lgtc.experiments.compare import record_header, same_settings
 
     argv = shlex.split(line.split("#", 1)[0])[3:]
     monkeypatch.chdir(ROOT)

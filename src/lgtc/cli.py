@@ -151,7 +151,7 @@ def compare_with_preset(args: list[str]):
     env, model, run, ppo and sac sections default to the preset's (then any flag overrides)."""
     from dataclasses import replace
 
-    from lgtc.eval.experiments.compare import CompareArgs, make_compare_command
+    from lgtc.experiments.compare import CompareArgs, make_compare_command
 
     base, rest = pop_preset(args)
     sections = {k: getattr(base, k) for k in ("env", "model", "run", "ppo", "sac")}
@@ -161,7 +161,7 @@ def compare_with_preset(args: list[str]):
 def compare_args(argv: list[str]):
     """The ``CompareArgs`` and ``--out`` of an ``experiment compare`` command line (nothing
     runs): what the README's command would compute."""
-    from lgtc.eval.experiments.compare import CompareArgs
+    from lgtc.experiments.compare import CompareArgs
 
     command, rest = compare_with_preset(optional_value(argv, "--ray", "local"))
     default = command.__defaults__[0]
@@ -175,11 +175,11 @@ def compare_args(argv: list[str]):
 
 def experiment_main(argv: list[str]) -> None:
     """``lgtc experiment {compare,scaling,clustering,discharge,report,replot}``."""
-    from lgtc.eval.experiments.clustering import clustering_command
-    from lgtc.eval.experiments.compare import compare_command
-    from lgtc.eval.experiments.discharge import discharge_command
-    from lgtc.eval.experiments.reproduce import replot_command, report_command
-    from lgtc.eval.experiments.scaling import scaling_command
+    from lgtc.experiments.clustering import clustering_command
+    from lgtc.experiments.compare import compare_command
+    from lgtc.experiments.discharge import discharge_command
+    from lgtc.experiments.reproduce import replot_command, report_command
+    from lgtc.experiments.scaling import scaling_command
 
     if argv[:1] == ["compare"]:
         compare_command, rest = compare_with_preset(optional_value(argv[1:], "--ray", "local"))
@@ -209,8 +209,8 @@ def sweep_main(argv: list[str]) -> None:
     """``lgtc sweep``: parse the sweep's own flags; the others are ``lgtc train``'s."""
     import argparse
 
-    from lgtc.eval.experiments.sweep import __doc__ as doc
-    from lgtc.eval.experiments.sweep import run_sweep, sweep_table
+    from lgtc.experiments.sweep import __doc__ as doc
+    from lgtc.experiments.sweep import run_sweep, sweep_table
 
     p = argparse.ArgumentParser(
         prog="lgtc sweep",
@@ -354,7 +354,7 @@ def _main(args: list[str]) -> None:
         train, args = make_train_command(default), ["train", *rest]
     from lgtc.deploy.commands import export_command
     from lgtc.eval.commands import demo_command, eval_command, expert_command, render_command
-    from lgtc.eval.experiments.reproduce import reproduce_command
+    from lgtc.experiments.reproduce import reproduce_command
 
     tyro.extras.subcommand_cli_from_dict(
         {

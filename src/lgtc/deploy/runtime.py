@@ -89,7 +89,7 @@ class DeployConfig:
     """M (default: the training task's; 3 for the discharge scenario)."""
     scenario: str = "task"
     """'task': the training task; 'discharge': the paper's hardware scenario (one persistent
-    battery kind, lgtc.eval.experiments.discharge, without the scripted drain)."""
+    battery kind, lgtc.env.scenario.discharge_task, without the scripted drain)."""
     dynamics: str = "integrator"
     """'integrator': the environment's single integrator; 'quadrotor': MuJoCo rigid-body
     quadrotors of Crazyflie size with a velocity-tracking controller (lgtc.deploy.quadrotor)."""
@@ -138,11 +138,7 @@ class DeployConfig:
 # ----- the task -----------------------------------------------------------------------------------
 def deploy_task(cfg: DeployConfig, train_env):
     """The ``EnvConfig`` of the run and a scene builder ``(env, seed) -> None`` (or None)."""
-    from lgtc.eval.experiments.discharge import (
-        battery_kind_of,
-        discharge_scene,
-        discharge_task,
-    )
+    from lgtc.env.scenario import battery_kind_of, discharge_scene, discharge_task
 
     if cfg.scenario == "discharge":
         N = 5 if cfg.n_agents is None else cfg.n_agents
@@ -362,7 +358,7 @@ def simulate(
     from lgtc.deploy.transport import key, pack_obs
     from lgtc.env import ResourceEnv
     from lgtc.env.render import Snapshot
-    from lgtc.eval.experiments.metrics import reallocation_time
+    from lgtc.eval.metrics import reallocation_time
 
     N, n, dt = env_cfg.n_agents, env_cfg.dim, env_cfg.dt
     cmds = _Cmds(N, n)

@@ -4,15 +4,19 @@ Guarantees, per environment and kind ``l``: ``sum_i so_il <= sum_m de_ml`` (the 
 assumption, §II) and that every demanded kind is carried by at least one agent. Agents carry
 only kinds that are demanded somewhere (an undemanded kind would be forced to zero supply).
 All sampling uses one ``torch.Generator`` on the CPU, so an episode depends only on the seed.
+
+Also the discharge scene of the paper's Figs. 6-7 (``discharge_task``, ``discharge_scene``), used by
+``lgtc.experiments.discharge`` and by ``lgtc deploy sim --scenario discharge``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+import numpy as np
 import torch
 
-from lgtc.env.config import EnvConfig
+from lgtc.env.config import PERSISTENT, EnvConfig
 
 
 @dataclass(frozen=True)
@@ -99,3 +103,56 @@ def _separated(
             break
         pos = torch.where(bad.unsqueeze(-1), _uniform(gen, shape, lo, hi), pos)
     return pos
+
+
+# ----- the discharge scene (paper Figs. 6-7, docs/semantics.md §7) -----------------------------
+def battery_kind_of(train_env: EnvConfig, battery_kind: int | None) -> int:
+    """The kind used as the battery: ``battery_kind`` or the first persistent kind of the
+    training task (kind 0 if none is persistent; the scenario then makes it persistent)."""
+    K = train_env.n_kinds
+    if battery_kind is None:
+        pers = [k for k, m in enumerate(train_env.kind_modes) if m == PERSISTENT]
+        return pers[0] if pers else 0
+    if not isinstance(battery_kind, int) or not 0 <= battery_kind < K:
+        raise ValueError(
+            f"battery_kind={battery_kind!r} is invalid: accepted values are None or an int in [0, {K})"
+        )
+    return battery_kind
+
+
+def discharge_task(
+    train_env: EnvConfig,
+    n_agents: int,
+    n_consumers: int,
+    steps: int,
+    battery: int,
+    drain: tuple[int, int] | None,
+) -> EnvConfig:
+    """The scenario's ``EnvConfig``: the training task with N, M, one carried / demanded kind,
+    ``battery`` persistent, ``discharging=True``, ``max_steps=steps`` and the drain event
+    (the scripted one only: no random drains even if the training task had them)."""
+    modes = list(train_env.kind_modes)
+    modes[battery] = PERSISTENT
+    return replace(
+        train_env, n_agents=n_agents, n_consumers=n_consumers, modes=tuple(modes),
+        kinds_per_consumer=1, kinds_per_agent=1, discharging=True, discharge_rate=0.0,
+        drain_events=() if drain is None else (drain,), random_drain_prob=0.0, max_steps=steps,
+    )  # fmt: skip
+
+
+def discharge_scene(cfg: EnvConfig, seed: int, battery: int, demand: float, supply: float) -> Scene:
+    """Positions and radii from the env's sampler (seeded); every consumer demands ``demand``
+    of the battery kind and every agent carries ``supply`` of it, nothing else."""
+    for name, v in (("demand", demand), ("supply", supply)):
+        if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+            raise ValueError(f"{name}={v!r} is invalid: accepted values are finite numbers > 0")
+    if cfg.n_agents * supply > cfg.n_consumers * demand + 1e-12:
+        raise ValueError(
+            f"supply={supply} is invalid: accepted values satisfy N * supply <= M * demand "
+            f"({cfg.n_agents} * supply <= {cfg.n_consumers * demand}), the paper's assumption"
+        )
+    base = sample_scene(cfg, 1, torch.Generator().manual_seed(int(seed)))
+    so = torch.zeros_like(base.supply)
+    de = torch.zeros_like(base.demand)
+    so[..., battery], de[..., battery] = supply, demand
+    return Scene(base.agent_pos, so, base.consumer_pos, de, base.radius)

@@ -13,7 +13,7 @@ import lgtc.algos.runner as runner
 from lgtc.algos import ALGOS, PPOConfig, RunConfig, SACConfig
 from lgtc.checkpoint import load_checkpoint
 from lgtc.env import EnvConfig
-from lgtc.eval.experiments.compare import CompareArgs, compare_command, eval_points, run_compare
+from lgtc.experiments.compare import CompareArgs, compare_command, eval_points, run_compare
 from lgtc.models import ModelConfig
 
 ARGS = CompareArgs(

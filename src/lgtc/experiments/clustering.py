@@ -29,17 +29,7 @@ import numpy as np
 import tyro
 from tyro.conf import Positional
 
-from lgtc.eval.experiments.common import (
-    PolicyStateView,
-    StateTracker,
-    Tracker,
-    nan_array,
-    read_json,
-    record,
-    snapshot_to_dict,
-    write_json,
-)
-from lgtc.eval.experiments.metrics import (
+from lgtc.eval.metrics import (
     adjusted_rand_index,
     cluster_1d_gaps,
     cluster_cosine,
@@ -49,6 +39,16 @@ from lgtc.eval.experiments.metrics import (
     principal_direction,
 )
 from lgtc.eval.policy import load_networks
+from lgtc.experiments.common import (
+    PolicyStateView,
+    StateTracker,
+    Tracker,
+    nan_array,
+    read_json,
+    record,
+    snapshot_to_dict,
+    write_json,
+)
 from lgtc.validation import is_int, requirer
 
 EXPERIMENT = "clustering"

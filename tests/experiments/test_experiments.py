@@ -12,20 +12,20 @@ import torch
 from lgtc.algos import PPOConfig, RunConfig, TrainConfig
 from lgtc.algos.runner import make_trainer, save_trainer
 from lgtc.env import EnvConfig
-from lgtc.eval.experiments import compare as compare_module
-from lgtc.eval.experiments.clustering import ClusteringArgs, clustering_command, plot_clustering
-from lgtc.eval.experiments.common import (
+from lgtc.eval.policy import NetPolicy, load_networks
+from lgtc.experiments import compare as compare_module
+from lgtc.experiments.clustering import ClusteringArgs, clustering_command, plot_clustering
+from lgtc.experiments.common import (
     PolicyStateView,
     StateTracker,
     read_json,
     record,
     snapshot_from_dict,
 )
-from lgtc.eval.experiments.discharge import DischargeArgs, discharge_command, run_discharge
-from lgtc.eval.experiments.discharge_plots import plot_discharge
-from lgtc.eval.experiments.reproduce import Budget, replot_command, report_command, run_reproduce
-from lgtc.eval.experiments.scaling import ScalingArgs, plot_scaling, scaling_command
-from lgtc.eval.policy import NetPolicy, load_networks
+from lgtc.experiments.discharge import DischargeArgs, discharge_command, run_discharge
+from lgtc.experiments.discharge_plots import plot_discharge
+from lgtc.experiments.reproduce import Budget, replot_command, report_command, run_reproduce
+from lgtc.experiments.scaling import ScalingArgs, plot_scaling, scaling_command
 from lgtc.models import ModelConfig
 
 TINY_DISCHARGE = {"drain_time_s": 0.5, "duration_s": 1.5, "hold_s": 0.1, "after_s": 0.2}

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lgtc.eval.experiments.common import nan_array, read_json, snapshot_from_dict
+from lgtc.experiments.common import nan_array, read_json, snapshot_from_dict
 
 EXPERIMENT = "discharge"
 AGENT_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#17becf", "#e377c2")

@@ -7,8 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from lgtc.eval.experiments.discharge import pick_drained_agent
-from lgtc.eval.experiments.metrics import (
+from lgtc.eval.metrics import (
     adjusted_rand_index,
     cluster_1d_gaps,
     cluster_cosine,
@@ -17,6 +16,7 @@ from lgtc.eval.experiments.metrics import (
     principal_direction,
     reallocation_time,
 )
+from lgtc.experiments.discharge import pick_drained_agent
 
 
 # ---------------------------------------------------------------------- ARI

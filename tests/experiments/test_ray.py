@@ -18,9 +18,9 @@ from lgtc.algos import TrainConfig
 from lgtc.algos.runner import train
 from lgtc.cli import main
 from lgtc.eval.distributed import start_ray, stop_ray
-from lgtc.eval.experiments.compare import compare_command
-from lgtc.eval.experiments.sweep import trial_config
 from lgtc.eval.policy import evaluator
+from lgtc.experiments.compare import compare_command
+from lgtc.experiments.sweep import trial_config
 
 
 @pytest.fixture
@@ -73,7 +73,7 @@ def test_sweep_reports_each_trials_final_demand_satisfied(local_ray, tmp_path, c
 
 
 def test_random_search_draws_reproducibly(local_ray, tmp_path, tiny):
-    from lgtc.eval.experiments.sweep import run_sweep
+    from lgtc.experiments.sweep import run_sweep
 
     kw = dict(grid=[], random=["ppo.lr=loguniform:1e-4:1e-2", "ppo.clip=choice:0.1,0.3"],
               samples=2, eval_episodes=2, workers=2)  # fmt: skip

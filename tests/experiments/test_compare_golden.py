@@ -13,7 +13,7 @@ import torch
 
 from lgtc.algos import PPOConfig, RunConfig, SACConfig
 from lgtc.env import EnvConfig
-from lgtc.eval.experiments.compare import CompareArgs, run_compare
+from lgtc.experiments.compare import CompareArgs, run_compare
 from lgtc.models import ModelConfig
 
 GOLDEN = Path(__file__).parent / "data" / "compare_golden.json"

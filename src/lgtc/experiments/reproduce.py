@@ -2,7 +2,7 @@
 and the learning comparison if its results exist; then a single Markdown report.
 
 Layout of ``out``: ``scaling/``, ``clustering/``, ``discharge/`` (each ``results.json`` and
-its PNGs), ``compare/`` (figures of ``lgtc.eval.experiments.compare`` when available), ``reproduce.json``
+its PNGs), ``compare/`` (figures of ``lgtc.experiments.compare`` when available), ``reproduce.json``
 (budget, timings, notes) and ``report.md``. ``write_report`` rebuilds the report from these
 JSON files alone.
 """
@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 from tyro.conf import Positional
 
-from lgtc.eval.experiments.common import read_json, write_json
+from lgtc.experiments.common import read_json, write_json
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,7 @@ def _compare(budget: Budget, compare_dir: str | Path, out: Path, train: bool) ->
     """Train (or reuse) the learning comparison at the budget's size, then draw it."""
     if train:
         from lgtc.algos import RunConfig
-        from lgtc.eval.experiments.compare import CompareArgs, run_compare
+        from lgtc.experiments.compare import CompareArgs, run_compare
 
         args = CompareArgs(
             seeds=budget.compare_seeds, run=RunConfig(total_steps=budget.compare_steps),
@@ -91,14 +91,14 @@ def _compare(budget: Budget, compare_dir: str | Path, out: Path, train: bool) ->
 def run_compare_plots(compare_dir: str | Path, out: str | Path) -> dict:
     """Redraw the learning comparison (paper Fig. 4) from ``compare_dir`` (the folder of
     ``lgtc experiment compare``: ``runs/*.json``) with ``plot_compare(folder, png)`` and
-    ``compare_table(folder, md)`` of ``lgtc.eval.experiments.compare``, into ``out``. Returns ``{"status", "note",
+    ``compare_table(folder, md)`` of ``lgtc.experiments.compare``, into ``out``. Returns ``{"status", "note",
     "figures", "table"}``; never raises (a missing folder, or a failure, becomes a
     note)."""
     folder, out = Path(compare_dir), Path(out)
     res: dict = {"status": "missing", "note": "", "figures": [], "table": None}
     if not folder.is_dir() or not any(folder.rglob("*.json")):
         return {**res, "note": f"no compare results (JSON) under {folder}"}
-    from lgtc.eval.experiments.compare import compare_table, plot_compare
+    from lgtc.experiments.compare import compare_table, plot_compare
 
     try:
         fig = plot_compare(str(folder), str(out / "compare.png"))
@@ -153,9 +153,9 @@ def run_reproduce(
     train_compare: bool = False,
 ) -> Path:
     """``reproduce_command`` with an explicit :class:`Budget`; returns the report's path."""
-    from lgtc.eval.experiments.clustering import ClusteringArgs, clustering_command
-    from lgtc.eval.experiments.discharge import DischargeArgs, discharge_command
-    from lgtc.eval.experiments.scaling import ScalingArgs, scaling_command
+    from lgtc.experiments.clustering import ClusteringArgs, clustering_command
+    from lgtc.experiments.discharge import DischargeArgs, discharge_command
+    from lgtc.experiments.scaling import ScalingArgs, scaling_command
 
     root = Path(out)
     scaling = ScalingArgs(agents=budget.agents, consumers=budget.consumers, trials=budget.trials,
@@ -225,7 +225,7 @@ def report_command(out: Positional[str] = "docs/report", compare_dir: str | None
 def write_report(root: str | Path) -> Path:
     """Write ``root/report.md`` from ``root/{reproduce,scaling,clustering,discharge}`` JSON;
     sections whose JSON is missing say so."""
-    from lgtc.eval.experiments.report import render_report
+    from lgtc.experiments.report import render_report
 
     root = Path(root)
     data = {}
@@ -243,9 +243,9 @@ def replot_command(results: Positional[str], out: str | None = None) -> list[Pat
     """Redraw an experiment's figures from its ``results.json`` alone (scaling, clustering or
     discharge, read from the file's ``"experiment"`` field) into ``out`` (default: the JSON's
     folder)."""
-    from lgtc.eval.experiments.clustering import plot_clustering
-    from lgtc.eval.experiments.discharge_plots import plot_discharge
-    from lgtc.eval.experiments.scaling import plot_scaling
+    from lgtc.experiments.clustering import plot_clustering
+    from lgtc.experiments.discharge_plots import plot_discharge
+    from lgtc.experiments.scaling import plot_scaling
 
     plotters = {"scaling": plot_scaling, "clustering": plot_clustering, "discharge": plot_discharge}
     kind = read_json(results).get("experiment")

@@ -25,20 +25,26 @@ outstanding demand has an active agent inside its area again, for at least ``hol
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
 import numpy as np
-import torch
 import tyro
 from tyro.conf import Positional
 
 from lgtc.control.cbf import CBFConfig, CBFFilter, SafePolicy
 from lgtc.control.expert import Expert
-from lgtc.env import PERSISTENT, EnvConfig, Policy
-from lgtc.env.scenario import Scene, sample_scene
-from lgtc.eval.experiments.common import (
+from lgtc.env import EnvConfig, Policy
+from lgtc.env.scenario import Scene, battery_kind_of, discharge_scene, discharge_task
+from lgtc.eval.metrics import (
+    normalized_projection,
+    ones_direction,
+    principal_direction,
+    reallocation_time,
+)
+from lgtc.eval.policy import NetPolicy, Networks, load_networks
+from lgtc.experiments.common import (
     PolicyStateView,
     StateTracker,
     Trace,
@@ -47,13 +53,6 @@ from lgtc.eval.experiments.common import (
     snapshot_to_dict,
     write_json,
 )
-from lgtc.eval.experiments.metrics import (
-    normalized_projection,
-    ones_direction,
-    principal_direction,
-    reallocation_time,
-)
-from lgtc.eval.policy import NetPolicy, Networks, load_networks
 from lgtc.validation import is_int, is_number, requirer
 
 EXPERIMENT = "discharge"
@@ -98,58 +97,6 @@ class DischargeArgs:
         for name in ("n_agents", "n_consumers"):
             v = getattr(self, name)
             _require(is_int(v) and v >= 1, name, "integers >= 1", v)
-
-
-def battery_kind_of(train_env: EnvConfig, battery_kind: int | None) -> int:
-    """The kind used as the battery: ``battery_kind`` or the first persistent kind of the
-    training task (kind 0 if none is persistent; the scenario then makes it persistent)."""
-    K = train_env.n_kinds
-    if battery_kind is None:
-        pers = [k for k, m in enumerate(train_env.kind_modes) if m == PERSISTENT]
-        return pers[0] if pers else 0
-    if not isinstance(battery_kind, int) or not 0 <= battery_kind < K:
-        raise ValueError(
-            f"battery_kind={battery_kind!r} is invalid: accepted values are None or an int in [0, {K})"
-        )
-    return battery_kind
-
-
-def discharge_task(
-    train_env: EnvConfig,
-    n_agents: int,
-    n_consumers: int,
-    steps: int,
-    battery: int,
-    drain: tuple[int, int] | None,
-) -> EnvConfig:
-    """The scenario's ``EnvConfig``: the training task with N, M, one carried / demanded kind,
-    ``battery`` persistent, ``discharging=True``, ``max_steps=steps`` and the drain event
-    (the scripted one only: no random drains even if the training task had them)."""
-    modes = list(train_env.kind_modes)
-    modes[battery] = PERSISTENT
-    return replace(
-        train_env, n_agents=n_agents, n_consumers=n_consumers, modes=tuple(modes),
-        kinds_per_consumer=1, kinds_per_agent=1, discharging=True, discharge_rate=0.0,
-        drain_events=() if drain is None else (drain,), random_drain_prob=0.0, max_steps=steps,
-    )  # fmt: skip
-
-
-def discharge_scene(cfg: EnvConfig, seed: int, battery: int, demand: float, supply: float) -> Scene:
-    """Positions and radii from the env's sampler (seeded); every consumer demands ``demand``
-    of the battery kind and every agent carries ``supply`` of it, nothing else."""
-    for name, v in (("demand", demand), ("supply", supply)):
-        if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
-            raise ValueError(f"{name}={v!r} is invalid: accepted values are finite numbers > 0")
-    if cfg.n_agents * supply > cfg.n_consumers * demand + 1e-12:
-        raise ValueError(
-            f"supply={supply} is invalid: accepted values satisfy N * supply <= M * demand "
-            f"({cfg.n_agents} * supply <= {cfg.n_consumers * demand}), the paper's assumption"
-        )
-    base = sample_scene(cfg, 1, torch.Generator().manual_seed(int(seed)))
-    so = torch.zeros_like(base.supply)
-    de = torch.zeros_like(base.demand)
-    so[..., battery], de[..., battery] = supply, demand
-    return Scene(base.agent_pos, so, base.consumer_pos, de, base.radius)
 
 
 def pick_drained_agent(
@@ -339,7 +286,7 @@ def discharge_command(
     """
     res = run_discharge(checkpoint, args)
     path = write_json(Path(out) / "results.json", res)
-    from lgtc.eval.experiments.discharge_plots import plot_discharge
+    from lgtc.experiments.discharge_plots import plot_discharge
 
     plot_discharge(path)
     if res["state_note"]:

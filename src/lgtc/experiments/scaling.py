@@ -21,9 +21,9 @@ from tyro.conf import Positional
 
 from lgtc.control.expert import Expert
 from lgtc.env import EnvConfig, Policy, ResourceEnv
-from lgtc.eval.experiments.common import read_json, write_json
 from lgtc.eval.policy import load_networks
 from lgtc.eval.rollout import Step, run_episodes
+from lgtc.experiments.common import read_json, write_json
 from lgtc.validation import is_int, requirer
 
 EXPERIMENT = "scaling"
