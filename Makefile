@@ -9,7 +9,7 @@ STAMP := $(VENV)/.installed
 # Every extra of pyproject.toml that the test suite exercises.
 EXTRAS := dev,scip,mp4,pettingzoo,torchrl,ray,wandb,mlflow,deploy,crazyflie
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test test-isa lint bench clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -25,6 +25,11 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# The tests that compare against figures recorded on another machine, once more with torch's
+# scalar CPU kernels (a second instruction set on any machine); CI runs it after `make test`.
+test-isa: $(STAMP)
+	ATEN_CPU_CAPABILITY=default $(BIN)/python -m pytest -q -m recorded
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
