@@ -32,11 +32,13 @@ TIMINGS = {"steps_per_s", "collect_s", "update_s", "wall_s", "cpu_s"}
 
 
 def digest(tensors: dict) -> str:
+    import torch
+
     h = hashlib.sha256()
     for k in sorted(tensors):
         t = tensors[k].detach().contiguous().cpu()
         h.update(f"{k}:{t.dtype}:{tuple(t.shape)};".encode())
-        h.update(t.view(-1).view(dtype=__import__("torch").uint8).numpy().tobytes())
+        h.update(t.view(-1).view(torch.uint8).numpy().tobytes())
     return h.hexdigest()
 
 
@@ -53,7 +55,7 @@ def summary(tr, rows: list[dict]) -> dict[str, str]:
 
 
 def cases() -> dict:
-    from lgtc.algos.config import PPOConfig, RunConfig
+    from lgtc.algos.config import RunConfig
     from lgtc.algos.presets import preset
 
     def small(name: str, **kw):
