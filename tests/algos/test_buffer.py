@@ -1,4 +1,4 @@
-"""The rollout's tensors move together: ``map``, ``chunks`` and ``select``."""
+"""The rollout's tensors move together: ``stack``, ``map``, ``chunks`` and ``select``."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from dataclasses import fields
 
 import torch
 
-from lgtc.algos.buffer import Rollout, to_chunks
+from lgtc.algos.buffer import Rollout, Step, to_chunks
 from lgtc.env import EnvConfig, Obs, ResourceEnv
 
 T, B, N = 8, 3, 4
@@ -60,3 +60,34 @@ def test_select_picks_sequences_of_every_tensor():
 def test_to_chunks_is_the_layout_the_update_expects():
     x = torch.arange(6 * 2).view(6, 2)  # [T=6, B=2]
     assert to_chunks(x, 3).tolist() == [[0, 1, 6, 7], [2, 3, 8, 9], [4, 5, 10, 11]]
+
+
+def test_stack_puts_time_first_and_bootstraps_from_the_next_step_or_the_episode_end():
+    env = ResourceEnv(EnvConfig(n_agents=N, n_consumers=2), batch_size=B, seed=0)
+    steps, T3 = [], 3
+    # env 0 ends its episode at step 1 (terminated), env 1 at step 2 (truncated)
+    term = torch.tensor([[False] * B, [True, False, False], [False] * B])
+    trunc = torch.tensor([[False] * B, [False] * B, [False, True, False]])
+    for t in range(T3):
+        v = torch.full((B, N), 10.0 * t)
+        steps.append(
+            Step(
+                obs=env.observe(), x_pi=torch.full((B, N, 5), float(t)), x_v=torch.zeros(B, N, 0),
+                first=torch.tensor([t == 0] * B), actions=torch.full((B, N, 2), float(t)),
+                logp=v - 1, values=v, rewards=v + 1, terminated=term[t], truncated=trunc[t],
+                final_values=torch.full((B, N), -7.0) * (term[t] | trunc[t]).unsqueeze(-1),
+                teacher=torch.full((B, N), t), teacher_action=None,
+            )
+        )  # fmt: skip
+    last = torch.full((B, N), 99.0)
+    ro = Rollout.stack(steps, last)
+    assert ro.values.shape == (T3, B, N) and ro.x_pi.shape == (T3, B, N, 5)
+    assert torch.equal(ro.teacher[:, 0, 0], torch.tensor([0, 1, 2]))
+    assert ro.teacher_action is None and ro.advantages is None
+    assert torch.equal(ro.terminated, term) and torch.equal(ro.truncated, trunc)
+    assert torch.equal(ro.valid, ro.obs.active) and ro.obs.agent_pos.shape[:2] == (T3, B)
+    # next value: V of the next step, the last one from ``last``; where the episode ended,
+    # the value of its final observation (the reset's would belong to the next episode)
+    want = torch.tensor([[10.0, 10.0, 10.0], [-7.0, 20.0, 20.0], [99.0, -7.0, 99.0]])
+    assert torch.equal(ro.next_values[..., 0], want)
+    assert torch.equal(ro.next_values, ro.next_values[..., :1].expand(T3, B, N))

@@ -15,7 +15,7 @@ from lgtc.configio import from_dict, to_dict
 
 def test_iterations_take_the_sizes_in_turn_and_keep_their_episodes(tiny_config, tmp_path):
     tr = PPOTrainer(tiny_config(tmp_path, mixed_sizes=((5, 3),)))
-    assert [t["env"].cfg.n_agents for t in tr.teams] == [3, 5]
+    assert [t.env.cfg.n_agents for t in tr.teams] == [3, 5]
     shapes = []
     for k in range(4):
         tr.iteration = k
@@ -38,7 +38,7 @@ def test_mixed_run_resumes_bit_for_bit(tiny_config, tmp_path):
     for a, b in zip(full.policy.parameters(), resumed.policy.parameters()):
         assert torch.equal(a, b)
     for ta, tb in zip(full.teams, resumed.teams):
-        assert torch.equal(ta["env"].pos, tb["env"].pos) and torch.equal(ta["x_pi"], tb["x_pi"])
+        assert torch.equal(ta.env.pos, tb.env.pos) and torch.equal(ta.x_pi, tb.x_pi)
 
 
 def test_a_run_without_mixed_sizes_is_the_single_size_run(tiny_config, tmp_path):

@@ -46,10 +46,10 @@ def test_labels_are_the_assignment_of_the_visited_states(tiny_config, tmp_path):
 def test_the_student_does_not_see_the_assignment(tiny_config, tmp_path):
     tr = PPOTrainer(_guided(tiny_config, tmp_path))
     env, net = tr.env, tr.policy
-    out, x, aux = net(env.observe(), tr.x_pi)
+    out, x, aux = net(env.observe(), tr.team.x_pi)
     env.assignment = torch.flip(env.assignment, dims=[-1]).roll(1, dims=0)  # another "answer"
     obs = env.observe()
-    out2, x2, aux2 = net(obs, tr.x_pi)
+    out2, x2, aux2 = net(obs, tr.team.x_pi)
     assert torch.equal(out.mean, out2.mean) and torch.equal(x, x2) and torch.equal(aux.xi, aux2.xi)
     assert "assignment" not in obs.__dataclass_fields__
 

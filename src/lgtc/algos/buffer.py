@@ -8,14 +8,15 @@ the state reset to ``x(0)`` where an episode starts inside a chunk. This is the 
 scheme of recurrent PPO: the start-of-chunk states are slightly stale after the first epoch,
 which PPO's clipping tolerates; longer chunks reduce the staleness at a higher cost.
 
-The tensors of a ``Rollout`` move together: ``map`` applies one function to all of them (the
+A rollout is collected one ``Step`` at a time and stacked once (``Rollout.stack``). The
+tensors of a ``Rollout`` move together: ``map`` applies one function to all of them (the
 observation's fields included), ``chunks`` cuts the time axis into sequences and ``select``
 picks sequences.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 
 import torch
@@ -30,6 +31,26 @@ def to_chunks(x: torch.Tensor, chunk_len: int) -> torch.Tensor:
     C = T // chunk_len
     y = x.reshape(C, chunk_len, B, *x.shape[2:])  # [C, L, B, ...]
     return y.transpose(0, 1).reshape(chunk_len, C * B, *x.shape[2:])
+
+
+@dataclass(frozen=True)
+class Step:
+    """One batched step of a rollout, what ``Rollout`` stacks (the same fields without the
+    time axis, and ``final_values`` in place of ``next_values``)."""
+
+    obs: Obs  # the observation acted on
+    x_pi: torch.Tensor  # [B, N, F] policy state before the step
+    x_v: torch.Tensor  # [B, N, F] value state before the step
+    first: torch.Tensor  # [B] bool, the step starts an episode
+    actions: torch.Tensor  # [B, N, n]
+    logp: torch.Tensor  # [B, N]
+    values: torch.Tensor  # [B, N] V(s_t)
+    rewards: torch.Tensor  # [B, N]
+    terminated: torch.Tensor  # [B] bool
+    truncated: torch.Tensor  # [B] bool
+    final_values: torch.Tensor  # [B, N] V of the episode's last observation where it ended, else 0
+    teacher: torch.Tensor | None = None  # [B, N] long
+    teacher_action: torch.Tensor | None = None  # [B, N, n]
 
 
 @dataclass(frozen=True)
@@ -53,6 +74,32 @@ class Rollout:
     teacher_action: torch.Tensor | None = None  # [T, B, N, n] the expert's velocity
     advantages: torch.Tensor | None = None  # [T, B, N] once computed (``PPOTrainer.update``)
     returns: torch.Tensor | None = None  # [T, B, N] value targets, likewise
+
+    @classmethod
+    def stack(cls, steps: Sequence[Step], last_values: torch.Tensor) -> Rollout:
+        """The rollout of ``steps`` (time first). ``next_values`` is V of the next step's
+        observation, ``last_values [B, N]`` after the last step, and the step's own
+        ``final_values`` where an episode ended (terminated or truncated: the value the
+        return of a truncated episode bootstraps from; ``lgtc.algos.returns.gae`` drops it
+        for a terminated one)."""
+
+        def st(name: str) -> torch.Tensor:
+            return torch.stack([getattr(s, name) for s in steps])
+
+        def labels(name: str) -> torch.Tensor | None:
+            return None if getattr(steps[0], name) is None else st(name)
+
+        values, term, trunc = st("values"), st("terminated"), st("truncated")
+        done = (term | trunc).unsqueeze(-1)  # [T, B, 1]
+        nxt = torch.cat([values[1:], last_values.unsqueeze(0)])
+        obs = Obs.stack([s.obs for s in steps])
+        return cls(
+            obs=obs, actions=st("actions"), logp=st("logp"), values=values,
+            next_values=torch.where(done, st("final_values"), nxt), rewards=st("rewards"),
+            terminated=term, truncated=trunc, first=st("first"), valid=obs.active,
+            x_pi=st("x_pi"), x_v=st("x_v"), teacher=labels("teacher"),
+            teacher_action=labels("teacher_action"),
+        )  # fmt: skip
 
     def map(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> Rollout:
         """``fn`` applied to every tensor (those of ``obs`` too; ``None`` stays ``None``)."""

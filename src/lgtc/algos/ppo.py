@@ -5,36 +5,75 @@ advantage and value come from its own reward (IPPO; ``AlgoSpec.reward``). Policy
 two networks of one architecture with separate parameters; the method's row of ``ALGOS`` gives
 the variant, the critic head and whether the regularizer is added. The recurrent LGTC state is
 handled by stored states and BPTT over sequence chunks (see ``lgtc.algos.buffer``).
+
+A ``Team`` is one batch of environments of one team size with the rollout state it carries
+across iterations (``mixed_sizes``: one team per size, taken in turn). ``collect`` rolls the
+current team out one ``Step`` at a time and stacks them (``Rollout.stack``); ``update`` is GAE
+and clipped-surrogate minibatches, with the ``Teacher``'s labels and imitation loss added
+while its weight lasts (``lgtc.algos.teacher``).
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import torch
 
-from lgtc.algos.buffer import Rollout
+from lgtc.algos.buffer import Rollout, Step
 from lgtc.algos.config import TrainConfig
-from lgtc.algos.losses import (
-    action_imitation,
-    attention_imitation,
-    clipped_surrogate,
-    normalize_advantages,
-    value_loss,
-)
+from lgtc.algos.losses import clipped_surrogate, normalize_advantages, value_loss
 from lgtc.algos.registry import learned_reward
 from lgtc.algos.returns import gae
+from lgtc.algos.teacher import Labels, Teacher
 from lgtc.algos.trainer import EpisodeStats
 from lgtc.checkpoint import optimizer_from_flat, optimizer_to_flat, prefixed, unprefixed
-from lgtc.control.expert import Expert
-from lgtc.env import Obs, ResourceEnv
+from lgtc.env import EnvConfig, Obs, ResourceEnv
 from lgtc.models import LGTCNet, clip_velocity
 
 
+@dataclass
+class Team:
+    """One batch of environments of one team size and the rollout state it carries from one
+    iteration to the next: the observation, the recurrent states of both networks before the
+    next step, which environments start an episode at it, and the episode figures."""
+
+    env: ResourceEnv
+    obs: Obs
+    x_pi: torch.Tensor  # [B, N, F] policy state
+    x_v: torch.Tensor  # [B, N, F] value state
+    first: torch.Tensor  # [B] bool
+    stats: EpisodeStats
+
+    @classmethod
+    def new(cls, env_cfg: EnvConfig, B: int, seed: int, policy: LGTCNet, value: LGTCNet) -> Team:
+        env, N = ResourceEnv(env_cfg, batch_size=B, seed=seed), env_cfg.n_agents
+        return cls(env, env.observe(), policy.initial_state(B, N), value.initial_state(B, N),
+                   torch.ones(B, dtype=torch.bool), EpisodeStats(B))  # fmt: skip
+
+    def state_dict(self, env_key: str, key: str) -> dict[str, torch.Tensor]:
+        """The team's state, the environments' under ``env_key.``, the rest under ``key.``."""
+        t = {**prefixed(env_key, self.env.state_dict()), f"{key}.x_pi": self.x_pi,
+             f"{key}.x_v": self.x_v, f"{key}.first": self.first}  # fmt: skip
+        return {**t, **prefixed(key, self.stats.state_tensors())}
+
+    def load_state_dict(self, tensors: dict[str, torch.Tensor], env_key: str, key: str) -> None:
+        self.env.load_state_dict(unprefixed(env_key, tensors))
+        self.x_pi, self.x_v = tensors[f"{key}.x_pi"], tensors[f"{key}.x_v"]
+        self.first = tensors[f"{key}.first"]
+        self.stats.load_state_tensors(unprefixed(key, tensors))
+        self.obs = self.env.observe()
+
+
+def _team_keys(k: int) -> tuple[str, str]:
+    """Checkpoint prefixes of team ``k``: team 0 under the names of a single-size run."""
+    return ("env", "trainer") if k == 0 else (f"team{k}.env", f"team{k}")
+
+
 class PPOTrainer:
-    """The ``Trainer`` of the 'ppo' methods (``lgtc.algos.registry``): owns the environments,
-    the two networks, the optimizer and every RNG of a run. ``collect`` is one rollout of
-    ``run.iteration_steps`` transitions, ``update`` one PPO update on it."""
+    """The ``Trainer`` of the 'ppo' methods (``lgtc.algos.registry``): owns the teams of
+    environments, the two networks, the optimizer, the teacher and every RNG of a run.
+    ``collect`` is one rollout of ``run.iteration_steps`` transitions of one team,
+    ``update`` one PPO update on it."""
 
     log_fields = (
         "policy_loss", "value_loss", "regularizer", "entropy", "approx_kl", "clip_frac",
@@ -47,53 +86,40 @@ class PPOTrainer:
             raise ValueError(f"PPOTrainer trains the 'ppo' methods, got algo={cfg.algo!r}")
         self.cfg, self.spec = cfg, cfg.spec
         torch.manual_seed(cfg.seed)
-        mcfg = cfg.model_config
-        self.policy = LGTCNet(mcfg, "policy")
-        self.value = LGTCNet(mcfg, self.spec.value_head)
+        self.policy = LGTCNet(cfg.model_config, "policy")
+        self.value = LGTCNet(cfg.model_config, self.spec.value_head)
         self.opt = torch.optim.Adam(
             [{"params": self.policy.parameters()}, {"params": self.value.parameters()}],
             lr=cfg.ppo.lr,
         )
         self.gen = torch.Generator().manual_seed(cfg.seed + 7919)
-        # one team of environments per trained size (``mixed_sizes``); team 0 is the task's,
-        # seeded as a single-size run is
+        # one team per trained size (``mixed_sizes``), taken in turn by the iterations; team 0
+        # is the task's, seeded as a single-size run is
+        B = cfg.run.num_envs
         self.teams = [
-            self._new_team(e, cfg.seed + 104_729 * k) for k, e in enumerate(cfg.team_envs)
+            Team.new(e, B, cfg.seed + 104_729 * k, self.policy, self.value)
+            for k, e in enumerate(cfg.team_envs)
         ]
-        self._team = 0
-        self._load(0)
+        self.team = self.teams[0]  # the last rollout's (its episode figures: ``stats``)
+        self.teacher = Teacher(cfg) if cfg.teacher is not None else None
         self.iteration = 0
         self.env_steps = 0
 
-    def _new_team(self, env_cfg, seed: int) -> dict:
-        B, N = self.cfg.run.num_envs, env_cfg.n_agents
-        env = ResourceEnv(env_cfg, batch_size=B, seed=seed)
-        return {
-            "env": env, "obs": env.observe(), "x_pi": self.policy.initial_state(B, N),
-            "x_v": self.value.initial_state(B, N), "first": torch.ones(B, dtype=torch.bool),
-            "stats": EpisodeStats(B),
-        }  # fmt: skip
+    @property
+    def env(self) -> ResourceEnv:
+        """The current team's environments."""
+        return self.team.env
 
-    def _use(self, k: int) -> None:
-        """Make team ``k`` the current one, saving the current one's rollout state first."""
-        cur = self.teams[self._team]
-        cur.update(obs=self.obs, x_pi=self.x_pi, x_v=self.x_v, first=self.first)
-        self._load(k)
-
-    def _load(self, k: int) -> None:
-        """Team ``k``'s state as the current one (``env``, ``obs``, the recurrent states,
-        ``first`` and ``stats`` are always the current team's)."""
-        t = self.teams[k]
-        self.env, self.obs, self.stats = t["env"], t["obs"], t["stats"]
-        self.x_pi, self.x_v, self.first = t["x_pi"], t["x_v"], t["first"]
-        self._team = k
+    @property
+    def stats(self) -> EpisodeStats:
+        """The current team's episode figures."""
+        return self.team.stats
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> tuple[dict[str, torch.Tensor], dict]:
         """Everything the run depends on, for an exact resume: weights, Adam moments, RNG
-        states, the environments' state and the recurrent team states."""
+        states, and each team's environments, recurrent states and running episode sums."""
         opt_t, opt_meta = optimizer_to_flat(self.opt)
-        self._use(self._team)  # the current team's state into its dict
         t = {
             **prefixed("policy", self.policy.state_dict()),
             **prefixed("value", self.value.state_dict()),
@@ -101,12 +127,8 @@ class PPOTrainer:
             "trainer.gen": self.gen.get_state(),
             "trainer.torch_rng": torch.get_rng_state(),
         }
-        for k, team in enumerate(self.teams):  # team 0 under the single-size run's names
-            env, tr = ("env", "trainer") if k == 0 else (f"team{k}.env", f"team{k}")
-            t.update(prefixed(env, team["env"].state_dict()))
-            t.update({f"{tr}.x_pi": team["x_pi"], f"{tr}.x_v": team["x_v"],
-                      f"{tr}.first": team["first"]})  # fmt: skip
-            t.update(prefixed(tr, team["stats"].state_tensors()))
+        for k, team in enumerate(self.teams):
+            t.update(team.state_dict(*_team_keys(k)))
         return t, {"optimizer": opt_meta}
 
     def load_state_dict(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
@@ -116,13 +138,7 @@ class PPOTrainer:
         self.gen.set_state(tensors["trainer.gen"])
         torch.set_rng_state(tensors["trainer.torch_rng"])
         for k, team in enumerate(self.teams):
-            env, tr = ("env", "trainer") if k == 0 else (f"team{k}.env", f"team{k}")
-            team["env"].load_state_dict(unprefixed(env, tensors))
-            team["x_pi"], team["x_v"] = tensors[f"{tr}.x_pi"], tensors[f"{tr}.x_v"]
-            team["first"] = tensors[f"{tr}.first"]
-            team["stats"].load_state_tensors(unprefixed(tr, tensors))
-            team["obs"] = team["env"].observe()
-        self._load(self._team)  # the loaded state becomes the current team's
+            team.load_state_dict(tensors, *_team_keys(k))
 
     def status(self) -> dict[str, float]:
         return {}
@@ -130,67 +146,47 @@ class PPOTrainer:
     # ------------------------------------------------------------------ rollout
     @torch.no_grad()
     def collect(self) -> Rollout:
-        """Roll the policy out for ``run.steps_per_env`` steps of every environment."""
-        self._use(self.iteration % len(self.teams))  # mixed sizes: this iteration's team
+        """Roll the policy out for ``run.steps_per_env`` steps of every environment of this
+        iteration's team (mixed sizes: the teams in turn)."""
+        self.team = self.teams[self.iteration % len(self.teams)]
         with self.policy.frozen(), self.value.frozen():
-            return self._collect(self.cfg.run.steps_per_env)
+            return self._collect(self.team, self.cfg.run.steps_per_env)
 
-    def _collect(self, T: int) -> Rollout:
-        env = self.env
-        seq, acts, logps, vals, rews, terms, truncs, firsts = [], [], [], [], [], [], [], []
-        xs_pi, xs_v, final_v, labels, moves = [], [], [], [], []
-        guided = self.imitation_coef() > 0
-        target = self.cfg.ppo.imitation_target
-        want_c, want_a = guided and target != "action", guided and target != "consumer"
-        # a fresh expert per rollout: its slot cache starts empty at every iteration, so a
-        # resumed run labels exactly as an uninterrupted one
-        expert = Expert(env.cfg) if want_a else None
+    def _collect(self, team: Team, T: int) -> Rollout:
+        label = None
+        if self.teacher is not None and self.imitation_coef() > 0:
+            label = self.teacher.labeller(team.env.cfg)
+        steps = []
         for _ in range(T):
-            obs = self.obs
-            if want_c:  # the teacher's consumer for the state the student acts in
-                labels.append(env.assignment.clone())
-            if expert is not None:  # the expert's velocity in that state
-                moves.append(expert.act(env))
-            seq.append(obs)
-            xs_pi.append(self.x_pi)
-            xs_v.append(self.x_v)
-            firsts.append(self.first)
-            pout, x_pi, _ = self.policy(obs, self.x_pi)
-            v, x_v = self._value(obs, self.x_v)
-            z = pout.sample(torch.randn(pout.mean.shape, generator=self.gen))
-            logps.append(pout.log_prob(z))
-            acts.append(z)
-            vals.append(v)
-            obs, r, term, trunc, info = env.step(clip_velocity(z, self.cfg.env.v_max))
-            rews.append(learned_reward(r, self.spec.reward))
-            terms.append(term)
-            truncs.append(trunc)
-            self.stats.add(r, info)
-            done = term | trunc
-            fv = torch.zeros_like(v)
-            if done.any():
-                fv = self._value(obs, x_v)[0] * done.unsqueeze(-1)
-                self.stats.finish(done, info, env)
-                obs = env.reset_where(done)
-                x_pi = LGTCNet.reset_state(x_pi, done)
-                x_v = LGTCNet.reset_state(x_v, done)
-            final_v.append(fv)
-            self.obs, self.x_pi, self.x_v, self.first = obs, x_pi, x_v, done
-        last_v = self._value(self.obs, self.x_v)[0]
-        values = torch.stack(vals)
-        done_all = (torch.stack(terms) | torch.stack(truncs)).unsqueeze(-1)  # [T, B, 1]
-        nxt = torch.cat([values[1:], last_v.unsqueeze(0)])
-        next_values = torch.where(done_all, torch.stack(final_v), nxt)
-        self.env_steps += T * env.B
-        stacked = Obs.stack(seq)
-        return Rollout(
-            obs=stacked, actions=torch.stack(acts), logp=torch.stack(logps), values=values,
-            next_values=next_values, rewards=torch.stack(rews), terminated=torch.stack(terms),
-            truncated=torch.stack(truncs), first=torch.stack(firsts), valid=stacked.active,
-            x_pi=torch.stack(xs_pi), x_v=torch.stack(xs_v),
-            teacher=torch.stack(labels) if want_c else None,
-            teacher_action=torch.stack(moves) if want_a else None,
+            # the teacher's labels of the state the student acts in
+            steps.append(self._step(team, label(team.env) if label else (None, None)))
+        self.env_steps += T * team.env.B
+        return Rollout.stack(steps, self._value(team.obs, team.x_v)[0])
+
+    def _step(self, team: Team, labels: Labels) -> Step:
+        """One batched step of ``team``: act, step the environments, reset those whose
+        episode ended (and the recurrent states there); the step as stored."""
+        env, obs = team.env, team.obs
+        pout, x_pi, _ = self.policy(obs, team.x_pi)
+        v, x_v = self._value(obs, team.x_v)
+        z = pout.sample(torch.randn(pout.mean.shape, generator=self.gen))
+        nxt, r, term, trunc, info = env.step(clip_velocity(z, self.cfg.env.v_max))
+        team.stats.add(r, info)
+        done = term | trunc
+        fv = torch.zeros_like(v)
+        if done.any():
+            fv = self._value(nxt, x_v)[0] * done.unsqueeze(-1)
+            team.stats.finish(done, info, env)
+            nxt = env.reset_where(done)
+            x_pi, x_v = LGTCNet.reset_state(x_pi, done), LGTCNet.reset_state(x_v, done)
+        step = Step(
+            obs=obs, x_pi=team.x_pi, x_v=team.x_v, first=team.first, actions=z,
+            logp=pout.log_prob(z), values=v, rewards=learned_reward(r, self.spec.reward),
+            terminated=term, truncated=trunc, final_values=fv, teacher=labels[0],
+            teacher_action=labels[1],
         )  # fmt: skip
+        team.obs, team.x_pi, team.x_v, team.first = nxt, x_pi, x_v, done
+        return step
 
     def _scalar_value(self, out: torch.Tensor, aux) -> torch.Tensor:
         """``[.., N]`` per-agent value. MOMAPPO: the vector critic ``[.., N, M]`` (one value per
@@ -204,13 +200,9 @@ class PPOTrainer:
 
     # ------------------------------------------------------------------ update
     def imitation_coef(self) -> float:
-        """Weight of the imitation term in this iteration's update: ``ppo.imitation_coef``
-        decaying linearly to 0 over ``ppo.imitation_steps`` environment steps (counted at the
-        start of the iteration); 0 without a teacher."""
-        if self.cfg.teacher is None:
-            return 0.0
-        p, done = self.cfg.ppo, self.iteration * self.cfg.run.iteration_steps
-        return p.imitation_coef * max(0.0, 1.0 - done / p.imitation_steps)
+        """Weight of the imitation term in this iteration's update (``Teacher.coef``); 0
+        without a teacher."""
+        return 0.0 if self.teacher is None else self.teacher.coef(self.iteration)
 
     def learning_rate(self) -> float:
         """The learning rate of the coming update (``PPOConfig.anneal_lr``)."""
@@ -243,30 +235,30 @@ class PPOTrainer:
 
     def _minibatch(self, mb: Rollout) -> dict[str, float]:
         """One gradient step on sequences ``mb`` (fields ``[L, b, ...]``), replayed from the
-        states stored at their first step."""
+        states stored at their first step: the clipped surrogate, the value loss, the
+        method's regularizer, the entropy bonus and, while its weight lasts, the teacher's
+        imitation loss."""
         p = self.cfg.ppo
         assert mb.advantages is not None and mb.returns is not None
         pout, _, aux_pi = self.policy.forward_sequence(mb.obs, mb.x_pi[0], mb.first)
         vout, _, aux_v = self.value.forward_sequence(mb.obs, mb.x_v[0], mb.first)
         v = self._scalar_value(vout, aux_v)
         valid = mb.valid
-        logp = pout.log_prob(mb.actions)
-        pg, dpg = clipped_surrogate(logp, mb.logp, mb.advantages, p.clip, valid)
+        pg, dpg = clipped_surrogate(
+            pout.log_prob(mb.actions), mb.logp, mb.advantages, p.clip, valid
+        )
         vl, dv = value_loss(v, mb.returns, valid)
         ent = (pout.entropy() * valid).sum() / valid.sum().clamp_min(1)
         reg = torch.zeros(())
         if self.spec.regularizer:
             reg = self.policy.regularizer(aux_pi) + self.value.regularizer(aux_v)
         loss = pg + vl + p.reg_alpha * reg - p.ent_coef * ent
-        coef, nan = self.imitation_coef(), torch.full((), float("nan"))
-        il, al, agree = torch.zeros(()), torch.zeros(()), nan
-        if mb.teacher is not None and coef > 0:
-            il, dil = attention_imitation(aux_pi.xi, mb.teacher, valid)
-            agree = dil["agreement"]
-        if mb.teacher_action is not None and coef > 0:
-            al, _ = action_imitation(pout.mean, mb.teacher_action, valid, self.cfg.env.v_max)
-        if coef > 0:
-            loss = loss + coef * (il + al)
+        coef = self.imitation_coef()
+        imitation = {"imitation_loss": 0.0, "action_imitation_loss": 0.0,
+                     "teacher_agreement": float("nan")}  # fmt: skip
+        if self.teacher is not None and coef > 0:
+            il, imitation = self.teacher.loss(pout, aux_pi, mb)
+            loss = loss + coef * il
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         gn_pi = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), p.max_grad_norm)
@@ -277,9 +269,7 @@ class PPOTrainer:
             "entropy": ent.item(), "grad_norm_policy": gn_pi.item(), "grad_norm_value": gn_v.item(),
             "approx_kl": dpg["approx_kl"].item(), "clip_frac": dpg["clip_frac"].item(),
             "explained_variance": dv["explained_variance"].item(),
-            "action_std": pout.std.mean().item(), "imitation_coef": coef,
-            "imitation_loss": il.item(), "action_imitation_loss": al.item(),
-            "teacher_agreement": agree.item(),
+            "action_std": pout.std.mean().item(), "imitation_coef": coef, **imitation,
         }  # fmt: skip
 
 
