@@ -32,6 +32,23 @@ def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
     return path
 
 
+def format_steps(x: float, _pos: object = None) -> str:
+    """A count of environment steps as a short tick label: ``0``, ``500``, ``250k``,
+    ``1.5M`` (full numbers such as ``300000`` crowd the axis until they run together)."""
+    for scale, unit in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if abs(x) >= scale:
+            return f"{x / scale:.4g}{unit}"
+    return f"{x:.4g}"
+
+
+def steps_axis(axis) -> None:
+    """Label a matplotlib axis (``ax.xaxis``) that counts environment steps with
+    ``format_steps``."""
+    from matplotlib.ticker import FuncFormatter
+
+    axis.set_major_formatter(FuncFormatter(format_steps))
+
+
 def read_progress(path: str | Path) -> dict[str, list[float]]:
     """Columns of a ``progress.csv``; empty cells become NaN."""
     cols: dict[str, list[float]] = {}
@@ -73,6 +90,7 @@ def learning_curve(
         ylim=(0, 1.05),
     )
     for ax in (ax_r, ax_d):
+        steps_axis(ax.xaxis)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     return save_figure(fig, path)
@@ -82,26 +100,20 @@ def bar_chart(
     values: Mapping[str, float], errors: Mapping[str, float] | None, path: str | Path,
     ylabel: str = "demand satisfied", title: str = "",
 ) -> Path:  # fmt: skip
-    """A bar per method with optional error bars (std)."""
+    """A bar per method with optional error bars (std), each labelled with its value above
+    its error bar."""
     names: Sequence[str] = list(values)
     fig, ax = plt.subplots(figsize=(1.6 + 1.3 * len(names), 3.6))
-    err = [errors.get(n, 0.0) for n in names] if errors else None
-    bars = ax.bar(
-        names,
-        [values[n] for n in names],
-        yerr=err,
-        capsize=4,
-        color=plt.cm.tab10.colors[: len(names)],
-    )
-    for b, n in zip(bars, names):
-        ax.text(
-            b.get_x() + b.get_width() / 2,
-            b.get_height(),
-            f"{values[n]:.3f}",
-            ha="center",
-            va="bottom",
-            fontsize=8,
-        )
+    err = [errors.get(n, 0.0) for n in names] if errors else [0.0] * len(names)
+    heights = [values[n] for n in names]
+    bars = ax.bar(names, heights, yerr=err if errors else None, capsize=4,
+                  color=plt.cm.tab10.colors[: len(names)])  # fmt: skip
+    for b, h, e in zip(bars, heights, err):
+        top = h + e if h >= 0 else h - e
+        ax.annotate(f"{h:.3f}", (b.get_x() + b.get_width() / 2, top), xytext=(0, 3 if h >= 0 else -3),
+                    textcoords="offset points", ha="center", va="bottom" if h >= 0 else "top",
+                    fontsize=8)  # fmt: skip
+    ax.margins(y=0.12)  # room for the labels above the highest error bar
     ax.set(ylabel=ylabel, title=title)
     ax.grid(axis="y", alpha=0.3)
     return save_figure(fig, path)
