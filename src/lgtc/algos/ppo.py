@@ -153,13 +153,13 @@ class PPOTrainer:
             return self._collect(self.team, self.cfg.run.steps_per_env)
 
     def _collect(self, team: Team, T: int) -> Rollout:
+        """``T`` steps of every environment of ``team``, labelled by the teacher while its
+        weight lasts."""
         label = None
         if self.teacher is not None and self.imitation_coef() > 0:
             label = self.teacher.labeller(team.env.cfg)
-        steps = []
-        for _ in range(T):
-            # the teacher's labels of the state the student acts in
-            steps.append(self._step(team, label(team.env) if label else (None, None)))
+        # the teacher labels the state the student acts in, before it acts
+        steps = [self._step(team, label(team.env) if label else (None, None)) for _ in range(T)]
         self.env_steps += T * team.env.B
         return Rollout.stack(steps, self._value(team.obs, team.x_v)[0])
 
