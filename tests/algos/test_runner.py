@@ -76,20 +76,27 @@ def test_extending_is_checked(tiny_config, tmp_path):
 
 def test_training_time_leaves_out_the_hook(tmp_path, tiny_config):
     """``wall_s`` / ``cpu_s`` count the iterations only: time spent in ``on_iteration`` (an
-    evaluation, say) is not training time."""
+    evaluation, say) is not training time.
+
+    No bound on how fast an iteration is (a loaded machine makes any such bound flaky): the
+    training time between the first and the last hook call must fit in the time that passed
+    between them less the middle hook call, which it would exceed if the hook were counted."""
     import time
 
     seen: list[tuple[float, float]] = []
+    spans: list[tuple[float, float, float, float]] = []  # wall and CPU at each hook's start / end
 
     def slow_hook(tr, logs):
         seen.append((logs["wall_s"], logs["cpu_s"]))
-        t = time.process_time()
+        w, t = time.perf_counter(), time.process_time()
         while time.process_time() - t < 1.0:  # busy: CPU and wall time both pass
             pass
+        spans.append((w, t, time.perf_counter(), time.process_time()))
 
     train(tiny_config(tmp_path / "a", total=3 * 64), on_iteration=slow_hook)
     assert len(seen) == 3
     (w0, c0), (w2, c2) = seen[0], seen[-1]
-    # Two 1-second hook calls lie between the first and the last iteration's figures; two tiny
-    # iterations take a small fraction of that.
-    assert 0 < w2 - w0 < 1.0 and 0 < c2 - c0 < 1.0
+    (_, _, w_end0, c_end0), (w_s1, c_s1, w_e1, c_e1), (w_s2, c_s2, _, _) = spans
+    # the trainer's clocks are the same clocks; 1 ms of slack for the float sums
+    assert 0 < w2 - w0 <= (w_s2 - w_end0) - (w_e1 - w_s1) + 1e-3
+    assert 0 < c2 - c0 <= (c_s2 - c_end0) - (c_e1 - c_s1) + 1e-3
