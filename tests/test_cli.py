@@ -1,13 +1,19 @@
-"""The command line: flags that would be silently ignored are refused, and a run trained,
-extended and resumed through ``lgtc train``."""
+"""The command line: a flag of the other algorithm section cannot parse, flags with
+``--resume`` are refused, errors are one line, and a run trained, extended and resumed through
+``lgtc train``."""
 
 from __future__ import annotations
 
+import errno
 import json
+import re
+from pathlib import Path
 
 import pytest
 
-from lgtc.cli import check_train_flags, main
+from lgtc.algos import PPOConfig, TrainConfig
+from lgtc.cli import UserError, main, parse_train
+from lgtc.env import EnvConfig
 
 
 @pytest.fixture
@@ -18,26 +24,46 @@ def tiny(tiny_flags) -> list[str]:
 @pytest.mark.parametrize(
     ("args", "why"),
     [
-        (["--algo", "vdn-sac", "--ppo.lr", "1e-3"], "--ppo.lr is a setting of the ppo methods; algo vdn-sac"),
-        (["--algo=qmix-sac", "--ppo.epochs=2"], "--ppo.epochs is a setting of the ppo"),
-        (["--sac.alpha", "0.1"], "--sac.alpha is a setting of the sac methods; algo lgtc-ippo"),
-        (["--resume", "runs/a", "--ppo.lr", "1e-3"], "--ppo.lr cannot be given with --resume"),
+        (["sac", "--algo", "vdn-sac", "--ppo.lr", "1e-3"], "Unrecognized or misplaced options: --ppo.lr"),
+        (["sac", "--algo=qmix-sac", "--ppo.epochs=2"], "--ppo.epochs"),
+        (["--sac.alpha", "0.1"], "Unrecognized or misplaced options: --sac.alpha"),
+        (["--algo", "vdn-sac"], "invalid choice 'vdn-sac' for argument '--algo'"),
+        (["--resume", "runs/a", "--ppo.lr", "2e-3"], "--ppo.lr cannot be given with --resume"),
         (["--resume=runs/a", "--algo", "ippo"], "--algo cannot be given with --resume"),
+        (["--resume", "runs/a", "sac"], "--algo cannot be given with --resume"),
         (["--extend-to", "100"], "--extend-to extends a finished run: give it with --resume"),
+        (["--seed", "1", "--preset", "paper"], "--preset NAME must be the first flag"),
     ],
 )  # fmt: skip
-def test_ignored_flags_are_refused_with_a_message(args, why, capsys):
-    assert why in check_train_flags(args)
+def test_flags_of_the_other_section_or_with_resume_do_not_parse(args, why, capsys):
+    with pytest.raises(UserError, match=re.escape(why)):
+        parse_train(args)
     with pytest.raises(SystemExit) as e:
         main(["train", *args])
     assert e.value.code == 2
-    assert capsys.readouterr().err == f"lgtc: error: {check_train_flags(args)}\n"
+    err = capsys.readouterr().err
+    assert err.startswith("lgtc: error: ") and why in err and err.count("\n") == 1
 
 
 def test_the_flags_a_method_reads_are_accepted():
-    assert check_train_flags(["--algo", "vdn-sac", "--sac.lr", "1e-3", "--run.total-steps", "64"]) is None  # fmt: skip
-    assert check_train_flags(["--ppo.lr", "1e-3", "--env.n-agents", "5"]) is None
-    assert check_train_flags(["--resume", "runs/a", "--extend-to", "128"]) is None
+    a, _ = parse_train(["sac", "--algo", "vdn-sac", "--sac.lr", "1e-3", "--run.total-steps", "64"])
+    assert (a.cfg.algo, a.cfg.sac.lr, a.cfg.run.total_steps) == ("vdn-sac", 1e-3, 64)
+    a, _ = parse_train(["--ppo.lr", "2e-3", "--env.n-agents", "5"])  # ppo: named or not
+    b, _ = parse_train(["ppo", "--ppo.lr", "2e-3", "--env.n-agents", "5"])
+    assert a == b and a.cfg == TrainConfig(ppo=PPOConfig(lr=2e-3), env=EnvConfig(n_agents=5))
+    a, _ = parse_train(["--resume", "runs/a", "--extend-to", "128", "--seed", "0"])  # unchanged
+    assert (a.resume, a.extend_to, a.cfg) == ("runs/a", 128, TrainConfig())
+
+
+def test_train_help_states_the_rules_and_table_one_names(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["train", "--help"])
+    assert e.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    for rule in ("--preset NAME must come first", "a flag of the other section cannot parse",
+                 "rollout 6144 is --run.iteration-steps", "batch 64 is --ppo.batch-size counted "
+                 "in chunks"):  # fmt: skip
+        assert rule in text.replace("``", ""), rule
 
 
 def test_train_extend_and_resume_from_the_command_line(tmp_path, capsys, tiny):
@@ -79,9 +105,11 @@ def test_user_errors_are_one_line_and_exit_2(tmp_path, capsys):
     (bad / "meta.json").write_text("{")
     (bad.parent / "latest").write_text(bad.name + "\n")
     assert "meta.json is corrupt or truncated" in _fails(capsys, ["eval", str(tmp_path / "bad")])
-    assert "unrecognized arguments: --frobnicate 3" in _fails(
+    assert "Unrecognized options: --frobnicate, 3 (see --help)" in _fails(
         capsys, ["train", "--frobnicate", "3"]
     )
+    for argv in (["frobnicate", "--help"], ["frobnicate"], ["experiment", "nope", "--help"]):
+        assert "unknown command" in _fails(capsys, argv)
     from lgtc.checkpoint import CheckpointError
 
     with pytest.raises(CheckpointError, match="corrupt"):  # --debug: the exception itself
@@ -132,6 +160,55 @@ def test_eval_warns_when_the_task_is_not_the_trained_one_and_render_shows_progre
     err = capsys.readouterr().err
     assert "episode: 100%" in err and "12/12" in err and "frames -> ep.gif: 100%" in err
     assert (tmp_path / "ep.gif").stat().st_size > 0
+
+
+def test_a_checkpoint_that_disagrees_with_its_meta_is_one_line(tmp_path, capsys, tiny):
+    run = tmp_path / "run"
+    main(["train", "--algo", "ippo", "--run.total-steps", "32", "--run-dir", str(run), *tiny])
+    capsys.readouterr()
+    ck = run / "checkpoints" / (run / "checkpoints" / "latest").read_text().strip()
+    meta = json.loads((ck / "meta.json").read_text())
+    for section, key, value in (("model", "feat_dim", 12), ("model", "n_kinds", 3)):
+        bad = json.loads(json.dumps(meta))
+        bad["config"][section][key] = value
+        if key == "n_kinds":  # the task must agree with the network (TrainConfig checks it)
+            bad["config"]["env"][key] = value
+        (ck / "meta.json").write_text(json.dumps(bad))
+        err = _fails(capsys, ["eval", str(run), "--episodes", "1", "--no-baselines"])
+        trained = meta["config"]["model"][key]
+        assert err == (
+            f"lgtc: error: checkpoint {ck} does not match its meta.json: the config says "
+            f"model.{key}={value} but the policy tensors were made with model.{key}={trained}"
+        )
+
+
+def test_a_failed_checkpoint_write_is_one_line_and_keeps_the_previous(
+    tmp_path, capsys, tiny, monkeypatch
+):
+    import lgtc.checkpoint as checkpoint
+
+    run = tmp_path / "run"
+    argv = ["train", "--algo", "ippo", "--run.total-steps", "32", "--run-dir", str(run), *tiny]
+    main(argv)
+    capsys.readouterr()
+    before = (run / "checkpoints" / "latest").read_text().strip()
+
+    def full_disk(tensors, path):
+        Path(path).write_bytes(b"partial")
+        raise OSError(errno.ENOSPC, "No space left on device", path)
+
+    monkeypatch.setattr(checkpoint, "save_file", full_disk)
+    with pytest.raises(SystemExit) as e:
+        main(["train", "--resume", str(run), "--extend-to", "64"])
+    err = capsys.readouterr().err
+    assert e.value.code == 1 and err.count("\n") == 1
+    ck = run / "checkpoints"
+    assert err == (
+        f"lgtc: error: could not write checkpoint {ck / 'step_0000000002'}: No space left on "
+        f"device (errno {errno.ENOSPC}); the previous checkpoint {ck / before} is intact\n"
+    )
+    assert (ck / "latest").read_text().strip() == before
+    assert sorted(p.name for p in ck.iterdir()) == sorted(["latest", "best", before])
 
 
 def test_compare_takes_a_preset_and_ray_without_an_address(monkeypatch):

@@ -26,7 +26,13 @@ FORMAT = "lgtc-checkpoint-v1"
 
 
 class CheckpointError(RuntimeError):
-    """A checkpoint is missing, truncated, corrupt or of an unknown format."""
+    """A checkpoint is missing, truncated, corrupt, of an unknown format, or disagrees with its
+    config."""
+
+
+class CheckpointWriteError(CheckpointError):
+    """A checkpoint could not be written (a full disk, a read-only file system...); the
+    previous checkpoint is intact."""
 
 
 def _umask() -> int:
@@ -61,11 +67,18 @@ def atomic_write_text(path: str | Path, text: str) -> None:
 def save_checkpoint(
     run_dir: str | Path, step: int, tensors: dict[str, torch.Tensor], meta: dict[str, Any]
 ) -> Path:
-    """Save a checkpoint for ``step`` under ``run_dir/checkpoints`` and point ``latest`` at it."""
+    """Save a checkpoint for ``step`` under ``run_dir/checkpoints`` and point ``latest`` at it.
+
+    A failed write (``OSError``, or safetensors' error for one, e.g. ``File too large``) raises
+    ``CheckpointWriteError`` naming the path and the error; the temporary directory is removed
+    and ``latest`` still names the previous checkpoint."""
     root = Path(run_dir) / "checkpoints"
-    root.mkdir(parents=True, exist_ok=True)
     final = root / f"step_{step:010d}"
-    tmp = Path(tempfile.mkdtemp(dir=root, prefix=f".{final.name}.", suffix=".tmp"))
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=root, prefix=f".{final.name}.", suffix=".tmp"))
+    except OSError as e:
+        raise _write_error(root, final, e) from e
     try:
         save_file(
             {k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp / TENSORS)
@@ -74,11 +87,33 @@ def save_checkpoint(
         if final.exists():
             shutil.rmtree(final)
         publish(tmp, final, directory=True)
+    except (OSError, SafetensorError) as e:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise _write_error(root, final, e) from e
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    atomic_write_text(root / "latest", final.name + "\n")
+    try:
+        atomic_write_text(root / "latest", final.name + "\n")
+    except OSError as e:
+        raise _write_error(root, final, e) from e
     return final
+
+
+def _write_error(root: Path, final: Path, e: BaseException) -> CheckpointWriteError:
+    """The one-line report of a failed write of checkpoint ``final``."""
+    why = f"{e.strerror} (errno {e.errno})" if isinstance(e, OSError) and e.strerror else str(e)
+    latest = root / "latest"
+    try:
+        prev = latest.read_text().strip() if latest.is_file() else None
+    except OSError:
+        prev = None
+    kept = (
+        f"the previous checkpoint {root / prev} is intact"
+        if prev
+        else "no earlier checkpoint of this run exists"
+    )
+    return CheckpointWriteError(f"could not write checkpoint {final}: {why}; {kept}")
 
 
 def resolve_checkpoint(path: str | Path) -> Path:

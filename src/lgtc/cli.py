@@ -2,137 +2,223 @@
 sweep} --help``, ``lgtc experiment {compare,scaling,clustering,discharge,report,replot} --help``
 and ``lgtc deploy sim --help``.
 
-A user error (a bad flag value, a missing or corrupt run directory, N < M, a run directory
-that already holds a run) prints one line, ``lgtc: error: ...``, and exits with status 2;
-``--debug`` (anywhere on the line) shows the traceback instead.
+A user error (a bad flag value, an unknown command, a missing or corrupt run directory, N < M,
+a run directory that already holds a run) prints one line, ``lgtc: error: ...``, and exits
+with status 2; a failed checkpoint write prints one line and exits with status 1; ``--debug``
+(anywhere on the line) shows the traceback instead. Each command line is parsed first (tyro's
+messages reduced to one line), then run.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
+import io
+import re
 import sys
-import time
-from typing import Annotated
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Annotated, Any
 
 import tyro
 
 from lgtc.algos.config import TrainConfig
-from lgtc.algos.registry import ALGOS, TRAINER_NAMES
+from lgtc.configio import to_dict
 
-#: Flags ``train --resume`` accepts besides itself (a resumed run keeps its own config).
-_RESUME_FLAGS = ("--resume", "--extend-to", "--extend_to", "--eval-episodes", "--eval_episodes")
 #: Seed of the evaluation episodes of ``lgtc train`` (the same at every checkpoint).
 TRAIN_EVAL_SEED = 10_000
 
-
-def make_train_command(default: TrainConfig):
-    """The ``train`` subcommand with ``default`` as the config every flag overrides."""
-
-    def train_command(
-        cfg: Annotated[TrainConfig, tyro.conf.arg(name="")] = default,
-        resume: str | None = None,
-        extend_to: int | None = None,
-        overwrite: bool = False,
-        eval_episodes: int = 10,
-    ) -> None:
-        """Train any method (lgtc-ippo, ippo, momappo, vdn-sac, qmix-sac). Every config field is
-        a flag (``--env.n-agents``, ``--run.total-steps``, ``--model.unfolds``...); the flags of
-        ``--ppo.*`` are for the PPO methods and ``--sac.*`` for the SAC ones. ``--preset NAME``
-        (first) starts from a named recipe instead of the default: ``paper`` is the paper's
-        network with Table I's settings (``lgtc.algos.presets``).
-
-        ``--resume RUN_DIR`` continues a run from its latest checkpoint with the run's own config
-        (any other flag is then an error), bit for bit; ``--extend-to STEPS`` with it first raises
-        the run's ``total_steps`` to STEPS, to extend a finished run. A run directory that
-        already holds a run is refused unless ``--overwrite`` (which replaces it).
-
-        At every checkpoint the deterministic policy is evaluated on ``--eval-episodes``
-        fixed-seed episodes (0: none); the metrics are logged (``eval/*``) and their demand
-        satisfied ranks ``checkpoints/best``."""
-        from lgtc.algos.runner import train
-        from lgtc.eval.policy import evaluator
-
-        if eval_episodes < 0:
-            raise ValueError(f"eval_episodes={eval_episodes} is invalid: accepted values are >= 0")
-        ev = evaluator(eval_episodes, TRAIN_EVAL_SEED) if eval_episodes else None
-        tr = train(
-            None if resume else cfg, resume=resume, extend_to=extend_to, overwrite=overwrite,
-            evaluate=ev,
-        )  # fmt: skip
-        where = resume or cfg.run_dir
-        print(f"done: {tr.iteration} iterations, {tr.env_steps} env steps; run in {where}")
-
-    return train_command
+_TRAIN_DOC = """Train any method: lgtc-ippo (the default), ippo, momappo (the PPO section,
+``lgtc train [ppo] --algo NAME --ppo.*``) or vdn-sac, qmix-sac (``lgtc train sac --algo NAME
+--sac.*``). Every config field is a flag (``--env.n-agents``, ``--run.total-steps``,
+``--model.unfolds``...). Rules: ``--preset NAME`` must come first (``default``, ``guided`` or
+``paper``: the recipe every other flag overrides; ``paper`` is the paper's network with Table
+I's settings); the algorithm section is a union, so a flag of the other section cannot parse
+(``--ppo.lr`` after ``sac``); the PPO section's flags may be given without naming ``ppo``.
+Table I's names: its rollout 6144 is ``--run.iteration-steps`` (over ``--run.num-envs``
+environments), its batch 64 is ``--ppo.batch-size`` counted in chunks of ``--ppo.chunk-len``
+steps of one environment (not in transitions), its epochs ``--ppo.epochs``."""
 
 
-train_command = make_train_command(TrainConfig())
+@dataclass(frozen=True)
+class TrainArgs:
+    """``lgtc train``: see ``_TRAIN_DOC`` (the command's help)."""
+
+    cfg: Annotated[TrainConfig, tyro.conf.arg(name="")] = field(default_factory=TrainConfig)
+    resume: str | None = None
+    """Continue the run in this directory from its latest checkpoint with the run's own config
+    (a flag that changes the config is then refused), bit for bit."""
+    extend_to: int | None = None
+    """With ``--resume``: first raise the run's ``total_steps`` to this, to extend a finished
+    run."""
+    overwrite: bool = False
+    """Replace a run directory that already holds a run (refused otherwise)."""
+    eval_episodes: int = 10
+    """At every checkpoint, evaluate the deterministic policy on this many fixed-seed episodes
+    (0: none); the metrics are logged (``eval/*``) and their demand satisfied ranks
+    ``checkpoints/best``."""
 
 
-def pop_preset(args: list[str]) -> tuple[TrainConfig, list[str]]:
-    """``--preset NAME`` (or ``--preset=NAME``) taken out of ``train``'s arguments: the preset's
-    config and the remaining arguments. Without it, the default config."""
+class UserError(Exception):
+    """A mistake in the command line or its inputs, reported in one line (exit status 2)."""
+
+
+def one_line(text: str) -> str:
+    """tyro's boxed message (drawn with box characters, or with dashes off a terminal) as one
+    line: the first paragraph under the title, the "Error parsing" preamble dropped."""
+    text = re.sub(r"\x1b\[[0-9;]*m", "", text)  # colors, if any
+    rows = [ln.strip().strip("│╭╮╰╯").strip() for ln in text.splitlines()]
+    rows = rows[next((i for i, r in enumerate(rows) if r), len(rows)) :]
+    if not rows:
+        return "invalid command line (see --help)"
+
+    def rule(r: str) -> bool:
+        return len(r) > 3 and set(r) <= set("─-")
+
+    i = 1
+    while i < len(rows) and rule(rows[i]):
+        i += 1
+    body = []
+    while i < len(rows) and rows[i] and not rule(rows[i]):
+        body.append(rows[i])
+        i += 1
+    msg = " ".join(" ".join(body or [rows[0].strip("─ ")]).split())
+    if msg.startswith("Error parsing "):
+        what, _, rest = msg[len("Error parsing ") :].partition(": ")
+        msg = f"{what}: {rest}" if what.startswith("-") else rest
+    return f"{msg} (see --help)" if "Unrecognized" in msg or "Missing" in msg else msg
+
+
+def parse(f: Any, args: list[str], prog: str, **kw: Any) -> Any:
+    """``tyro.cli(f, args=args)`` whose parse errors raise ``UserError`` with one line."""
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err):
+            return tyro.cli(f, args=args, prog=prog, **kw)
+    except SystemExit as e:
+        if e.code in (0, None):
+            raise
+        raise UserError(one_line(err.getvalue())) from None
+
+
+def deferred(fn: Callable) -> Callable:
+    """``fn`` with the same signature, returning ``lambda: fn(...)``: tyro parses its
+    arguments, the command runs after the parse (outside ``parse``'s error handling)."""
+
+    @functools.wraps(fn)
+    def parse_only(*args: Any, **kw: Any) -> Callable[[], Any]:
+        return lambda: fn(*args, **kw)
+
+    return parse_only
+
+
+def run_group(prog: str, commands: dict[str, Callable], args: list[str], **kw: Any) -> Any:
+    """Parse ``prog SUBCOMMAND ARGS``, then run the subcommand; an unknown subcommand (with or
+    without ``--help``) is a ``UserError``."""
+    if args and not args[0].startswith("-") and args[0] not in commands:
+        raise UserError(
+            f"unknown command {prog} {args[0]!r}: accepted values are {tuple(commands)}"
+        )
+    err = io.StringIO()
+    cli = tyro.extras.subcommand_cli_from_dict
+    try:
+        with contextlib.redirect_stderr(err):
+            thunk = cli({k: deferred(v) for k, v in commands.items()}, prog=prog, args=args, **kw)
+    except SystemExit as e:
+        if e.code in (0, None):
+            raise
+        raise UserError(one_line(err.getvalue())) from None
+    return thunk()
+
+
+def pop_preset(args: list[str]) -> tuple[str | None, TrainConfig, list[str]]:
+    """``--preset NAME`` (or ``--preset=NAME``), which must come first, taken out of the
+    arguments: its name (None when not given), its config (the default without it) and the
+    remaining arguments."""
     from lgtc.algos.presets import PRESETS, preset
 
-    rest, name, i = [], "default", 0
-    while i < len(args):
-        a = args[i]
-        if a == "--preset":
-            if i + 1 >= len(args):
-                raise UserError(f"--preset needs one of {tuple(PRESETS)}")
-            name, i = args[i + 1], i + 2
-            continue
-        if a.startswith("--preset="):
-            name = a.split("=", 1)[1]
-        else:
-            rest.append(a)
-        i += 1
+    name, rest = None, list(args)
+    if rest[:1] == ["--preset"]:
+        if len(rest) < 2:
+            raise UserError(f"--preset needs one of {tuple(PRESETS)}")
+        name, rest = rest[1], rest[2:]
+    elif rest and rest[0].startswith("--preset="):
+        name, rest = rest[0].split("=", 1)[1], rest[1:]
+    if any(a == "--preset" or a.startswith("--preset=") for a in rest):
+        raise UserError("--preset NAME must be the first flag (every other flag overrides it)")
     try:
-        return preset(name), rest
+        return name, preset(name or "default"), rest
     except ValueError as e:
         raise UserError(str(e)) from None
 
 
-def _flag_names(args: list[str]) -> list[str]:
-    return [a.split("=", 1)[0] for a in args if a.startswith("--")]
+def changed_flag(default: Any, parsed: Any) -> str | None:
+    """The flag of the first config field in which ``parsed`` differs from ``default``."""
+    a, b = to_dict(default), to_dict(parsed)
+
+    def walk(x: Any, y: Any, path: str) -> str | None:
+        if isinstance(x, dict) and isinstance(y, dict):
+            for k in list(x) + [k for k in y if k not in x]:
+                if (hit := walk(x.get(k), y.get(k), f"{path}.{k}" if path else k)) is not None:
+                    return hit
+            return None
+        return None if x == y else path
+
+    path = walk(a, b, "")
+    return None if path is None else "--" + path.replace("_", "-")
 
 
-def check_train_flags(args: list[str]) -> str | None:
-    """Why ``lgtc train ARGS`` must be refused before it runs, or None: a flag given with
-    ``--resume`` (the run keeps its own config), ``--extend-to`` without ``--resume``, or a
-    flag of the config section that the chosen method does not read (``--ppo.lr`` on a SAC
-    run would be silently ignored)."""
-    flags = _flag_names(args)
-    if "--help" in flags or "-h" in args:
-        return None
-    if "--resume" in flags:
-        if "--overwrite" in flags:
-            return "--overwrite starts a new run: it cannot be given with --resume"
-        other = [f for f in flags if f not in _RESUME_FLAGS]
-        if other:
-            return (
-                f"{other[0]} cannot be given with --resume: a resumed run keeps its own config "
+def parse_train(args: list[str], prog: str = "lgtc train") -> tuple[TrainArgs, str | None]:
+    """The ``TrainArgs`` of ``lgtc train ARGS`` (nothing runs) and the preset named; the
+    rules of ``--resume`` checked."""
+    name, base, rest = pop_preset(args)
+    default = TrainArgs(cfg=base)
+    cascade = (tyro.conf.CascadeSubcommandArgs,)
+    try:
+        a = parse(TrainArgs, rest, prog, default=default, description=_TRAIN_DOC, config=cascade)
+    except UserError as e:
+        if "Unrecognized" in str(e) and ("--ppo." in str(e) or "--sac." in str(e)):
+            raise UserError(
+                f"{e}: --ppo.* are flags of the ppo methods, --sac.* of the sac methods "
+                "(lgtc train sac --algo vdn-sac --sac.lr ..)"
+            ) from None
+        raise
+    if a.resume is not None:
+        if name is not None:
+            raise UserError(
+                "--preset cannot be given with --resume: a resumed run keeps its config"
+            )
+        if a.overwrite:
+            raise UserError("--overwrite starts a new run: it cannot be given with --resume")
+        if (flag := changed_flag(base, a.cfg)) is not None:
+            raise UserError(
+                f"{flag} cannot be given with --resume: a resumed run keeps its own config "
                 "(only --extend-to STEPS may be added)"
             )
-        return None
-    if any(f in ("--extend-to", "--extend_to") for f in flags):
-        return "--extend-to extends a finished run: give it with --resume RUN_DIR"
-    algo = TrainConfig.algo  # the default
-    for i, a in enumerate(args):
-        if a.startswith("--algo="):
-            algo = a.split("=", 1)[1]
-        elif a == "--algo" and i + 1 < len(args):
-            algo = args[i + 1]
-    if algo not in ALGOS:
-        return None  # tyro / TrainConfig report the bad value
-    used = ALGOS[algo].trainer
-    for f in flags:
-        section = f[2:].split(".", 1)[0]
-        if "." in f and section in TRAINER_NAMES and section != used:
-            return (
-                f"{f} is a setting of the {section} methods; algo {algo} trains with {used} "
-                f"(its settings are --{used}.*)"
-            )
-    return None
+    elif a.extend_to is not None:
+        raise UserError("--extend-to extends a finished run: give it with --resume RUN_DIR")
+    return a, name
+
+
+def train_main(args: list[str]) -> None:
+    """``lgtc train``: parse, then train."""
+    from lgtc.algos.runner import train
+    from lgtc.eval.policy import evaluator
+
+    a, _ = parse_train(args)
+    if a.eval_episodes < 0:
+        raise ValueError(f"eval_episodes={a.eval_episodes} is invalid: accepted values are >= 0")
+    ev = evaluator(a.eval_episodes, TRAIN_EVAL_SEED) if a.eval_episodes else None
+    tr = train(
+        None if a.resume else a.cfg, resume=a.resume, extend_to=a.extend_to,
+        overwrite=a.overwrite, evaluate=ev,
+    )  # fmt: skip
+    where = a.resume or a.cfg.run_dir
+    print(f"done: {tr.iteration} iterations, {tr.env_steps} env steps; run in {where}")
+
+
+def train_command() -> None:
+    """Train any method (lgtc train --help: the rules, --preset first, the ppo / sac section)."""
 
 
 def optional_value(args: list[str], flag: str, default: str) -> list[str]:
@@ -146,165 +232,66 @@ def optional_value(args: list[str], flag: str, default: str) -> list[str]:
     return out
 
 
-def compare_with_preset(args: list[str]):
-    """``experiment compare`` with ``--preset NAME`` taken out of ``args``: the command whose
-    env, model, run, ppo and sac sections default to the preset's (then any flag overrides)."""
-    from dataclasses import replace
-
-    from lgtc.experiments.compare import CompareArgs, make_compare_command
-
-    base, rest = pop_preset(args)
-    sections = {k: getattr(base, k) for k in ("env", "model", "run", "ppo", "sac")}
-    return make_compare_command(replace(CompareArgs(), **sections)), rest
-
-
 def compare_args(argv: list[str]):
     """The ``CompareArgs`` and ``--out`` of an ``experiment compare`` command line (nothing
     runs): what the README's command would compute."""
+    from lgtc.experiments.compare import compare_command_for
+
+    seen: dict = {}
+    default, rest = compare_default(argv)
+    command = compare_command_for(default, on_parse=seen.update)
+    run_group("lgtc experiment", {"compare": command}, ["compare", *rest])
+    return seen["args"], seen["out"]
+
+
+def compare_default(argv: list[str]):
+    """``experiment compare``'s default ``CompareArgs`` (from ``--preset NAME``, first) and
+    the remaining arguments (``--ray`` alone: ``--ray local``)."""
     from lgtc.experiments.compare import CompareArgs
 
-    command, rest = compare_with_preset(optional_value(argv, "--ray", "local"))
-    default = command.__defaults__[0]
-    out = "docs/results/compare"
-    if "--out" in rest:
-        i = rest.index("--out")
-        out, rest = rest[i + 1], rest[:i] + rest[i + 2 :]
-    args = tyro.cli(CompareArgs, default=default, args=rest)
-    return args, out
+    _, base, rest = pop_preset(optional_value(argv, "--ray", "local"))
+    return CompareArgs.from_preset(base), rest
 
 
 def experiment_main(argv: list[str]) -> None:
     """``lgtc experiment {compare,scaling,clustering,discharge,report,replot}``."""
     from lgtc.experiments.clustering import clustering_command
-    from lgtc.experiments.compare import compare_command
+    from lgtc.experiments.compare import compare_command, compare_command_for
     from lgtc.experiments.discharge import discharge_command
     from lgtc.experiments.reproduce import replot_command, report_command
     from lgtc.experiments.scaling import scaling_command
 
     if argv[:1] == ["compare"]:
-        compare_command, rest = compare_with_preset(optional_value(argv[1:], "--ray", "local"))
-        argv = ["compare", *rest]
-    tyro.extras.subcommand_cli_from_dict(
-        {
-            "compare": compare_command,
-            "scaling": scaling_command,
-            "clustering": clustering_command,
-            "discharge": discharge_command,
-            "report": report_command,
-            "replot": replot_command,
-        },
-        prog="lgtc experiment",
-        args=argv,
-    )
+        default, rest = compare_default(argv[1:])
+        compare_command, argv = compare_command_for(default), ["compare", *rest]
+    commands = {
+        "compare": compare_command,
+        "scaling": scaling_command,
+        "clustering": clustering_command,
+        "discharge": discharge_command,
+        "report": report_command,
+        "replot": replot_command,
+    }
+    run_group("lgtc experiment", commands, argv)
 
 
 def deploy_main(argv: list[str]) -> None:
     """``lgtc deploy sim``: the decentralized multi-process runtime (``lgtc.deploy``)."""
     from lgtc.deploy.commands import deploy_sim_command
 
-    tyro.extras.subcommand_cli_from_dict({"sim": deploy_sim_command}, prog="lgtc deploy", args=argv)
+    run_group("lgtc deploy", {"sim": deploy_sim_command}, argv)
 
 
 def sweep_main(argv: list[str]) -> None:
-    """``lgtc sweep``: parse the sweep's own flags; the others are ``lgtc train``'s."""
-    import argparse
+    """``lgtc sweep``: its own flags, then ``lgtc train``'s (parsed once, here)."""
+    from lgtc.experiments.sweep import run_sweep, sweep_parser, sweep_table
 
-    from lgtc.experiments.sweep import __doc__ as doc
-    from lgtc.experiments.sweep import run_sweep, sweep_table
-
-    p = argparse.ArgumentParser(
-        prog="lgtc sweep",
-        description=doc.split("\n\n")[0] + " Flags not listed here are `lgtc train` flags "
-        "shared by every trial (e.g. --run.total-steps 200000, --algo ippo, --preset paper).",
-    )
-    p.add_argument(
-        "--grid",
-        action="append",
-        default=[],
-        metavar="FIELD=V1,V2,..",
-        help="try every value of a config field (repeatable)",
-    )
-    p.add_argument(
-        "--random",
-        action="append",
-        default=[],
-        metavar="FIELD=DIST",
-        help="draw a field: uniform:LO:HI, loguniform:LO:HI or choice:V1,V2,..",
-    )
-    p.add_argument("--samples", type=int, default=1, help="draws of the --random fields")
-    p.add_argument("--search-seed", type=int, default=0, help="seed of the draws")
-    p.add_argument("--seeds", type=int, default=1, help="training seeds per setting")
-    p.add_argument("--first-seed", type=int, default=0)
-    p.add_argument(
-        "--eval-episodes",
-        type=int,
-        default=20,
-        help="fixed-seed episodes of each trial's final evaluation",
-    )
-    p.add_argument("--eval-seed", type=int, default=100_000)
-    p.add_argument("--out", default=None, help="output folder (default sweeps/<time>)")
-    p.add_argument(
-        "--ray",
-        default=None,
-        metavar="ADDRESS",
-        help="a cluster's address (ray start --head); default: a local Ray",
-    )
-    p.add_argument("--workers", type=int, default=1, help="trials at once on a local Ray")
-    args, train_args = p.parse_known_args(optional_value(argv, "--ray", "local"))  # fmt: skip
-    base, train_args = pop_preset(train_args)
-    out = args.out or time.strftime("sweeps/%Y%m%d-%H%M%S")
-    swept = [_flag_of(a) for a in args.grid + args.random]
-    if why := check_train_flags(train_args + swept):  # a swept field the method reads
-        raise UserError(why)
-    trials = run_sweep(
-        base, train_args, args.grid, args.random, out, seeds=args.seeds,
-        first_seed=args.first_seed, samples=args.samples, search_seed=args.search_seed,
-        eval_episodes=args.eval_episodes, eval_seed=args.eval_seed, ray_address=args.ray,
-        workers=args.workers,
-    )  # fmt: skip
-    print(sweep_table(trials) + f"[sweep] wrote {out}/sweep.json and sweep.md")
-
-
-def _flag_of(assign: str) -> str:
-    """``--FIELD`` of a ``FIELD=VALUES`` sweep argument."""
-    return "--" + assign.split("=", 1)[0].lstrip("-").replace("_", "-")
-
-
-def _one_line(event: object) -> str | None:
-    """A one-line message for a tyro parse failure (None: let tyro print its own)."""
-    arg = getattr(event, "argument", None)
-    flag = "/".join(arg.lowered.name_or_flags) if arg is not None else None
-    kind = type(event).__name__
-    if kind == "InstantiationFailure":
-        msg = " ".join(str(event.message).split())  # type: ignore[attr-defined]
-        return f"{flag}: {msg}" if flag else msg
-    if kind == "InvalidChoice":
-        return f"{flag}: {event.value!r} is invalid: accepted values are {event.choices}"  # type: ignore[attr-defined]
-    if kind == "UnrecognizedArgs":
-        return f"unrecognized arguments: {' '.join(event.tokens)} (see --help)"  # type: ignore[attr-defined]
-    if kind == "BadValue" and flag:
-        return f"{flag}: missing or extra value (see --help)"
-    return None
-
-
-class UserError(Exception):
-    """A mistake in the command line or its inputs, reported in one line (exit status 2)."""
-
-
-@contextlib.contextmanager
-def _short_parse_errors():
-    """tyro's parse failures as ``UserError`` (tyro's private hook, where it has one)."""
-    hooks = getattr(getattr(tyro, "_errors", None), "on_parse_error", None)
-    if hooks is None:
-        yield
-        return
-
-    def hook(event: object) -> None:
-        if (msg := _one_line(event)) is not None:
-            raise UserError(msg)
-
-    with hooks(hook):
-        yield
+    args, train_args = sweep_parser().parse_known_args(optional_value(argv, "--ray", "local"))
+    a, _ = parse_train(train_args, prog="lgtc sweep [train flags]")
+    if a.resume is not None or a.overwrite or a.extend_to is not None:
+        raise UserError("lgtc sweep takes the flags of a new run (no --resume / --overwrite)")
+    trials = run_sweep(a.cfg, args)
+    print(sweep_table(trials) + f"[sweep] wrote {args.out}/sweep.json and sweep.md")
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
@@ -314,61 +301,54 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``lgtc ...``: user errors print one line and exit 2 (``--debug``: the traceback)."""
+    """``lgtc ...``: user errors print one line and exit 2, a failed checkpoint write one line
+    and exit 1 (``--debug``: the traceback)."""
     args = list(sys.argv[1:] if argv is None else argv)
-    debug = "--debug" in args
-    if debug:
+    if "--debug" in args:
         args.remove("--debug")
         return _main(args)
     try:
-        with _short_parse_errors():
-            _main(args)
+        _main(args)
     except _user_errors() as e:
         from lgtc.algos.runner import RunDirError
-        from lgtc.checkpoint import CheckpointError
-
-        msg = " ".join(str(e).split()) or type(e).__name__
+        from lgtc.checkpoint import CheckpointError, CheckpointWriteError
         from lgtc.validation import MissingExtraError
 
+        msg = " ".join(str(e).split()) or type(e).__name__
         plain = isinstance(e, (UserError, RunDirError, CheckpointError, MissingExtraError))
         hint = "" if plain else " (--debug for the traceback)"
         print(f"lgtc: error: {msg}{hint}", file=sys.stderr)
-        raise SystemExit(2) from None
+        raise SystemExit(1 if isinstance(e, CheckpointWriteError) else 2) from None
 
 
 def _main(args: list[str]) -> None:
-    if args[:1] == ["experiment"]:
-        experiment_main(args[1:])
-        return
-    if args[:1] == ["sweep"]:
-        sweep_main(args[1:])
-        return
-    if args[:1] == ["deploy"]:
-        deploy_main(args[1:])
-        return
-    train = train_command
-    if args[:1] == ["train"]:
-        if why := check_train_flags(args[1:]):  # --preset included: not with --resume
-            raise UserError(why)
-        default, rest = pop_preset(args[1:])
-        train, args = make_train_command(default), ["train", *rest]
+    groups = {"train": train_main, "experiment": experiment_main, "sweep": sweep_main,
+              "deploy": deploy_main}  # fmt: skip
+    if args[:1] and args[0] in groups:
+        return groups[args[0]](args[1:])
     from lgtc.deploy.commands import export_command
     from lgtc.eval.commands import demo_command, eval_command, expert_command, render_command
     from lgtc.experiments.reproduce import reproduce_command
 
-    tyro.extras.subcommand_cli_from_dict(
-        {
-            "train": train,
-            "eval": eval_command,
-            "render": render_command,
-            "expert": expert_command,
-            "demo": demo_command,
-            "reproduce": reproduce_command,
-            "export": export_command,
-        },
+    commands = {
+        "train": train_command,
+        "eval": eval_command,
+        "render": render_command,
+        "expert": expert_command,
+        "demo": demo_command,
+        "reproduce": reproduce_command,
+        "export": export_command,
+    }
+    if args and not args[0].startswith("-") and args[0] not in commands:
+        raise UserError(
+            f"unknown command {args[0]!r}: accepted values are {(*commands, *list(groups)[1:])}"
+        )
+    run_group(
+        "lgtc",
+        commands,
+        args,
         description="lgtc: LGTC-IPPO and friends. Also: lgtc experiment {compare,scaling,"
         "clustering,discharge,report,replot} --help, lgtc sweep --help, lgtc deploy sim --help",
-        args=args,
     )
 
 

@@ -12,7 +12,7 @@ import lgtc.algos.runner as runner
 from lgtc.algos import TrainConfig
 from lgtc.algos.ppo import PPOTrainer
 from lgtc.algos.presets import preset
-from lgtc.cli import UserError, check_train_flags, main, pop_preset
+from lgtc.cli import UserError, main, parse_train, pop_preset
 
 
 def test_paper_preset_is_table_one_with_the_papers_network():
@@ -50,8 +50,8 @@ def test_cli_preset_is_the_base_that_flags_override(monkeypatch):
     main(["train", "--preset", "paper", "--ppo.epochs", "3", "--run-dir", "/nonexistent"])
     cfg = seen[0]
     assert cfg.model.encoder == "paper" and cfg.ppo.lr == 2e-4 and cfg.ppo.epochs == 3
-    base, rest = pop_preset(["--preset=default", "--seed", "2"])
-    assert base == TrainConfig() and rest == ["--seed", "2"]
+    name, base, rest = pop_preset(["--preset=default", "--seed", "2"])
+    assert (name, base, rest) == ("default", TrainConfig(), ["--seed", "2"])
     with pytest.raises(UserError, match="preset='nope' is invalid"):
         pop_preset(["--preset", "nope"])
 
@@ -62,10 +62,13 @@ class _Done:
 
 def test_preset_with_resume_is_refused_in_one_line(capsys):
     with pytest.raises(SystemExit) as e:
-        main(["train", "--resume", "runs/a", "--preset", "paper"])
+        main(["train", "--preset", "paper", "--resume", "runs/a"])
     assert e.value.code == 2
     assert "--preset cannot be given with --resume" in capsys.readouterr().err
-    assert check_train_flags(["--preset", "paper", "--ppo.lr", "1e-3"]) is None
+    a, name = parse_train(["--preset", "paper", "--ppo.lr", "1e-3"])
+    assert name == "paper" and a.cfg == replace(
+        preset("paper"), ppo=replace(preset("paper").ppo, lr=1e-3)
+    )
 
 
 def test_annealed_learning_rate_falls_linearly_to_zero(tiny_config, tmp_path):

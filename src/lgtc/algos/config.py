@@ -11,9 +11,12 @@ upgraded).
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Annotated, Any, Literal, Union
+
+import tyro
 
 from lgtc.algos.loggers import LOGGERS
 from lgtc.algos.registry import ALGOS, AlgoSpec
@@ -28,6 +31,7 @@ _require_run = requirer("RunConfig")
 _require = requirer("PPOConfig")
 _require_sac = requirer("SACConfig")
 _require_train = requirer("TrainConfig")
+_require_method = requirer("TrainConfig.method")
 
 #: What a guided student imitates (``PPOConfig.imitation_target``).
 IMITATION_TARGETS = ("consumer", "action", "both")
@@ -245,25 +249,98 @@ class SACConfig:
         )
 
 
+#: The methods of each trainer, in ``ALGOS`` order.
+PPO_ALGOS = tuple(n for n, s in ALGOS.items() if s.trainer == "ppo")
+SAC_ALGOS = tuple(n for n, s in ALGOS.items() if s.trainer == "sac")
+
+
+@dataclass(frozen=True)
+class PPOMethod:
+    """The PPO methods (``lgtc train ppo ...``, the default section): ``--algo`` and the PPO
+    hyper-parameters ``--ppo.*``; a ``--sac.*`` flag is refused here."""
+
+    algo: Literal[PPO_ALGOS] = "lgtc-ippo"  # type: ignore[valid-type]
+    """The method: 'lgtc-ippo' (LGTC network + regularizer), 'ippo' (consensus-free network)
+    or 'momappo' (consensus-free network with a vector critic, one value per consumer)."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO hyper-parameters."""
+
+    def __post_init__(self) -> None:
+        _require_method(
+            self.algo in PPO_ALGOS,
+            "algo",
+            f"one of {PPO_ALGOS} (the sac methods {SAC_ALGOS} are `lgtc train sac --algo ..`)",
+            self.algo,
+        )
+        _require_method(isinstance(self.ppo, PPOConfig), "ppo", "a PPOConfig", self.ppo)
+
+
+@dataclass(frozen=True)
+class SACMethod:
+    """The SAC baselines (``lgtc train sac ...``): ``--algo`` and the SAC hyper-parameters
+    ``--sac.*``; a ``--ppo.*`` flag is refused here."""
+
+    algo: Literal[SAC_ALGOS] = "vdn-sac"  # type: ignore[valid-type]
+    """The method: 'vdn-sac' or 'qmix-sac' (consensus-free tanh-squashed actor, per-agent soft
+    Q mixed by a sum or by QMIX)."""
+    sac: SACConfig = field(default_factory=SACConfig)
+    """SAC hyper-parameters."""
+
+    def __post_init__(self) -> None:
+        _require_method(
+            self.algo in SAC_ALGOS,
+            "algo",
+            f"one of {SAC_ALGOS} (the ppo methods {PPO_ALGOS} are `lgtc train ppo --algo ..`)",
+            self.algo,
+        )
+        _require_method(isinstance(self.sac, SACConfig), "sac", "a SACConfig", self.sac)
+
+
+#: The algorithm section, a union tagged by the trainer: on the command line the subcommands
+#: ``ppo`` (the default; its flags may be given without naming it) and ``sac``.
+Method = Annotated[
+    Union[  # noqa: UP007 (tyro reads the members' Annotated subcommand names)
+        Annotated[PPOMethod, tyro.conf.subcommand("ppo")],
+        Annotated[SACMethod, tyro.conf.subcommand("sac")],
+    ],
+    tyro.conf.arg(name=""),
+]
+
+
+def method_of(
+    method: PPOMethod | SACMethod | None,
+    algo: str | None = None,
+    ppo: PPOConfig | None = None,
+    sac: SACConfig | None = None,
+) -> PPOMethod | SACMethod:
+    """The method section from the keywords of the flat layout (``algo``, ``ppo``, ``sac``)
+    over ``method``: ``algo`` picks the trainer; the section of the other trainer is not
+    read (the flat layout carried both)."""
+    cur = method if method is not None else PPOMethod()
+    algo = cur.algo if algo is None else algo
+    _require_train(algo in ALGOS, "algo", f"one of {tuple(ALGOS)}", algo)
+    if ALGOS[algo].trainer == "ppo":
+        keep = cur.ppo if isinstance(cur, PPOMethod) else PPOConfig()
+        return PPOMethod(algo, keep if ppo is None else ppo)
+    keep_sac = cur.sac if isinstance(cur, SACMethod) else SACConfig()
+    return SACMethod(algo, keep_sac if sac is None else sac)
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """A training run: method, task, network, run length and the method's hyper-parameters."""
 
-    algo: str = "lgtc-ippo"
-    """The method, a key of ``lgtc.algos.registry.ALGOS``: 'lgtc-ippo' (LGTC network +
-    regularizer), 'ippo' (consensus-free network), 'momappo' (consensus-free network with a
-    vector critic, one value per consumer), 'vdn-sac' or 'qmix-sac' (consensus-free
-    tanh-squashed actor, per-agent soft Q mixed by a sum or QMIX)."""
+    method: Method = field(default_factory=PPOMethod, metadata={"inline": True})
+    """The method and its trainer's hyper-parameters: ``ppo`` (lgtc-ippo, ippo, momappo) or
+    ``sac`` (vdn-sac, qmix-sac). Stored inline (``algo`` and ``ppo`` or ``sac`` at the top of
+    ``config.json``); ``TrainConfig(algo=.., ppo=.., sac=..)`` and ``replace(cfg, ppo=..)``
+    build it from those keywords (``method_of``)."""
     env: EnvConfig = field(default_factory=EnvConfig)
     """The task."""
     model: ModelConfig = field(default_factory=ModelConfig)
     """Network architecture; its ``variant`` is the method's (see ``model_config``)."""
     run: RunConfig = field(default_factory=RunConfig)
     """Run length, number of environments and iteration size (every method)."""
-    ppo: PPOConfig = field(default_factory=PPOConfig)
-    """PPO hyper-parameters (read by the 'ppo' trainer: lgtc-ippo, ippo, momappo)."""
-    sac: SACConfig = field(default_factory=SACConfig)
-    """SAC hyper-parameters (read by the 'sac' trainer: vdn-sac, qmix-sac)."""
     teacher: str | None = None
     """A teacher for the PPO methods: 'expert' labels every state the student visits with the
     centralized expert's choice of consumer (the Eq. QP assignment) and/or its velocity
@@ -303,10 +380,13 @@ class TrainConfig:
     """Wall-clock cap: stop after the iteration that crosses it (with a checkpoint); None: none."""
 
     def __post_init__(self) -> None:
-        _require_train(self.algo in ALGOS, "algo", f"one of {tuple(ALGOS)}", self.algo)
-        for name, cls in (("run", RunConfig), ("ppo", PPOConfig), ("sac", SACConfig)):
-            v = getattr(self, name)
-            _require_train(isinstance(v, cls), name, f"a {cls.__name__}", v)
+        _require_train(
+            isinstance(self.method, (PPOMethod, SACMethod)),
+            "method",
+            "a PPOMethod or a SACMethod",
+            self.method,
+        )
+        _require_train(isinstance(self.run, RunConfig), "run", "a RunConfig", self.run)
         _require_train(
             _is_int(self.checkpoint_every) and self.checkpoint_every >= 1,
             "checkpoint_every",
@@ -372,6 +452,25 @@ class TrainConfig:
             )
 
     @property
+    def algo(self) -> str:
+        """The method, a key of ``lgtc.algos.registry.ALGOS``."""
+        return self.method.algo
+
+    @property
+    def ppo(self) -> PPOConfig:
+        """The PPO hyper-parameters (the PPO methods only)."""
+        if not isinstance(self.method, PPOMethod):
+            raise AttributeError(f"TrainConfig.ppo: {self.algo} is a sac method (no ppo section)")
+        return self.method.ppo
+
+    @property
+    def sac(self) -> SACConfig:
+        """The SAC hyper-parameters (the SAC methods only)."""
+        if not isinstance(self.method, SACMethod):
+            raise AttributeError(f"TrainConfig.sac: {self.algo} is a ppo method (no sac section)")
+        return self.method.sac
+
+    @property
     def spec(self) -> AlgoSpec:
         """The method's row of ``ALGOS``."""
         return ALGOS[self.algo]
@@ -393,6 +492,23 @@ class TrainConfig:
         return replace(self.model, variant=self.spec.variant, v_max=self.env.v_max)
 
 
+def _flat_keywords(init):
+    """``TrainConfig.__init__`` also taking the flat layout's ``algo``, ``ppo`` and ``sac``
+    (``method_of``), so that ``TrainConfig(algo="ippo", ppo=...)`` and
+    ``dataclasses.replace(cfg, ppo=...)`` keep working; validation runs as always."""
+
+    @functools.wraps(init)
+    def __init__(self, *args: Any, algo=None, ppo=None, sac=None, **kw: Any) -> None:
+        if algo is not None or ppo is not None or sac is not None:
+            kw["method"] = method_of(kw.get("method"), algo, ppo, sac)
+        init(self, *args, **kw)
+
+    return __init__
+
+
+TrainConfig.__init__ = _flat_keywords(TrainConfig.__init__)  # type: ignore[method-assign]
+
+
 #: Fields of ``RunConfig`` that configs written before it existed held in ``ppo``.
 _OLD_RUN_FIELDS = {
     "total_steps": "total_steps",
@@ -408,7 +524,8 @@ def upgrade_config_dict(d: dict[str, Any]) -> dict[str, Any]:
     ``ppo.total_steps``, ``ppo.num_envs`` and ``ppo.rollout`` become ``run.total_steps``,
     ``run.num_envs`` and ``run.iteration_steps``. Configs written before
     ``ModelConfig.encoder`` existed used the paper's encoder: ``model.encoder = "paper"``.
-    Current dicts are returned as they are.
+    Configs written before the method section (issue 20) held both ``ppo`` and ``sac``: the
+    one the method does not read is dropped. Current dicts are returned as they are.
     """
     d = copy.deepcopy(d)
     if "run" not in d and isinstance(d.get("ppo"), dict):
@@ -416,6 +533,9 @@ def upgrade_config_dict(d: dict[str, Any]) -> dict[str, Any]:
         d["run"] = {new: ppo.pop(old) for old, new in _OLD_RUN_FIELDS.items() if old in ppo}
     if isinstance(d.get("model"), dict) and "encoder" not in d["model"]:
         d["model"]["encoder"] = "paper"
+    if "ppo" in d and "sac" in d and d.get("algo", "lgtc-ippo") in ALGOS:
+        unread = "sac" if ALGOS[d.get("algo", "lgtc-ippo")].trainer == "ppo" else "ppo"
+        del d[unread]  # the flat layout carried both sections; the method reads one
     return d
 
 

@@ -3,15 +3,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
 
 from lgtc.algos.config import TrainConfig, load_train_config
-from lgtc.checkpoint import load_checkpoint, resolve_checkpoint, unprefixed
+from lgtc.checkpoint import CheckpointError, load_checkpoint, resolve_checkpoint, unprefixed
 from lgtc.env import Obs, ResourceEnv
-from lgtc.models import Aux, LGTCNet
+from lgtc.models import Aux, LGTCNet, ModelConfig
 
 
 def step_state(net: LGTCNet, x: torch.Tensor | None, env: ResourceEnv, obs: Obs) -> tuple:
@@ -97,17 +97,61 @@ class Networks:
 
 def load_networks(checkpoint: str | Path) -> Networks:
     """Policy and value networks of a checkpoint (a run directory or a checkpoint directory),
-    built from the run's config; no code is executed (safetensors + JSON)."""
+    built from the run's config; no code is executed (safetensors + JSON). Tensors that do not
+    fit the config raise ``CheckpointError`` naming the field and both values."""
     tensors, meta = load_checkpoint(checkpoint)
+    path = resolve_checkpoint(checkpoint)
     cfg = load_train_config(meta["config"])
-    policy = LGTCNet(cfg.model_config, "policy")
-    policy.load_state_dict(unprefixed("policy", tensors))
+    policy = _load_net(cfg.model_config, "policy", unprefixed("policy", tensors), path)
     vt, value = unprefixed("value", tensors), None
     if vt and cfg.spec.value_head in ("value", "vector_value"):
-        value = LGTCNet(cfg.model_config, cfg.spec.value_head)
-        value.load_state_dict(vt)
-        value.eval()
-    return Networks(policy.eval(), value, cfg, str(resolve_checkpoint(checkpoint)))
+        value = _load_net(cfg.model_config, cfg.spec.value_head, vt, path).eval()
+    return Networks(policy.eval(), value, cfg, str(path))
+
+
+#: ``ModelConfig`` fields that set tensor shapes: the candidates a mismatch is explained by.
+SHAPE_FIELDS = ("feat_dim", "state_dim", "encoder_hidden", "n_kinds", "dim")
+
+
+def _shapes(tensors: dict[str, torch.Tensor]) -> dict[str, tuple[int, ...]]:
+    return {k: tuple(v.shape) for k, v in tensors.items()}
+
+
+def _load_net(model: ModelConfig, head: str, tensors: dict, path: Path) -> LGTCNet:
+    """``LGTCNet(model, head)`` with ``tensors`` loaded; ``CheckpointError`` if they do not fit."""
+    net = LGTCNet(model, head)
+    want, got = _shapes(net.state_dict()), _shapes(tensors)
+    if want != got:
+        raise CheckpointError(mismatch_message(model, head, got, want, path))
+    net.load_state_dict(tensors)
+    return net
+
+
+def mismatch_message(model: ModelConfig, head: str, got: dict, want: dict, path: str | Path) -> str:
+    """Why stored tensor shapes ``got`` differ from ``want`` (those of ``model``): the
+    ``SHAPE_FIELDS`` field whose other value gives exactly ``got``, with both values, or else
+    the first tensor that differs."""
+    diff = sorted(k for k in got.keys() | want.keys() if got.get(k) != want.get(k))
+    dims = sorted({d for k in diff for d in got.get(k, ())})
+    for name in SHAPE_FIELDS:
+        for v in dims:
+            if v == getattr(model, name):
+                continue
+            try:
+                alt = LGTCNet(replace(model, **{name: v}), head)
+            except (ValueError, RuntimeError):
+                continue
+            if _shapes(alt.state_dict()) == got:
+                return (
+                    f"checkpoint {path} does not match its meta.json: the config says "
+                    f"model.{name}={getattr(model, name)} but the {head} tensors were made with "
+                    f"model.{name}={v}"
+                )
+    k = diff[0]
+    return (
+        f"checkpoint {path} does not match its meta.json: {head} tensor {k} has shape "
+        f"{got.get(k, 'none')} in the checkpoint and {want.get(k, 'none')} from the config"
+    )
 
 
 def load_policy(path: str | Path) -> tuple[LGTCNet, TrainConfig]:

@@ -22,11 +22,11 @@ larger ``--run.total-steps`` extends finished runs (``train --resume --extend-to
 from __future__ import annotations
 
 import json
-import math
 import multiprocessing
 import os
 import shutil
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +42,7 @@ from lgtc.configio import to_dict
 from lgtc.env import EnvConfig
 from lgtc.eval.policy import NetPolicy
 from lgtc.eval.rollout import run_episodes
+from lgtc.experiments.common import mean_std
 from lgtc.models import ModelConfig
 from lgtc.validation import is_int, requirer
 
@@ -103,6 +104,12 @@ class CompareArgs:
         for name in ("seeds", "eval_every", "eval_episodes", "eval_batch", "threads", "workers"):
             v = getattr(self, name)
             _require(is_int(v) and v >= 1, name, "integers >= 1", v)
+
+    @classmethod
+    def from_preset(cls, base: TrainConfig) -> CompareArgs:
+        """The default arguments with the task, network, run and PPO section of ``base`` (a
+        preset; ``experiment compare --preset NAME``)."""
+        return cls(env=base.env, model=base.model, run=base.run, ppo=base.ppo)
 
     def train_config(self, algo: str, seed: int, run_dir: str | Path) -> TrainConfig:
         """The ``TrainConfig`` of one run (no TensorBoard, no progress bar)."""
@@ -306,17 +313,12 @@ def load_runs(out: str | Path) -> dict[str, list[dict]]:
     return dict(sorted(runs.items(), key=lambda kv: order.get(kv[0], len(order))))
 
 
-def _mean_std(xs: list[float]) -> tuple[float, float]:
-    m = sum(xs) / len(xs)
-    return m, math.sqrt(sum((x - m) ** 2 for x in xs) / len(xs))
-
-
 def curves(records: list[dict], metric: str) -> tuple[list[int], list[float], list[float]]:
     """Steps, mean and std over runs of ``metric`` at each evaluation that every run reached."""
     common = set.intersection(*({e["env_steps"] for e in r["evals"]} for r in records))
     steps = sorted(common)
     by = [{e["env_steps"]: e[metric] for e in r["evals"]} for r in records]
-    stats = [_mean_std([b[s] for b in by]) for s in steps]
+    stats = [mean_std([b[s] for b in by]) for s in steps]
     return steps, [m for m, _ in stats], [s for _, s in stats]
 
 
@@ -438,19 +440,20 @@ def run_compare(args: CompareArgs, out: str | Path) -> dict[str, list[dict]]:
     return load_runs(root)
 
 
-def make_compare_command(default: CompareArgs):
+def compare_command_for(default: CompareArgs, on_parse: Callable[[dict], None] | None = None):
     """The ``experiment compare`` command with ``default`` as the arguments every flag
-    overrides (``lgtc experiment compare --preset NAME`` starts from a preset's sections)."""
+    overrides (``lgtc experiment compare --preset NAME`` starts from a preset's sections);
+    with ``on_parse``, the command only hands it ``{"args": .., "out": ..}``."""
 
     def compare_command(
         args: Annotated[CompareArgs, tyro.conf.arg(name="")] = default,
         out: str = "docs/results/compare",
         plot_only: bool = False,
-    ) -> dict[str, list[dict]]:
+    ) -> dict[str, list[dict]] | None:
         """Paper Fig. 4: train every method for every seed on one task, evaluate periodically,
         and draw the learning curves (every field of the arguments is a flag: ``--seeds``,
         ``--run.total-steps``, ``--ppo.lr``...; ``--preset NAME``, first, starts the env,
-        model, run, ppo and sac sections from a named recipe). Rerunning resumes. ``--ray
+        model, run and ppo sections from a named recipe). Rerunning resumes. ``--ray
         [ADDRESS]`` runs each (method, seed) as a Ray task.
 
         Args:
@@ -458,6 +461,9 @@ def make_compare_command(default: CompareArgs):
             out: output folder (see the module docstring).
             plot_only: only redraw the figure and the table from ``out/runs/*.json``.
         """
+        if on_parse is not None:
+            on_parse({"args": args, "out": out})
+            return None
         if not plot_only:
             run_compare(args, out)
         fig = plot_compare(out)
@@ -468,4 +474,5 @@ def make_compare_command(default: CompareArgs):
     return compare_command
 
 
-compare_command = make_compare_command(CompareArgs())
+make_compare_command = compare_command_for
+compare_command = compare_command_for(CompareArgs())

@@ -9,8 +9,10 @@ every trial; ``--grid FIELD=V1,V2,..`` tries every value, ``--random FIELD=unifo
 loguniform:LO:HI | choice:V1,V2,..`` draws ``--samples`` values, seeded by
 ``--search-seed``; grids, draws and seeds are crossed). After training, a trial's
 deterministic policy is evaluated on ``--eval-episodes`` fixed-seed episodes (the same for
-every trial) and reports its final demand satisfied. Values are parsed by the ``train`` flag
-parser, so every trial's config is validated as ``lgtc train`` would. Layout of ``--out``::
+every trial) and reports its final demand satisfied. The ``train`` flags are parsed once, into
+the base config; a trial's values are dotted fields (``ppo.lr``) set on it with
+``lgtc.configio.override`` (``dataclasses.replace``), so every trial's config is validated as
+``lgtc train`` would. Layout of ``--out``::
 
     trials/<trial>/   each trial's run directory
     tune/             Ray Tune's experiment state
@@ -20,22 +22,19 @@ parser, so every trial's config is validated as ``lgtc train`` would. Layout of 
 
 from __future__ import annotations
 
+import argparse
 import json
-import math
 import time
 from pathlib import Path
 from typing import Any
 
 from lgtc.algos import TrainConfig, load_train_config
 from lgtc.checkpoint import atomic_write_text
-from lgtc.configio import to_dict
+from lgtc.configio import override, to_dict
+from lgtc.experiments.common import mean_std
 
 METRIC = "demand_satisfied"
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
-
-
-def _flag(field: str) -> str:
-    return "--" + field.lstrip("-").replace("_", "-")
 
 
 def _parse_assign(text: str, what: str) -> tuple[str, str]:
@@ -47,7 +46,7 @@ def _parse_assign(text: str, what: str) -> tuple[str, str]:
 
 def search_space(grid: list[str], random: list[str]) -> dict[str, Any]:
     """Tune's ``param_space`` of ``--grid`` / ``--random``: one key per field (its flag name),
-    values kept as the strings the flag parser reads."""
+    values kept as strings (``override`` parses them as the field's type)."""
     from ray import tune
 
     space: dict[str, Any] = {}
@@ -76,15 +75,13 @@ def search_space(grid: list[str], random: list[str]) -> dict[str, Any]:
     return space
 
 
-def trial_config(base: TrainConfig, train_args: list[str], values: dict[str, Any]) -> TrainConfig:
-    """The trial's ``TrainConfig``: ``base`` with the shared flags, then the trial's values
-    (``{field: value}``; ``seed`` and ``run_dir`` too), through the ``train`` flag parser."""
-    import tyro
-
-    args = list(train_args)
-    for field, v in values.items():
-        args += [_flag(field), *str(v).split()]
-    return tyro.cli(TrainConfig, default=base, args=args)
+def trial_config(base: TrainConfig, values: dict[str, Any]) -> TrainConfig:
+    """The trial's ``TrainConfig``: ``base`` with the trial's values (``{dotted field:
+    value}``, strings parsed as the field's type; ``seed`` and ``run_dir`` too), each set with
+    ``override`` so that every config validates it."""
+    for path, v in values.items():
+        base = override(base, path, v)
+    return base
 
 
 def _trial(config: dict[str, Any]) -> None:
@@ -99,15 +96,10 @@ def _trial(config: dict[str, Any]) -> None:
     values = {k: v for k, v in config.items() if k != "_sweep"}
     run_dir = Path(fixed["out"]) / "trials" / tune.get_context().get_trial_name()
     base = load_train_config(fixed["base"])
-    cfg = trial_config(base, fixed["train_args"], {**values, "run-dir": str(run_dir)})
+    cfg = trial_config(base, {**values, "run_dir": str(run_dir)})
     tr = train(cfg, overwrite=True)
     metrics = evaluator(fixed["eval_episodes"], fixed["eval_seed"])(tr)
     tune.report({**metrics, "env_steps": tr.env_steps})
-
-
-def _mean_std(xs: list[float]) -> tuple[float, float]:
-    m = sum(xs) / len(xs)
-    return m, math.sqrt(sum((x - m) ** 2 for x in xs) / len(xs))
 
 
 def sweep_table(trials: list[dict]) -> str:
@@ -129,27 +121,62 @@ def sweep_table(trials: list[dict]) -> str:
         rows.append("| " + " | ".join(cells) + " |")
     rows += ["", "| " + " | ".join([*fields, "seeds", "demand satisfied (mean ± std over seeds)"])
              + " |", "|" + "---|" * (len(fields) + 2)]  # fmt: skip
-    for key, xs in sorted(groups.items(), key=lambda kv: -_mean_std(kv[1])[0]):
-        m, sd = _mean_std(xs)
+    for key, xs in sorted(groups.items(), key=lambda kv: -mean_std(kv[1])[0]):
+        m, sd = mean_std(xs)
         rows.append("| " + " | ".join([*map(str, key), str(len(xs)), f"{m:.3f} ± {sd:.3f}"]) + " |")
     return "\n".join(rows) + "\n"
 
 
-def run_sweep(
-    base: TrainConfig,
-    train_args: list[str],
-    grid: list[str],
-    random: list[str],
-    out: str | Path,
-    seeds: int = 1,
-    first_seed: int = 0,
-    samples: int = 1,
-    search_seed: int = 0,
-    eval_episodes: int = 20,
-    eval_seed: int = 100_000,
-    ray_address: str | None = None,
-    workers: int = 1,
-) -> list[dict]:
+def sweep_parser() -> argparse.ArgumentParser:
+    """The flags of ``lgtc sweep`` itself (the others are ``lgtc train``'s)."""
+    p = argparse.ArgumentParser(
+        prog="lgtc sweep",
+        description=__doc__.split("\n\n")[0] + " Flags not listed here are `lgtc train` flags "
+        "shared by every trial (e.g. --run.total-steps 200000, sac --algo vdn-sac; --preset "
+        "NAME first).",
+    )
+    add = p.add_argument
+    add(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="FIELD=V1,V2,..",
+        help="try every value of a config field, a dotted path such as ppo.lr (repeatable)",
+    )
+    add(
+        "--random",
+        action="append",
+        default=[],
+        metavar="FIELD=DIST",
+        help="draw a field: uniform:LO:HI, loguniform:LO:HI or choice:V1,V2,..",
+    )
+    add("--samples", type=int, default=1, help="draws of the --random fields")
+    add("--search-seed", type=int, default=0, help="seed of the draws")
+    add("--seeds", type=int, default=1, help="training seeds per setting")
+    add("--first-seed", type=int, default=0)
+    add(
+        "--eval-episodes",
+        type=int,
+        default=20,
+        help="fixed-seed episodes of each trial's final evaluation",
+    )
+    add("--eval-seed", type=int, default=100_000)
+    add(
+        "--out",
+        default=time.strftime("sweeps/%Y%m%d-%H%M%S"),
+        help="output folder (default sweeps/<time>)",
+    )
+    add(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="a cluster's address (ray start --head); default: a local Ray",
+    )
+    add("--workers", type=int, default=1, help="trials at once on a local Ray")  # fmt: skip
+    return p
+
+
+def run_sweep(base: TrainConfig, args: argparse.Namespace) -> list[dict]:
     """Run the sweep (see the module docstring); returns the trials of ``sweep.json``."""
     from lgtc.eval.distributed import require_ray, start_ray, stop_ray
 
@@ -157,6 +184,8 @@ def run_sweep(
     from ray import tune
     from ray.tune.search.basic_variant import BasicVariantGenerator
 
+    grid, random, out, seeds, samples = args.grid, args.random, args.out, args.seeds, args.samples
+    eval_episodes, eval_seed, workers = args.eval_episodes, args.eval_seed, args.workers
     for name, v, lo in (("--seeds", seeds, 1), ("--samples", samples, 1),
                         ("--eval-episodes", eval_episodes, 1), ("--workers", workers, 1)):  # fmt: skip
         if v < lo:
@@ -166,14 +195,14 @@ def run_sweep(
         raise ValueError("nothing to sweep: give --grid FIELD=V1,V2,.. or --random FIELD=DIST")
     root = Path(out).resolve()
     first = {k: v["grid_search"][0] for k, v in space.items() if isinstance(v, dict)}
-    trial_config(base, train_args, first)  # the shared flags and a grid point, checked now
+    trial_config(base, first)  # a grid point, checked now
     fixed = {
-        "base": to_dict(base), "train_args": train_args, "out": str(root),
+        "base": to_dict(base), "out": str(root),
         "eval_episodes": eval_episodes, "eval_seed": eval_seed,
     }  # fmt: skip
-    space["seed"] = tune.grid_search(list(range(first_seed, first_seed + seeds)))
+    space["seed"] = tune.grid_search(list(range(args.first_seed, args.first_seed + seeds)))
     space["_sweep"] = fixed
-    started = start_ray(ray_address, num_cpus=workers)
+    started = start_ray(args.ray, num_cpus=workers)
     t0 = time.perf_counter()
     try:
         tuner = tune.Tuner(
@@ -181,7 +210,7 @@ def run_sweep(
             param_space=space,
             tune_config=tune.TuneConfig(
                 num_samples=samples,
-                search_alg=BasicVariantGenerator(random_state=search_seed),
+                search_alg=BasicVariantGenerator(random_state=args.search_seed),
                 max_concurrent_trials=workers,
             ),
             run_config=tune.RunConfig(name="tune", storage_path=str(root), verbose=0),
@@ -200,7 +229,7 @@ def run_sweep(
                 ("demand_satisfied", "return_per_agent", "collisions", "env_steps"))}  # fmt: skip
         trials.append(t)
     trials.sort(key=lambda t: json.dumps(t["values"], sort_keys=True))
-    record = {"format": "lgtc-sweep-v1", "train_args": train_args, "grid": grid,
+    record = {"format": "lgtc-sweep-v2", "base": to_dict(base), "grid": grid,
               "random": random, "seeds": seeds, "samples": samples,
               "eval_episodes": eval_episodes, "eval_seed": eval_seed,
               "wall_s": time.perf_counter() - t0, "trials": trials}  # fmt: skip
