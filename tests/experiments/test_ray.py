@@ -14,9 +14,8 @@ pytest.importorskip("ray", reason="the Ray sweeps need the lgtc[ray] extra")
 
 from test_compare import ARGS, _untimed
 
-from lgtc.algos import TrainConfig
 from lgtc.algos.runner import train
-from lgtc.cli import main
+from lgtc.cli import main, parse_train
 from lgtc.eval.distributed import start_ray, stop_ray
 from lgtc.eval.policy import evaluator
 from lgtc.experiments.compare import compare_command
@@ -63,8 +62,8 @@ def test_sweep_reports_each_trials_final_demand_satisfied(local_ray, tmp_path, c
     assert all("error" not in t and t["metrics"]["env_steps"] == 64 for t in trials)
     # A trial's figure is that of training and evaluating its config directly.
     t = next(t for t in trials if t["values"] == {"ppo.lr": "1e-2", "seed": 1})
-    values = {"ppo.lr": "1e-2", "seed": 1, "run-dir": str(tmp_path / "direct")}
-    cfg = trial_config(TrainConfig(), tiny, values)
+    values = {"ppo.lr": "1e-2", "seed": 1, "run_dir": str(tmp_path / "direct")}
+    cfg = trial_config(parse_train(tiny)[0].cfg, values)
     direct = evaluator(3, 7)(train(cfg))
     assert t["metrics"]["demand_satisfied"] == pytest.approx(direct["demand_satisfied"], abs=1e-12)
     table = (out / "sweep.md").read_text()
@@ -73,12 +72,13 @@ def test_sweep_reports_each_trials_final_demand_satisfied(local_ray, tmp_path, c
 
 
 def test_random_search_draws_reproducibly(local_ray, tmp_path, tiny):
-    from lgtc.experiments.sweep import run_sweep
+    from lgtc.experiments.sweep import run_sweep, sweep_parser
 
-    kw = dict(grid=[], random=["ppo.lr=loguniform:1e-4:1e-2", "ppo.clip=choice:0.1,0.3"],
-              samples=2, eval_episodes=2, workers=2)  # fmt: skip
-    a = run_sweep(TrainConfig(), tiny, out=tmp_path / "a", **kw)
-    b = run_sweep(TrainConfig(), tiny, out=tmp_path / "b", **kw)
+    base = parse_train(tiny)[0].cfg
+    kw = ["--random", "ppo.lr=loguniform:1e-4:1e-2", "--random", "ppo.clip=choice:0.1,0.3",
+          "--samples", "2", "--eval-episodes", "2", "--workers", "2"]  # fmt: skip
+    a = run_sweep(base, sweep_parser().parse_args([*kw, "--out", str(tmp_path / "a")]))
+    b = run_sweep(base, sweep_parser().parse_args([*kw, "--out", str(tmp_path / "b")]))
     lrs = [float(t["values"]["ppo.lr"]) for t in a]
     assert len(a) == 2 and all(1e-4 <= x <= 1e-2 for x in lrs) and lrs[0] != lrs[1]
     assert [t["values"] for t in a] == [t["values"] for t in b]
@@ -86,4 +86,5 @@ def test_random_search_draws_reproducibly(local_ray, tmp_path, tiny):
         t["metrics"]["demand_satisfied"] for t in b
     ]
     with pytest.raises(ValueError, match="loguniform"):
-        run_sweep(TrainConfig(), tiny, grid=[], random=["ppo.lr=normal:0:1"], out=tmp_path / "c")
+        bad = ["--random", "ppo.lr=normal:0:1", "--out", str(tmp_path / "c")]
+        run_sweep(base, sweep_parser().parse_args(bad))
