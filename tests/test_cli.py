@@ -211,11 +211,24 @@ def test_a_failed_checkpoint_write_is_one_line_and_keeps_the_previous(
     assert sorted(p.name for p in ck.iterdir()) == sorted(["latest", "best", before])
 
 
-def test_compare_takes_a_preset_and_ray_without_an_address(monkeypatch):
+def test_compare_takes_a_preset_as_its_base_and_ray_without_an_address():
     from lgtc.algos.presets import PAPER
     from lgtc.cli import compare_args
+    from lgtc.experiments.compare import compare_base
 
     args, out = compare_args(["--preset", "paper", "--seeds", "2", "--ray", "--out", "x"])
-    assert (args.model, args.run, args.ppo, args.seeds, args.ray, out) == (
-        PAPER.model, PAPER.run, PAPER.ppo, 2, "local", "x")  # fmt: skip
+    assert (args.base, args.seeds, args.ray, out) == (compare_base(PAPER), 2, "local", "x")
     assert compare_args(["--ray", "HEAD:6379"])[0].ray == "HEAD:6379"
+    args, _ = compare_args(["--ppo.lr", "2e-3", "--sac.lr", "3e-4", "--threads", "2"])
+    assert (args.base.ppo.lr, args.sac.lr, args.threads) == (2e-3, 3e-4, 2)
+    sac = args.train_config("qmix-sac", 3, "r")
+    assert (sac.algo, sac.sac.lr, sac.seed, sac.run_dir, sac.threads) == (
+        "qmix-sac",
+        3e-4,
+        3,
+        "r",
+        2,
+    )
+    assert args.train_config("ippo", 1, "r").method.ppo.lr == 2e-3
+    with pytest.raises(ValueError, match="base.seed=3 is invalid.*use --first-seed"):
+        compare_args(["--seed", "3"])
