@@ -28,16 +28,24 @@ from lgtc.configio import to_dict
 #: Seed of the evaluation episodes of ``lgtc train`` (the same at every checkpoint).
 TRAIN_EVAL_SEED = 10_000
 
-_TRAIN_DOC = """Train any method: lgtc-ippo (the default), ippo, momappo (the PPO section,
-``lgtc train [ppo] --algo NAME --ppo.*``) or vdn-sac, qmix-sac (``lgtc train sac --algo NAME
---sac.*``). Every config field is a flag (``--env.n-agents``, ``--run.total-steps``,
-``--model.unfolds``...). Rules: ``--preset NAME`` must come first (``default``, ``guided`` or
-``paper``: the recipe every other flag overrides; ``paper`` is the paper's network with Table
-I's settings); the algorithm section is a union, so a flag of the other section cannot parse
-(``--ppo.lr`` after ``sac``); the PPO section's flags may be given without naming ``ppo``.
+_TRAIN_DOC = "\n\n".join(
+    " ".join(p.split())
+    for p in """Train any method: lgtc-ippo (the default), ippo or momappo (the ppo section,
+``lgtc train [ppo] --algo NAME --ppo.*``), vdn-sac or qmix-sac (the sac section, ``lgtc
+train sac --algo NAME --sac.*``). Every config field is a flag (``--env.n-agents``,
+``--run.total-steps``, ``--model.unfolds``...).
+
+Rules: ``--preset NAME`` must come first (``default``, ``guided`` or ``paper``: the recipe
+every other flag overrides; ``paper`` is the paper's network with Table I's settings). The
+algorithm section is a union, so a flag of the other section cannot parse (``--ppo.lr`` after
+``sac``); the ppo section's flags may be given without naming ``ppo``. ``--resume RUN_DIR``
+refuses a flag that changes the config.
+
 Table I's names: its rollout 6144 is ``--run.iteration-steps`` (over ``--run.num-envs``
-environments), its batch 64 is ``--ppo.batch-size`` counted in chunks of ``--ppo.chunk-len``
-steps of one environment (not in transitions), its epochs ``--ppo.epochs``."""
+environments, 32 in Table I); its batch 64 is ``--ppo.batch-size`` counted in chunks of
+``--ppo.chunk-len`` steps of one environment (not in transitions); its 4 epochs are
+``--ppo.epochs``; its SAC batch 256 is ``--sac.batch-size`` in transitions.""".split("\n\n")
+)
 
 
 @dataclass(frozen=True)

@@ -238,5 +238,4 @@ def compare_command_for(default: CompareArgs, on_parse: Callable[[dict], None] |
     return compare_command
 
 
-make_compare_command = compare_command_for
 compare_command = compare_command_for(CompareArgs())
