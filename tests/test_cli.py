@@ -230,5 +230,5 @@ def test_compare_takes_a_preset_as_its_base_and_ray_without_an_address():
         2,
     )
     assert args.train_config("ippo", 1, "r").method.ppo.lr == 2e-3
-    with pytest.raises(ValueError, match="base.seed=3 is invalid.*use --first-seed"):
+    with pytest.raises(ValueError, match=r"base\.seed=3 is invalid.*use --first-seed"):
         compare_args(["--seed", "3"])

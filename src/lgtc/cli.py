@@ -44,7 +44,9 @@ refuses a flag that changes the config.
 Table I's names: its rollout 6144 is ``--run.iteration-steps`` (over ``--run.num-envs``
 environments, 32 in Table I); its batch 64 is ``--ppo.batch-size`` counted in chunks of
 ``--ppo.chunk-len`` steps of one environment (not in transitions); its 4 epochs are
-``--ppo.epochs``; its SAC batch 256 is ``--sac.batch-size`` in transitions.""".split("\n\n")
+``--ppo.epochs``; its SAC batch 256 is ``--sac.batch-size`` in transitions.""".split(  # noqa: SIM905
+        "\n\n"
+    )
 )
 
 
