@@ -16,7 +16,7 @@ import functools
 import io
 import re
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Annotated, Any
 
@@ -99,16 +99,24 @@ def one_line(text: str) -> str:
     return f"{msg} (see --help)" if "Unrecognized" in msg or "Missing" in msg else msg
 
 
-def parse(f: Any, args: list[str], prog: str, **kw: Any) -> Any:
-    """``tyro.cli(f, args=args)`` whose parse errors raise ``UserError`` with one line."""
+@contextlib.contextmanager
+def one_line_errors() -> Iterator[None]:
+    """tyro's parse failures (its message on stderr, then ``SystemExit(2)``) as a
+    ``UserError`` with ``one_line`` of the message; ``--help`` exits as usual."""
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):
-            return tyro.cli(f, args=args, prog=prog, **kw)
+            yield
     except SystemExit as e:
         if e.code in (0, None):
             raise
         raise UserError(one_line(err.getvalue())) from None
+
+
+def parse(f: Any, args: list[str], prog: str, **kw: Any) -> Any:
+    """``tyro.cli(f, args=args)`` whose parse errors raise ``UserError`` with one line."""
+    with one_line_errors():
+        return tyro.cli(f, args=args, prog=prog, **kw)
 
 
 def deferred(fn: Callable) -> Callable:
@@ -129,15 +137,9 @@ def run_group(prog: str, commands: dict[str, Callable], args: list[str], **kw: A
         raise UserError(
             f"unknown command {prog} {args[0]!r}: accepted values are {tuple(commands)}"
         )
-    err = io.StringIO()
     cli = tyro.extras.subcommand_cli_from_dict
-    try:
-        with contextlib.redirect_stderr(err):
-            thunk = cli({k: deferred(v) for k, v in commands.items()}, prog=prog, args=args, **kw)
-    except SystemExit as e:
-        if e.code in (0, None):
-            raise
-        raise UserError(one_line(err.getvalue())) from None
+    with one_line_errors():
+        thunk = cli({k: deferred(v) for k, v in commands.items()}, prog=prog, args=args, **kw)
     return thunk()
 
 
