@@ -87,3 +87,50 @@ def test_annealed_learning_rate_falls_linearly_to_zero(tiny_config, tmp_path):
     flat = PPOTrainer(replace(cfg, ppo=replace(cfg.ppo, anneal_lr=False)))
     flat.iteration = n - 1
     assert flat.learning_rate() == cfg.ppo.lr
+
+
+def test_the_algorithm_section_is_a_union_stored_flat_and_old_layouts_load():
+    import json
+
+    from lgtc.algos import PPOConfig, SACConfig
+    from lgtc.algos.config import PPOMethod, SACMethod, load_train_config
+    from lgtc.configio import to_dict
+
+    sac = TrainConfig(algo="qmix-sac", sac=SACConfig(lr=3e-4), ppo=PPOConfig(lr=5.0))
+    assert sac.method == SACMethod("qmix-sac", SACConfig(lr=3e-4))  # the ppo keyword unread
+    with pytest.raises(AttributeError, match="qmix-sac is a sac method"):
+        sac.ppo  # noqa: B018
+    d = json.loads(json.dumps(to_dict(sac)))
+    assert (d["algo"], d["sac"]["lr"], "ppo" in d, "method" in d) == (
+        "qmix-sac",
+        3e-4,
+        False,
+        False,
+    )
+    assert load_train_config(d) == sac
+    old = {**d, "ppo": to_dict(PPOConfig(lr=7.0))}  # written before the union: both sections
+    assert load_train_config(old) == sac
+    old_ppo = {**to_dict(TrainConfig(algo="ippo")), "sac": to_dict(SACConfig())}
+    assert load_train_config(old_ppo).method == PPOMethod("ippo", PPOConfig())
+    cfg = replace(TrainConfig(), ppo=replace(TrainConfig().ppo, lr=2e-3))  # replace() keywords
+    assert cfg.method == PPOMethod("lgtc-ippo", PPOConfig(lr=2e-3))
+    assert replace(cfg, algo="vdn-sac").method == SACMethod("vdn-sac", SACConfig())
+    with pytest.raises(ValueError, match=r"TrainConfig.method.algo='vdn-sac' is invalid"):
+        PPOMethod("vdn-sac")
+
+
+def test_dotted_overrides_are_parsed_as_their_field_and_validated():
+    from lgtc.configio import override
+
+    cfg = TrainConfig()
+    assert override(cfg, "ppo.lr", "3e-4").ppo.lr == 3e-4
+    assert override(cfg, "model.feat-dim", "16").model.feat_dim == 16
+    assert override(cfg, "model.hidden", "64,64").model.hidden == (64, 64)
+    assert override(cfg, "ppo.target_kl", "None").ppo.target_kl is None
+    assert override(cfg, "algo", "ippo").algo == "ippo" and override(cfg, "seed", 4).seed == 4
+    with pytest.raises(ValueError, match=r"PPOConfig.lr=-1.0 is invalid"):
+        override(cfg, "ppo.lr", "-1")
+    with pytest.raises(ValueError, match=r"sac\.lr: .*lgtc-ippo is a ppo method"):
+        override(cfg, "sac.lr", "1e-3")
+    with pytest.raises(ValueError, match=r"nope: 'ModelConfig' object has no attribute 'nope'"):
+        override(cfg, "model.nope", "1")
