@@ -126,17 +126,18 @@ def parse_value(tp: Any, text: str) -> Any:
     return tp(text) if tp in (int, float, str) else text
 
 
-def override(cfg: T, path: str, value: Any) -> T:
+def override(cfg: T, path: str, value: Any, _full: str | None = None) -> T:
     """``cfg`` with the field at the dotted ``path`` (``"ppo.lr"``, ``"model.feat_dim"``; dashes
     read as underscores) set to ``value`` (a string is parsed as the field's type), rebuilt
     with ``dataclasses.replace`` at every level, so every ``__post_init__`` validates it."""
+    full = _full or path
     head, _, rest = path.replace("-", "_").partition(".")
     try:
         cur = getattr(cfg, head)
     except AttributeError as e:
-        raise ValueError(f"{path}: {e}") from None
+        raise ValueError(f"{full}: {e}") from None
     if rest:
-        return dataclasses.replace(cfg, **{head: override(cur, rest, value)})  # type: ignore[type-var]
+        return dataclasses.replace(cfg, **{head: override(cur, rest, value, full)})  # type: ignore[type-var]
     names = {f.name for f in dataclasses.fields(cfg)}  # type: ignore[arg-type]
     if head not in names and not isinstance(value, str):
         return dataclasses.replace(cfg, **{head: value})  # type: ignore[type-var]
@@ -146,7 +147,7 @@ def override(cfg: T, path: str, value: Any) -> T:
             None,
         )
         if owner is None:
-            raise ValueError(f"{path}: {type(cfg).__name__} has no field {head!r}")
+            raise ValueError(f"{full}: {type(cfg).__name__} has no field {head!r}")
         value = parse_value(typing.get_type_hints(owner)[head], value)
     return dataclasses.replace(cfg, **{head: value})  # type: ignore[type-var]
 

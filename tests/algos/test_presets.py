@@ -132,5 +132,7 @@ def test_dotted_overrides_are_parsed_as_their_field_and_validated():
         override(cfg, "ppo.lr", "-1")
     with pytest.raises(ValueError, match=r"sac\.lr: .*lgtc-ippo is a ppo method"):
         override(cfg, "sac.lr", "1e-3")
-    with pytest.raises(ValueError, match=r"nope: 'ModelConfig' object has no attribute 'nope'"):
+    with pytest.raises(
+        ValueError, match=r"model\.nope: 'ModelConfig' object has no attribute 'nope'"
+    ):
         override(cfg, "model.nope", "1")
