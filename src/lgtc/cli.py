@@ -189,10 +189,12 @@ def parse_train(args: list[str], prog: str = "lgtc train") -> tuple[TrainArgs, s
     try:
         a = parse(TrainArgs, rest, prog, default=default, description=_TRAIN_DOC, config=cascade)
     except UserError as e:
-        if "Unrecognized" in str(e) and ("--ppo." in str(e) or "--sac." in str(e)):
+        section = "Unrecognized" in str(e) and ("--ppo." in str(e) or "--sac." in str(e))
+        if section or "for argument '--algo'" in str(e):
+            why = str(e).removesuffix(" (see --help)").rstrip(".")
             raise UserError(
-                f"{e}: --ppo.* are flags of the ppo methods, --sac.* of the sac methods "
-                "(lgtc train sac --algo vdn-sac --sac.lr ..)"
+                f"{why}; --ppo.* are flags of the ppo methods (lgtc-ippo, ippo, momappo), --sac.* "
+                "of the sac methods, which take `sac` first (lgtc train sac --algo vdn-sac ..)"
             ) from None
         raise
     if a.resume is not None:
