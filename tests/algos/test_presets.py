@@ -12,7 +12,7 @@ import lgtc.algos.runner as runner
 from lgtc.algos import TrainConfig
 from lgtc.algos.ppo import PPOTrainer
 from lgtc.algos.presets import preset
-from lgtc.cli import UserError, check_train_flags, main, pop_preset
+from lgtc.cli import UserError, main, parse_train, pop_preset
 
 
 def test_paper_preset_is_table_one_with_the_papers_network():
@@ -50,8 +50,8 @@ def test_cli_preset_is_the_base_that_flags_override(monkeypatch):
     main(["train", "--preset", "paper", "--ppo.epochs", "3", "--run-dir", "/nonexistent"])
     cfg = seen[0]
     assert cfg.model.encoder == "paper" and cfg.ppo.lr == 2e-4 and cfg.ppo.epochs == 3
-    base, rest = pop_preset(["--preset=default", "--seed", "2"])
-    assert base == TrainConfig() and rest == ["--seed", "2"]
+    name, base, rest = pop_preset(["--preset=default", "--seed", "2"])
+    assert (name, base, rest) == ("default", TrainConfig(), ["--seed", "2"])
     with pytest.raises(UserError, match="preset='nope' is invalid"):
         pop_preset(["--preset", "nope"])
 
@@ -62,10 +62,13 @@ class _Done:
 
 def test_preset_with_resume_is_refused_in_one_line(capsys):
     with pytest.raises(SystemExit) as e:
-        main(["train", "--resume", "runs/a", "--preset", "paper"])
+        main(["train", "--preset", "paper", "--resume", "runs/a"])
     assert e.value.code == 2
     assert "--preset cannot be given with --resume" in capsys.readouterr().err
-    assert check_train_flags(["--preset", "paper", "--ppo.lr", "1e-3"]) is None
+    a, name = parse_train(["--preset", "paper", "--ppo.lr", "1e-3"])
+    assert name == "paper" and a.cfg == replace(
+        preset("paper"), ppo=replace(preset("paper").ppo, lr=1e-3)
+    )
 
 
 def test_annealed_learning_rate_falls_linearly_to_zero(tiny_config, tmp_path):
@@ -84,3 +87,52 @@ def test_annealed_learning_rate_falls_linearly_to_zero(tiny_config, tmp_path):
     flat = PPOTrainer(replace(cfg, ppo=replace(cfg.ppo, anneal_lr=False)))
     flat.iteration = n - 1
     assert flat.learning_rate() == cfg.ppo.lr
+
+
+def test_the_algorithm_section_is_a_union_stored_flat_and_old_layouts_load():
+    import json
+
+    from lgtc.algos import PPOConfig, SACConfig
+    from lgtc.algos.config import PPOMethod, SACMethod, load_train_config
+    from lgtc.configio import to_dict
+
+    sac = TrainConfig(algo="qmix-sac", sac=SACConfig(lr=3e-4), ppo=PPOConfig(lr=5.0))
+    assert sac.method == SACMethod("qmix-sac", SACConfig(lr=3e-4))  # the ppo keyword unread
+    with pytest.raises(AttributeError, match="qmix-sac is a sac method"):
+        sac.ppo  # noqa: B018
+    d = json.loads(json.dumps(to_dict(sac)))
+    assert (d["algo"], d["sac"]["lr"], "ppo" in d, "method" in d) == (
+        "qmix-sac",
+        3e-4,
+        False,
+        False,
+    )
+    assert load_train_config(d) == sac
+    old = {**d, "ppo": to_dict(PPOConfig(lr=7.0))}  # written before the union: both sections
+    assert load_train_config(old) == sac
+    old_ppo = {**to_dict(TrainConfig(algo="ippo")), "sac": to_dict(SACConfig())}
+    assert load_train_config(old_ppo).method == PPOMethod("ippo", PPOConfig())
+    cfg = replace(TrainConfig(), ppo=replace(TrainConfig().ppo, lr=2e-3))  # replace() keywords
+    assert cfg.method == PPOMethod("lgtc-ippo", PPOConfig(lr=2e-3))
+    assert replace(cfg, algo="vdn-sac").method == SACMethod("vdn-sac", SACConfig())
+    with pytest.raises(ValueError, match=r"TrainConfig.method.algo='vdn-sac' is invalid"):
+        PPOMethod("vdn-sac")
+
+
+def test_dotted_overrides_are_parsed_as_their_field_and_validated():
+    from lgtc.configio import override
+
+    cfg = TrainConfig()
+    assert override(cfg, "ppo.lr", "3e-4").ppo.lr == 3e-4
+    assert override(cfg, "model.feat-dim", "16").model.feat_dim == 16
+    assert override(cfg, "model.hidden", "64,64").model.hidden == (64, 64)
+    assert override(cfg, "ppo.target_kl", "None").ppo.target_kl is None
+    assert override(cfg, "algo", "ippo").algo == "ippo" and override(cfg, "seed", 4).seed == 4
+    with pytest.raises(ValueError, match=r"PPOConfig.lr=-1.0 is invalid"):
+        override(cfg, "ppo.lr", "-1")
+    with pytest.raises(ValueError, match=r"sac\.lr: .*lgtc-ippo is a ppo method"):
+        override(cfg, "sac.lr", "1e-3")
+    with pytest.raises(
+        ValueError, match=r"model\.nope: 'ModelConfig' object has no attribute 'nope'"
+    ):
+        override(cfg, "model.nope", "1")
