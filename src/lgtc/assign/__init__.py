@@ -6,22 +6,26 @@ consumer gets at least one active agent, minimizing ``l1 + l2`` of Eq. QP::
     l1 = sum_m sum_l (de_ml - sum_{i: a_i = m} so_il)^2
     l2 = sum_i c_{i, a_i},  c_im = dist_im * sum_l so_il + sum_{l: de_ml > 0} so_il / de_ml
 
-Two methods: ``"exact"`` (branch and bound compiled with numba, fast) and ``"scip"`` (the
-MIQP solved by SCIP, the reference). Both prove optimality or say they did not.
+Methods: ``"exact"`` (branch and bound compiled with numba, fast up to a few tens of agents),
+``"scip"`` (the MIQP solved by SCIP, the reference), ``"bounded"`` (heuristic plus a proven
+lower bound in a time limit, for hundreds to thousands of agents; ``bounded``) and ``"auto"``
+("exact" up to ``exact_max_agents`` active agents, "bounded" above). Each says whether its
+answer is proven optimal and, if not, its gap to a proven lower bound.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from ._cache import drop_stale_cache
-from .problem import METHODS, batch_objective, check_inputs, finish
+from .problem import AUTO_EXACT_MAX_AGENTS, METHODS, batch_objective, check_inputs, finish
 
 drop_stale_cache()  # before any kernel is loaded (see _cache)
 
-__all__ = ["METHODS", "AssignResult", "solve_assignment"]
+__all__ = ["AUTO_EXACT_MAX_AGENTS", "METHODS", "AssignResult", "solve_assignment"]
 
 
 @dataclass(frozen=True)
@@ -45,8 +49,10 @@ def solve_assignment(
     active: torch.Tensor | None = None,
     method: str = "exact",
     time_limit: float | None = None,
+    rel_gap: float = 1e-3,
+    exact_max_agents: int = AUTO_EXACT_MAX_AGENTS,
 ) -> AssignResult:
-    """Solve Eq. QP exactly for a batch of instances.
+    """Solve Eq. QP for a batch of instances (proven optimal, or with a proven gap).
 
     Args:
         supply: ``so`` [B, N, K] >= 0, any float dtype and device.
@@ -54,9 +60,15 @@ def solve_assignment(
         dist: [B, N, M] >= 0, agent-to-consumer (Euclidean) distances.
         active: [B, N] bool, None for all active. Inactive agents (e.g. disabled ones) are left
             out of the problem and get -1.
-        method: ``"exact"`` (fast branch and bound) or ``"scip"`` (PySCIPOpt reference).
+        method: ``"exact"`` (fast branch and bound), ``"scip"`` (PySCIPOpt reference),
+            ``"bounded"`` (heuristic and lower bound) or ``"auto"`` (per instance: "exact" with
+            at most ``exact_max_agents`` active agents, else "bounded").
         time_limit: seconds per instance, None for none. Past it the best assignment found is
-            returned with ``optimal`` False and the gap to the best proven lower bound.
+            returned with ``optimal`` False and the gap to the best proven lower bound. For
+            "bounded" it limits the bound's iterations (the heuristic runs to its end); with
+            "auto" it applies to the "bounded" instances only ("exact" runs to its proof).
+        rel_gap: "bounded" stops improving its bound once ``gap <= rel_gap max(1, |objective|)``.
+        exact_max_agents: the "auto" threshold (an int >= 0).
 
     Returns:
         An ``AssignResult``. Computation runs on the CPU in float64; outputs are moved to
@@ -71,13 +83,50 @@ def solve_assignment(
     Raises:
         ValueError / TypeError naming the argument: bad ``method`` (accepted values are
         ``METHODS``), shapes that do not match, NaN or infinite or negative entries, a bad
-        ``time_limit``, or active agents with no consumer (M = 0).
+        ``time_limit``, ``rel_gap`` or ``exact_max_agents``, or active agents with no consumer
+        (M = 0).
     """
     so, de, d, act = check_inputs(supply, demand, dist, active, method, time_limit)
+    if isinstance(rel_gap, bool) or not isinstance(rel_gap, (int, float)) or not rel_gap >= 0:
+        raise ValueError(f"rel_gap must be a number >= 0, got {rel_gap!r}")
+    if isinstance(exact_max_agents, bool) or not isinstance(exact_max_agents, int):
+        raise TypeError(f"exact_max_agents must be an int >= 0, got {exact_max_agents!r}")
+    if exact_max_agents < 0:
+        raise ValueError(f"exact_max_agents must be an int >= 0, got {exact_max_agents!r}")
+    if method == "auto":
+        big = act.sum(axis=1) > exact_max_agents
+        if not big.any():
+            method, time_limit = "exact", None
+        elif big.all():
+            method = "bounded"
+    if method == "auto":  # a mixed batch: each part to its solver
+        out = [np.empty((so.shape[0], so.shape[1]), np.int64), np.empty(so.shape[0])]
+        out += [np.empty(so.shape[0], bool), np.empty(so.shape[0])]
+        for part, sub in ((~big, "exact"), (big, "bounded")):
+            tl = time_limit if sub == "bounded" else None
+            res = _dispatch(so[part], de[part], d[part], act[part], sub, tl, rel_gap)
+            for x, y in zip(out, res, strict=True):
+                x[part] = y
+        assign, obj, optimal, gap = out
+    else:
+        assign, obj, optimal, gap = _dispatch(so, de, d, act, method, time_limit, rel_gap)
+    out = [torch.from_numpy(x) for x in (assign, obj, optimal, gap)]
+    if not supply.is_cpu:
+        out = [x.to(supply.device) for x in out]
+    return AssignResult(*out)
+
+
+def _dispatch(so, de, d, act, method: str, time_limit: float | None, rel_gap: float) -> tuple:
+    """``(assignment, objective, optimal, gap)`` numpy arrays of one method on a batch."""
     if method == "exact":
         from .exact import solve_exact
 
         assign, obj, optimal, gap, _ = solve_exact(so, de, d, act, time_limit)
+    elif method == "bounded":
+        from .bounded import solve_bounded
+
+        tl = np.inf if time_limit is None else float(time_limit)
+        assign, obj, optimal, gap = solve_bounded(so, de, d, act, tl, rel_gap)
     else:
         from lgtc.validation import require_extra
 
@@ -89,7 +138,4 @@ def solve_assignment(
         assign, proven, lower = solve_scip(so, de, d, act, time_limit)
         obj = batch_objective(so, de, d, assign)
         optimal, gap = finish(obj, proven, lower)
-    out = [torch.from_numpy(x) for x in (assign, obj, optimal, gap)]
-    if not supply.is_cpu:
-        out = [x.to(supply.device) for x in out]
-    return AssignResult(*out)
+    return assign, obj, optimal, gap

@@ -14,7 +14,7 @@ import hashlib
 import os
 from pathlib import Path
 
-KERNEL_MODULES = ("_kernels", "_bounds", "_bnb", "_prepare", "_solve")
+KERNEL_MODULES = ("_kernels", "_bounds", "_bnb", "_prepare", "_solve", "_relax")
 _STAMP = "lgtc_assign_kernels.sha1"
 
 

@@ -19,7 +19,11 @@ import torch
 
 from ._kernels import bad_value
 
-METHODS = ("exact", "scip")
+METHODS = ("exact", "scip", "bounded", "auto")
+
+#: ``method="auto"``: instances with at most this many active agents go to "exact" (measured
+#: milliseconds up to N = 40, M = 10 in ``benchmarks/assign_speed.py``), others to "bounded".
+AUTO_EXACT_MAX_AGENTS = 40
 
 
 def check_inputs(

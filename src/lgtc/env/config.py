@@ -15,6 +15,8 @@ from lgtc.validation import require as _require
 INSTANTANEOUS = 0
 PERSISTENT = 1
 ASSIGN_TARGETS = ("assignment", "nearest")
+#: Accepted ``EnvConfig.assign_solver`` values (as ``lgtc.assign.METHODS``).
+ASSIGN_SOLVERS = ("exact", "scip", "bounded", "auto")
 GLOBAL_SHARES = ("team", "own")
 
 
@@ -134,8 +136,11 @@ class EnvConfig:
     drawn uniformly in [T/4, 3T/4), of an agent drawn among those carrying a persistent kind
     (it lands: its consumer must be covered by another agent). 0: none (training on such
     episodes teaches reallocation; docs/design.md)."""
-    assign_solver: str = "exact"
-    """Assignment solver for rw_id: 'exact' (fast, proven optimal) or 'scip' (PySCIPOpt reference)."""
+    assign_solver: str = "auto"
+    """Assignment solver for rw_id (``lgtc.assign.solve_assignment``): 'exact' (branch and bound,
+    proven optimal), 'scip' (PySCIPOpt reference), 'bounded' (heuristic with a proven gap, in
+    ``assign_time_limit``) or 'auto' ('exact' up to ``assign_exact_max_agents`` active agents,
+    'bounded' above: the same results as 'exact' at the paper's sizes)."""
     assign_demand_floor: float = 0.01
     """Eq. QP sees demands floored at this value (``max(de_ml, floor)``), so bringing a kind a
     consumer does not demand costs ``so / floor`` in l2. The literal reading of Eq. (3) (skip the
@@ -143,6 +148,14 @@ class EnvConfig:
     agents to consumers that do not want their kind (see docs/design.md)."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Gains of the reward terms."""
+    assign_exact_max_agents: int = 40
+    """assign_solver='auto': the most active agents solved by 'exact' (larger: 'bounded')."""
+    assign_time_limit: float = 0.5
+    """Seconds per environment for the 'bounded' solver's lower bound (its heuristic always
+    finishes); the gap to the bound is reported in ``ResourceEnv.assign_gap``."""
+    assign_rel_gap: float = 1e-3
+    """'bounded' stops improving its bound once the gap is at most this fraction of the
+    objective."""
 
     def __post_init__(self) -> None:
         ints = {
@@ -281,10 +294,29 @@ class EnvConfig:
         )
         _require(isinstance(self.reward, RewardConfig), "reward", "a RewardConfig", self.reward)
         _require(
-            self.assign_solver in ("exact", "scip"),
+            self.assign_solver in ASSIGN_SOLVERS,
             "assign_solver",
-            "'exact' or 'scip'",
+            " or ".join(repr(s) for s in ASSIGN_SOLVERS),
             self.assign_solver,
+        )
+        v = self.assign_exact_max_agents
+        _require(
+            isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+            "assign_exact_max_agents",
+            "an integer >= 0",
+            v,
+        )
+        _require(
+            _finite(self.assign_time_limit) and self.assign_time_limit > 0,
+            "assign_time_limit",
+            "a finite number of seconds > 0",
+            self.assign_time_limit,
+        )
+        _require(
+            _finite(self.assign_rel_gap) and self.assign_rel_gap >= 0,
+            "assign_rel_gap",
+            "a finite number >= 0",
+            self.assign_rel_gap,
         )
 
     @property

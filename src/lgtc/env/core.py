@@ -102,6 +102,7 @@ class ResourceEnv:
         self.contributed = torch.zeros(B, N, M, K, dtype=torch.bool, device=self.device)
         self.assignment = torch.zeros(B, N, dtype=torch.long, device=self.device)
         self.assign_optimal = torch.ones(B, dtype=torch.bool, device=self.device)
+        self.assign_gap = torch.zeros(B, dtype=torch.float64, device=self.device)  # Eq. QP gap
         self.steps = torch.zeros(B, dtype=torch.long, device=self.device)
         self.outstanding = torch.zeros(B, M, K, **f)
         self.pers_met_sum = torch.zeros(B, **f)  # sum over steps of persistent demand met
@@ -195,7 +196,7 @@ class ResourceEnv:
     _STATE = (
         "pos", "supply", "supply0", "consumer_pos", "demand0", "remaining", "radius", "active",
         "contributed", "assignment", "assign_optimal", "steps", "outstanding", "pers_met_sum",
-        "pers_delivered", "collisions", "drain_step", "drain_agent",
+        "pers_delivered", "collisions", "drain_step", "drain_agent", "assign_gap",
     )  # fmt: skip
 
     def state_dict(self) -> dict[str, torch.Tensor]:
@@ -205,7 +206,7 @@ class ResourceEnv:
         return sd
 
     #: State added after checkpoints were first written: restored when present, else derived.
-    _LATER = ("pers_delivered", "drain_step", "drain_agent")
+    _LATER = ("pers_delivered", "drain_step", "drain_agent", "assign_gap")
 
     def load_state_dict(self, sd: dict[str, torch.Tensor]) -> None:
         """Restore ``state_dict()``. A state saved before ``pers_delivered`` existed gets it
@@ -266,9 +267,13 @@ class ResourceEnv:
             self._dist(idx),
             self.active[idx],
             method=self.cfg.assign_solver,
+            time_limit=None if self.cfg.assign_solver == "exact" else self.cfg.assign_time_limit,
+            rel_gap=self.cfg.assign_rel_gap,
+            exact_max_agents=self.cfg.assign_exact_max_agents,
         )
         self.assignment[idx] = res.assignment.to(self.device)
         self.assign_optimal[idx] = res.optimal.to(self.device)
+        self.assign_gap[idx] = res.gap.to(self.device)
 
     def _reward_target(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The consumer ``rw_id`` aims each agent at ``[B, N]`` and whether it has one: the

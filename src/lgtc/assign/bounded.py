@@ -1,0 +1,91 @@
+"""Time-bounded solver of Eq. QP for large teams (docs/semantics.md §3): a heuristic assignment
+and a proven lower bound, so the result states its optimality gap.
+
+Per instance: greedy insertion in decreasing ``|so_i|^2`` then local search (coverage repair,
+moves, swaps; ``_kernels``) give a feasible assignment; the Frank-Wolfe bound of the convex
+relaxation (``_relax``) gives ``lower <= optimum``. ``gap = objective - lower``; the bound
+iterations stop at the time limit or once ``gap <= rel_gap |objective|``. The answer is proven
+optimal only when the gap closes (``problem.finish``), which on large instances it rarely does:
+the relaxation splits agents fractionally, so a gap of a few percent is typical (measured in
+``benchmarks/scale.py``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._kernels import _now, greedy, local_search
+from ._relax import fw_bound
+from .problem import agent_costs, finish, objective
+
+#: Frank-Wolfe iterations at most (the time limit usually stops it first on large instances).
+MAX_ITER = 2000
+
+
+def heuristic_assignment(so: np.ndarray, de: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """A feasible assignment [n] of ``n`` (active) agents: greedy then local search.
+
+    The column constraint is enforced when ``n >= M``. ``so`` [n, K], ``de`` [M, K],
+    ``dist`` [n, M].
+    """
+    n = so.shape[0]
+    sq = (so**2).sum(axis=1)
+    order = np.argsort(-sq, kind="stable")
+    s = np.ascontiguousarray(so[order])
+    c = np.ascontiguousarray(agent_costs(s, de, dist[order]))
+    q = np.ascontiguousarray(sq[order])
+    a = greedy(s, q, c, de)
+    tol = 1e-10 * max(1.0, float((de**2).sum()))
+    local_search(a, s, q, c, de, n >= de.shape[0], 0, tol)
+    out = np.empty(n, dtype=np.int64)
+    out[order] = a
+    return out
+
+
+def solve_bounded_one(
+    so: np.ndarray,
+    de: np.ndarray,
+    dist: np.ndarray,
+    act: np.ndarray,
+    time_limit: float,
+    rel_gap: float,
+) -> tuple[np.ndarray, float, float]:
+    """One instance: ``(assignment [N] (-1 inactive), objective, lower bound)``."""
+    start = _now()
+    out = -np.ones(so.shape[0], dtype=np.int64)
+    idx = np.flatnonzero(act)
+    if idx.size == 0:
+        v = float((de**2).sum())
+        return out, v, v
+    s = np.ascontiguousarray(so[idx])
+    d = np.ascontiguousarray(dist[idx])
+    out[idx] = heuristic_assignment(s, de, d)
+    v = objective(so, de, dist, out)
+    c = np.ascontiguousarray(agent_costs(s, de, d))
+    target = v - rel_gap * max(1.0, abs(v))
+    lower, _ = fw_bound(s, de, c, out[idx], MAX_ITER, start + time_limit, target)
+    return out, v, min(float(lower), v)
+
+
+def solve_bounded(
+    so: np.ndarray,
+    de: np.ndarray,
+    dist: np.ndarray,
+    active: np.ndarray,
+    time_limit: float,
+    rel_gap: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``solve_bounded_one`` over a batch (``so`` [B, N, K], ``de`` [B, M, K], ``dist``
+    [B, N, M], ``active`` [B, N]); ``time_limit`` seconds per instance.
+
+    Returns ``(assignment [B, N], objective [B], optimal [B], gap [B])``.
+    """
+    b = so.shape[0]
+    assign = -np.ones(active.shape, dtype=np.int64)
+    obj, lower = np.zeros(b), np.zeros(b)
+    for t in range(b):
+        assign[t], obj[t], lower[t] = solve_bounded_one(
+            so[t], de[t], dist[t], active[t], time_limit, rel_gap
+        )
+    optimal, gap = finish(obj, np.zeros(b, dtype=bool), lower)
+    return assign, obj, optimal, gap

@@ -1,0 +1,55 @@
+"""EnvConfig.assign_solver: 'auto' (the default) is 'exact' at the paper's sizes, bit for bit,
+and 'bounded' for large teams, with the gap reported."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+import torch
+
+from lgtc.env import EnvConfig, ResourceEnv
+
+
+def _rollout(cfg: EnvConfig, steps: int = 30) -> list[torch.Tensor]:
+    env = ResourceEnv(cfg, batch_size=4, seed=3)
+    gen = torch.Generator().manual_seed(1)
+    out = [env.assignment.clone(), env.assign_optimal.clone()]
+    for _ in range(steps):
+        u = torch.rand(4, cfg.n_agents, cfg.dim, generator=gen) * 1.2 - 0.6
+        _, rew, *_ = env.step(u)
+        out += [env.assignment.clone(), env.pos.clone(), env.supply.clone(), rew.clone()]
+    return out
+
+
+def test_auto_default_is_bit_identical_to_exact() -> None:
+    cfg = EnvConfig()
+    assert cfg.assign_solver == "auto" and cfg.n_agents <= cfg.assign_exact_max_agents
+    for a, b in zip(_rollout(cfg), _rollout(replace(cfg, assign_solver="exact")), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_large_team_uses_the_bounded_solver_and_reports_its_gap() -> None:
+    cfg = EnvConfig(n_agents=120, n_consumers=30, assign_time_limit=0.2)
+    env = ResourceEnv(cfg, batch_size=2, seed=0)
+    a = env.assignment
+    assert ((a >= 0) & (a < 30)).all()
+    for b in range(2):
+        assert torch.unique(a[b]).numel() == 30  # every consumer gets an agent
+    assert (env.assign_gap > 0).all() and not env.assign_optimal.any()
+    sd = env.state_dict()
+    assert torch.equal(sd["assign_gap"], env.assign_gap)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"assign_solver": "highs"}, r"assign_solver.*'bounded' or 'auto'"),
+        ({"assign_exact_max_agents": -1}, "assign_exact_max_agents"),
+        ({"assign_time_limit": 0.0}, "assign_time_limit"),
+        ({"assign_rel_gap": float("nan")}, "assign_rel_gap"),
+    ],
+)
+def test_bad_solver_fields_name_the_field(kwargs, field) -> None:
+    with pytest.raises(ValueError, match=field):
+        EnvConfig(**kwargs)
