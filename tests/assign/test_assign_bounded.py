@@ -118,3 +118,21 @@ def test_bad_arguments(kwargs, match) -> None:
     args = [torch.ones(1, 4, 2), torch.ones(1, 2, 2), torch.ones(1, 4, 2)]
     with pytest.raises((ValueError, TypeError), match=match):
         solve_assignment(*args, **kwargs)
+
+
+def test_warm_start_keeps_a_good_assignment_and_repairs_coverage() -> None:
+    """From the cold answer, a warm start returns an assignment no worse (local search only
+    improves); from a start that leaves consumers uncovered it still returns a feasible one."""
+    rng = np.random.default_rng(4)
+    so, de, dist = random_instances(rng, 2, 60, 15)
+    args = _t(so, de, dist)
+    cold = solve_assignment(*args, method="bounded")
+    warm = solve_assignment(*args, method="bounded", start=cold.assignment)
+    assert (warm.objective <= cold.objective + 1e-12).all()
+    bad = torch.zeros(2, 60, dtype=torch.long)  # everyone at consumer 0
+    bad[1, :30] = -1  # half of them to place
+    fixed = solve_assignment(*args, method="bounded", start=bad)
+    for b in range(2):
+        assert _feasible(fixed.assignment.numpy()[b], np.ones(60, dtype=bool), 15)
+    with pytest.raises(ValueError, match="start"):
+        solve_assignment(*args, method="bounded", start=torch.full((2, 60), 15))

@@ -51,6 +51,7 @@ def solve_assignment(
     time_limit: float | None = None,
     rel_gap: float = 1e-3,
     exact_max_agents: int = AUTO_EXACT_MAX_AGENTS,
+    start: torch.Tensor | None = None,
 ) -> AssignResult:
     """Solve Eq. QP for a batch of instances (proven optimal, or with a proven gap).
 
@@ -69,6 +70,9 @@ def solve_assignment(
             "auto" it applies to the "bounded" instances only ("exact" runs to its proof).
         rel_gap: "bounded" stops improving its bound once ``gap <= rel_gap max(1, |objective|)``.
         exact_max_agents: the "auto" threshold (an int >= 0).
+        start: [B, N] long, a previous assignment "bounded" improves instead of starting from
+            its greedy insertion (entries < 0: agents to place; a row with none >= 0 starts
+            cold); the other methods ignore it. None: cold starts.
 
     Returns:
         An ``AssignResult``. Computation runs on the CPU in float64; outputs are moved to
@@ -93,6 +97,7 @@ def solve_assignment(
         raise TypeError(f"exact_max_agents must be an int >= 0, got {exact_max_agents!r}")
     if exact_max_agents < 0:
         raise ValueError(f"exact_max_agents must be an int >= 0, got {exact_max_agents!r}")
+    st = _check_start(start, act.shape, de.shape[1])
     if method == "auto":
         big = act.sum(axis=1) > exact_max_agents
         if not big.any():
@@ -104,19 +109,34 @@ def solve_assignment(
         out += [np.empty(so.shape[0], bool), np.empty(so.shape[0])]
         for part, sub in ((~big, "exact"), (big, "bounded")):
             tl = time_limit if sub == "bounded" else None
-            res = _dispatch(so[part], de[part], d[part], act[part], sub, tl, rel_gap)
+            sp = None if st is None else st[part]
+            res = _dispatch(so[part], de[part], d[part], act[part], sub, tl, rel_gap, sp)
             for x, y in zip(out, res, strict=True):
                 x[part] = y
         assign, obj, optimal, gap = out
     else:
-        assign, obj, optimal, gap = _dispatch(so, de, d, act, method, time_limit, rel_gap)
+        assign, obj, optimal, gap = _dispatch(so, de, d, act, method, time_limit, rel_gap, st)
     out = [torch.from_numpy(x) for x in (assign, obj, optimal, gap)]
     if not supply.is_cpu:
         out = [x.to(supply.device) for x in out]
     return AssignResult(*out)
 
 
-def _dispatch(so, de, d, act, method: str, time_limit: float | None, rel_gap: float) -> tuple:
+def _check_start(start: torch.Tensor | None, shape: tuple, m: int) -> np.ndarray | None:
+    """``start`` as an int64 numpy array [B, N] (entries in ``[-1, M)``), or None."""
+    if start is None:
+        return None
+    if not isinstance(start, torch.Tensor) or start.dtype != torch.long:
+        raise TypeError(f"start must be a long tensor or None, got {start!r:.60}")
+    if tuple(start.shape) != tuple(shape):
+        raise ValueError(f"start must have shape [B, N] = {tuple(shape)}, got {tuple(start.shape)}")
+    st = start.detach().cpu().numpy()
+    if ((st < -1) | (st >= m)).any():
+        raise ValueError(f"start entries must be consumer indices in [-1, {m})")
+    return st
+
+
+def _dispatch(so, de, d, act, method: str, time_limit, rel_gap: float, start=None) -> tuple:
     """``(assignment, objective, optimal, gap)`` numpy arrays of one method on a batch."""
     if method == "exact":
         from .exact import solve_exact
@@ -126,7 +146,7 @@ def _dispatch(so, de, d, act, method: str, time_limit: float | None, rel_gap: fl
         from .bounded import solve_bounded
 
         tl = np.inf if time_limit is None else float(time_limit)
-        assign, obj, optimal, gap = solve_bounded(so, de, d, act, tl, rel_gap)
+        assign, obj, optimal, gap = solve_bounded(so, de, d, act, tl, rel_gap, start)
     else:
         from lgtc.validation import require_extra
 

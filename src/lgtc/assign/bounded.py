@@ -22,11 +22,15 @@ from .problem import agent_costs, finish, objective
 MAX_ITER = 2000
 
 
-def heuristic_assignment(so: np.ndarray, de: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """A feasible assignment [n] of ``n`` (active) agents: greedy then local search.
+def heuristic_assignment(
+    so: np.ndarray, de: np.ndarray, dist: np.ndarray, start: np.ndarray | None = None
+) -> np.ndarray:
+    """A feasible assignment [n] of ``n`` (active) agents: greedy (or ``start``) then local
+    search.
 
     The column constraint is enforced when ``n >= M``. ``so`` [n, K], ``de`` [M, K],
-    ``dist`` [n, M].
+    ``dist`` [n, M]; ``start`` [n] a previous assignment to improve (entries < 0: agents to
+    place, each at its cheapest consumer), None to start from the greedy insertion.
     """
     n = so.shape[0]
     sq = (so**2).sum(axis=1)
@@ -34,7 +38,12 @@ def heuristic_assignment(so: np.ndarray, de: np.ndarray, dist: np.ndarray) -> np
     s = np.ascontiguousarray(so[order])
     c = np.ascontiguousarray(agent_costs(s, de, dist[order]))
     q = np.ascontiguousarray(sq[order])
-    a = greedy(s, q, c, de)
+    if start is None:
+        a = greedy(s, q, c, de)
+    else:
+        a = np.ascontiguousarray(start[order], dtype=np.int64)
+        new = a < 0
+        a[new] = c[new].argmin(axis=1)
     tol = 1e-10 * max(1.0, float((de**2).sum()))
     local_search(a, s, q, c, de, n >= de.shape[0], 0, tol)
     out = np.empty(n, dtype=np.int64)
@@ -49,9 +58,11 @@ def solve_bounded_one(
     act: np.ndarray,
     time_limit: float,
     rel_gap: float,
+    start: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float, float]:
-    """One instance: ``(assignment [N] (-1 inactive), objective, lower bound)``."""
-    start = _now()
+    """One instance: ``(assignment [N] (-1 inactive), objective, lower bound)``; ``start``
+    [N] a previous assignment to warm-start from (``heuristic_assignment``) or None."""
+    t0 = _now()
     out = -np.ones(so.shape[0], dtype=np.int64)
     idx = np.flatnonzero(act)
     if idx.size == 0:
@@ -59,11 +70,12 @@ def solve_bounded_one(
         return out, v, v
     s = np.ascontiguousarray(so[idx])
     d = np.ascontiguousarray(dist[idx])
-    out[idx] = heuristic_assignment(s, de, d)
+    warm = None if start is None or not (start[idx] >= 0).any() else start[idx]
+    out[idx] = heuristic_assignment(s, de, d, warm)
     v = objective(so, de, dist, out)
     c = np.ascontiguousarray(agent_costs(s, de, d))
     target = v - rel_gap * max(1.0, abs(v))
-    lower, _ = fw_bound(s, de, c, out[idx], MAX_ITER, start + time_limit, target)
+    lower, _ = fw_bound(s, de, c, out[idx], MAX_ITER, t0 + time_limit, target)
     return out, v, min(float(lower), v)
 
 
@@ -74,9 +86,11 @@ def solve_bounded(
     active: np.ndarray,
     time_limit: float,
     rel_gap: float,
+    start: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``solve_bounded_one`` over a batch (``so`` [B, N, K], ``de`` [B, M, K], ``dist``
-    [B, N, M], ``active`` [B, N]); ``time_limit`` seconds per instance.
+    [B, N, M], ``active`` [B, N], ``start`` [B, N] or None); ``time_limit`` seconds per
+    instance. An instance whose ``start`` row has no entry >= 0 starts cold.
 
     Returns ``(assignment [B, N], objective [B], optimal [B], gap [B])``.
     """
@@ -85,7 +99,8 @@ def solve_bounded(
     obj, lower = np.zeros(b), np.zeros(b)
     for t in range(b):
         assign[t], obj[t], lower[t] = solve_bounded_one(
-            so[t], de[t], dist[t], active[t], time_limit, rel_gap
-        )
+            so[t], de[t], dist[t], active[t], time_limit, rel_gap,
+            None if start is None else start[t],
+        )  # fmt: skip
     optimal, gap = finish(obj, np.zeros(b, dtype=bool), lower)
     return assign, obj, optimal, gap

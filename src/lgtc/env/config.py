@@ -153,6 +153,9 @@ class EnvConfig:
     assign_time_limit: float = 0.5
     """Seconds per environment for the 'bounded' solver's lower bound (its heuristic always
     finishes); the gap to the bound is reported in ``ResourceEnv.assign_gap``."""
+    assign_event_time_limit: float = 0.005
+    """Seconds for the 'bounded' lower bound of a mid-episode reassignment (an event), which
+    starts from the current assignment (local search from it) rather than from scratch."""
     assign_rel_gap: float = 1e-3
     """'bounded' stops improving its bound once the gap is at most this fraction of the
     objective."""
@@ -311,6 +314,12 @@ class EnvConfig:
             "assign_time_limit",
             "a finite number of seconds > 0",
             self.assign_time_limit,
+        )
+        _require(
+            _finite(self.assign_event_time_limit) and self.assign_event_time_limit > 0,
+            "assign_event_time_limit",
+            "a finite number of seconds > 0",
+            self.assign_event_time_limit,
         )
         _require(
             _finite(self.assign_rel_gap) and self.assign_rel_gap >= 0,

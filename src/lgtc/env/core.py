@@ -261,15 +261,20 @@ class ResourceEnv:
 
         req = self.remaining[idx] * self._inst + self.demand0[idx] * self._pers
         req = req.clamp_min(self.cfg.assign_demand_floor)  # see EnvConfig.assign_demand_floor
+        # mid-episode ("bounded" only): improve the current assignment, in the event time limit
+        start = torch.where(self.steps[idx, None] > 0, self.assignment[idx], -1).cpu()
+        warm = bool((start >= 0).any())
+        limit = self.cfg.assign_event_time_limit if warm else self.cfg.assign_time_limit
         res = solve_assignment(
             self.supply[idx],
             req,
             self._dist(idx),
             self.active[idx],
             method=self.cfg.assign_solver,
-            time_limit=None if self.cfg.assign_solver == "exact" else self.cfg.assign_time_limit,
+            time_limit=limit if self.cfg.assign_solver in ("bounded", "auto") else None,
             rel_gap=self.cfg.assign_rel_gap,
             exact_max_agents=self.cfg.assign_exact_max_agents,
+            start=start,
         )
         self.assignment[idx] = res.assignment.to(self.device)
         self.assign_optimal[idx] = res.optimal.to(self.device)
