@@ -4,12 +4,82 @@
 ``[B, N, N]``; row ``i`` holds agent ``i``'s incoming weights, so ``(S X)_i`` is the mean of
 its neighbours' rows of ``X`` (zero for an isolated agent). Each product ``S X`` is one
 neighbour exchange.
+
+**Dense or sparse.** ``S`` is dense ``[B, N, N]``; for large sparse graphs the same products are
+evaluated on neighbour lists (``Neighbors``: ``[B, N, k]`` indices and weights, ``k`` the
+largest degree), O(N k) instead of O(N^2). ``graph_view`` picks the form (``GRAPH_MODES``):
+'auto' takes the lists when ``N >= SPARSE_MIN_AGENTS`` and ``k <= N / SPARSE_MAX_FILL``
+(measured in ``benchmarks/scale.py``: a dense ``bmm`` is faster on dense graphs, e.g. the
+default radius C = 1 in Q = [-1, 1]^2, where k is a third of N or more).
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 from torch import nn
+
+GRAPH_MODES = ("auto", "dense", "sparse")
+SPARSE_MIN_AGENTS = 256
+SPARSE_MAX_FILL = 8
+
+
+class Neighbors(NamedTuple):
+    """Neighbour lists of a support ``S`` (row ``i``: the ``j`` with ``S_ij != 0``, in
+    increasing ``j``, padded with ``j = i`` and weight 0)."""
+
+    idx: torch.Tensor
+    """[B, N, k] long, neighbour indices."""
+    w: torch.Tensor
+    """[B, N, k] the weights ``S_ij`` (0 on padding)."""
+    mask: torch.Tensor
+    """[B, N, k] bool, True on real neighbours."""
+
+
+def neighbors_of(S: torch.Tensor) -> Neighbors:
+    """``S [B, N, N] -> Neighbors`` with ``k = max(1, largest row count of non-zeros)``;
+    O(B N^2) once, then every product on the lists is O(B N k)."""
+    B, N, _ = S.shape
+    nz = S != 0
+    cnt = nz.sum(-1)  # [B, N]
+    k = max(1, int(cnt.max()) if cnt.numel() else 1)
+    b, i, j = nz.nonzero(as_tuple=True)  # row-major: rows in order, j increasing in a row
+    start = torch.cumsum(cnt.reshape(-1), 0) - cnt.reshape(-1)  # first entry of each row
+    slot = torch.arange(b.numel(), device=S.device) - start[b * N + i]
+    idx = torch.arange(N, device=S.device).expand(B, N).unsqueeze(-1).repeat(1, 1, k)
+    idx[b, i, slot] = j
+    w = torch.zeros(B, N, k, dtype=S.dtype, device=S.device)
+    w[b, i, slot] = S[b, i, j]
+    mask = torch.zeros(B, N, k, dtype=torch.bool, device=S.device)
+    mask[b, i, slot] = True
+    return Neighbors(idx, w, mask)
+
+
+def graph_view(S: torch.Tensor, mode: str = "auto") -> torch.Tensor | Neighbors:
+    """``S`` itself ('dense') or its ``Neighbors`` ('sparse'); 'auto' as in the module doc."""
+    if mode not in GRAPH_MODES:
+        raise ValueError(f"graph mode {mode!r} is invalid: accepted values are {GRAPH_MODES}")
+    N = S.shape[-1]
+    if mode == "dense" or (mode == "auto" and N < SPARSE_MIN_AGENTS):
+        return S
+    if mode == "auto" and int((S != 0).sum(-1).max()) * SPARSE_MAX_FILL > N:
+        return S
+    return neighbors_of(S)
+
+
+def gather_rows(X: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``X [B, N, F]`` at ``idx [B, N, k]`` -> ``[B, N, k, F]`` (row ``j = idx_bik`` of ``X_b``)."""
+    B, N, k = idx.shape
+    flat = idx.reshape(B, N * k, 1).expand(-1, -1, X.shape[-1])
+    return torch.gather(X, 1, flat).reshape(B, N, k, X.shape[-1])
+
+
+def propagate(S: torch.Tensor | Neighbors, X: torch.Tensor) -> torch.Tensor:
+    """One neighbour exchange ``S X`` (``[B, N, F]``), dense or on neighbour lists."""
+    if isinstance(S, Neighbors):
+        return (S.w.unsqueeze(-1) * gather_rows(X, S.idx)).sum(-2)
+    return torch.bmm(S, X)
 
 
 def mask_support(S: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
@@ -72,6 +142,6 @@ class GraphFilter(nn.Module):
         super().__init__()
         self.lin = nn.Linear(2 * in_dim, out_dim, bias=bias)
 
-    def forward(self, S: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
-        """``S [B, N, N], X [B, N, in] -> [B, N, out]``."""
-        return self.lin(torch.cat([X, torch.bmm(S, X)], dim=-1))
+    def forward(self, S: torch.Tensor | Neighbors, X: torch.Tensor) -> torch.Tensor:
+        """``S [B, N, N]`` (or its ``Neighbors``), ``X [B, N, in] -> [B, N, out]``."""
+        return self.lin(torch.cat([X, propagate(S, X)], dim=-1))

@@ -39,7 +39,7 @@ from torch import nn
 from lgtc.env.obs import Obs
 from lgtc.models.config import ModelConfig
 from lgtc.models.encoders import AgentEncoder, ConsumerEncoder
-from lgtc.models.graph import GraphFilter, mask_support, out_degree_weight
+from lgtc.models.graph import GraphFilter, graph_view, mask_support, out_degree_weight
 from lgtc.models.lgtc_cell import LGTCCell, attention_logits
 from lgtc.models.regularizer import contraction_penalty, contraction_rate
 from lgtc.models.relative import PRIOR_CUES, FlatAgentEncoder, NeighborEncoder, PairEncoder
@@ -183,6 +183,9 @@ class LGTCNet(nn.Module):
         if head == "soft_q" and cfg.has_state:
             raise ValueError("head='soft_q' is consensus-free: it needs variant='ippo'")
         self.cfg, self.head = cfg, head
+        #: how the encoders evaluate neighbour products: 'auto', 'dense' or 'sparse'
+        #: (``models.graph.graph_view``; the same results, a choice of speed, not in the config)
+        self.graph_mode = "auto"
         G, H = cfg.feat_dim, cfg.encoder_hidden
         self.consumer_enc = ConsumerEncoder(cfg.dim, cfg.n_kinds, H, G)
         self.agent_enc: nn.Module = (
@@ -301,7 +304,8 @@ class LGTCNet(nn.Module):
         else:
             psi = self.agent_enc.encode(obs.agent_pos, obs.agent_supply, mode)
         pooled = phi.sum(1, keepdim=True) if self.cfg.consumer_pool == "sum" else phi.mean(1, True)
-        delta = self.psi_filter(S, psi) + pooled
+        graph = graph_view(S, self.graph_mode)  # dense S or neighbour lists (models.graph)
+        delta = self.psi_filter(graph, psi) + pooled
         enc = Encoded(phi, delta, S, a.unsqueeze(-1), active, obs.agent_pos)
         if not self.cfg.relative:
             return enc
@@ -310,7 +314,7 @@ class LGTCNet(nn.Module):
             obs.consumer_demand, mode,
         )  # fmt: skip
         bias = None if self.prior is None else self.prior(cues).squeeze(-1)  # [B, N, M]
-        nbr = None if self.nbr_enc is None else self.nbr_enc(obs.agent_pos, S)
+        nbr = None if self.nbr_enc is None else self.nbr_enc(obs.agent_pos, graph)
         return enc._replace(pair=pair, rel=rel, bias=bias, nbr=nbr)
 
     def attended(self, enc: Encoded, xi: torch.Tensor) -> list[torch.Tensor]:

@@ -25,6 +25,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from lgtc.models.graph import Neighbors, gather_rows
+
 #: Number of scalar pair cues fed to the attention prior (match, deliverable, dist, inside).
 PRIOR_CUES = 4
 
@@ -115,12 +117,17 @@ class NeighborEncoder(nn.Module):
     def out_features(self) -> int:
         return len(self.log_scale) * (self.dim + 1) + self.dim + 2
 
-    def forward(self, pos: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
-        """``pos [B, N, n], S [B, N, N]`` (masked support) -> ``[B, N, out_features]``."""
+    def forward(self, pos: torch.Tensor, S: torch.Tensor | Neighbors) -> torch.Tensor:
+        """``pos [B, N, n], S [B, N, N]`` (masked support, or its ``Neighbors``: the same
+        features from ``[B, N, k]`` lists) -> ``[B, N, out_features]``."""
         B, N, n = pos.shape
-        rel = pos.unsqueeze(1) - pos.unsqueeze(2)  # [B, N, N, n]: r_ij = p_j - p_i
-        d2 = rel.pow(2).sum(-1)  # [B, N, N]
-        nbr = S > 0  # [B, N, N] j is i's neighbour (one hop)
+        if isinstance(S, Neighbors):  # column c of row i is neighbour S.idx[b, i, c]
+            rel = gather_rows(pos, S.idx) - pos.unsqueeze(2)  # [B, N, k, n]
+            nbr = S.mask & (S.w > 0)
+        else:
+            rel = pos.unsqueeze(1) - pos.unsqueeze(2)  # [B, N, N, n]: r_ij = p_j - p_i
+            nbr = S > 0  # [B, N, N] j is i's neighbour (one hop)
+        d2 = rel.pow(2).sum(-1)  # [B, N, N] (or [B, N, k])
         sigma = self.log_scale.exp().to(pos.dtype)  # [s]
         w = torch.exp(-d2.unsqueeze(-1) / sigma**2) * nbr.unsqueeze(-1)  # [B, N, N, s]
         push = torch.matmul(w.transpose(-1, -2), rel) / sigma.unsqueeze(-1)  # [B, N, s, n]
