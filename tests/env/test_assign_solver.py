@@ -53,3 +53,27 @@ def test_large_team_uses_the_bounded_solver_and_reports_its_gap() -> None:
 def test_bad_solver_fields_name_the_field(kwargs, field) -> None:
     with pytest.raises(ValueError, match=field):
         EnvConfig(**kwargs)
+
+
+def test_comm_max_neighbors_keeps_the_nearest() -> None:
+    """Each agent keeps its k nearest neighbours within the radius (a subset of the full
+    graph), rows still sum to 1, and the cap changes nothing where degrees are <= k."""
+    cfg = EnvConfig(n_agents=30, n_consumers=6)
+    full = ResourceEnv(cfg, batch_size=2, dtype=torch.float64, seed=1).observe().S
+    capped = ResourceEnv(
+        replace(cfg, comm_max_neighbors=3), batch_size=2, dtype=torch.float64, seed=1
+    )
+    S = capped.observe().S
+    assert ((S > 0).sum(-1) == torch.clamp((full > 0).sum(-1), max=3)).all()
+    assert ((S > 0) <= (full > 0)).all()
+    torch.testing.assert_close(S.sum(-1), torch.ones(2, 30, dtype=torch.float64))
+    d = (capped.pos.unsqueeze(2) - capped.pos.unsqueeze(1)).norm(dim=-1)
+    kept = d.masked_fill(S == 0, -1.0).amax(-1)  # farthest kept neighbour
+    dropped = d.masked_fill((S > 0) | (full == 0), float("inf")).amin(-1)  # nearest dropped
+    assert (kept <= dropped).all()
+    loose = ResourceEnv(
+        replace(cfg, comm_max_neighbors=29), batch_size=2, dtype=torch.float64, seed=1
+    )
+    assert torch.equal(loose.observe().S, full)
+    with pytest.raises(ValueError, match="comm_max_neighbors"):
+        EnvConfig(comm_max_neighbors=0)

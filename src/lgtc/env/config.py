@@ -159,6 +159,10 @@ class EnvConfig:
     assign_rel_gap: float = 1e-3
     """'bounded' stops improving its bound once the gap is at most this fraction of the
     objective."""
+    comm_max_neighbors: int | None = None
+    """At most this many neighbours per agent (its nearest within ``comm_radius``, ties to the
+    lower index), as a radio tracking k peers; None: all within the radius (paper §II). Makes
+    the graph sparse at large N (``lgtc.models.graph``: neighbour lists)."""
 
     def __post_init__(self) -> None:
         ints = {
@@ -320,6 +324,13 @@ class EnvConfig:
             "assign_event_time_limit",
             "a finite number of seconds > 0",
             self.assign_event_time_limit,
+        )
+        v = self.comm_max_neighbors
+        _require(
+            v is None or (isinstance(v, int) and not isinstance(v, bool) and v >= 1),
+            "comm_max_neighbors",
+            "None or an integer >= 1",
+            v,
         )
         _require(
             _finite(self.assign_rel_gap) and self.assign_rel_gap >= 0,

@@ -301,7 +301,9 @@ class ResourceEnv:
             consumer_demand=self.outstanding.clone(),
             consumer_radius=self.radius.clone(),
             kind_mode=self.kind_mode,
-            S=support_matrix(self.pos, self.cfg.comm_radius, self.active, pair_dist),
+            S=support_matrix(
+                self.pos, self.cfg.comm_radius, self.active, pair_dist, self.cfg.comm_max_neighbors
+            ),
             active=self.active.clone(),
         )
 

@@ -15,16 +15,28 @@ def pairwise_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def adjacency(
-    pos: torch.Tensor, radius: float, active: torch.Tensor, dist: torch.Tensor | None = None
+    pos: torch.Tensor,
+    radius: float,
+    active: torch.Tensor,
+    dist: torch.Tensor | None = None,
+    max_neighbors: int | None = None,
 ) -> torch.Tensor:
     """Adjacency ``A[B, N, N]`` (float): ``A_ij = 1`` iff ``i != j``, both active and
     ``|p_i - p_j| <= radius`` (the neighbourhood N_i of paper §II). ``dist`` may pass the
-    agent-to-agent distances when the caller has them."""
+    agent-to-agent distances when the caller has them. ``max_neighbors = k``: agent ``i`` keeps
+    only its ``k`` nearest such ``j`` (ties to the lower index), as a radio that tracks at
+    most ``k`` peers (``EnvConfig.comm_max_neighbors``); ``A`` is then not symmetric."""
     d = pairwise_dist(pos, pos) if dist is None else dist  # [B, N, N]
     N = pos.shape[1]
     eye = torch.eye(N, dtype=torch.bool, device=pos.device)
     both = active.unsqueeze(2) & active.unsqueeze(1)
-    return ((d <= radius) & both & ~eye).to(pos.dtype)
+    adj = (d <= radius) & both & ~eye
+    if max_neighbors is not None and max_neighbors < N - 1:
+        far = d.masked_fill(~adj, float("inf"))
+        order = far.argsort(dim=-1, stable=True)[..., :max_neighbors]  # k nearest, by index
+        keep = torch.zeros_like(adj).scatter_(-1, order, True)
+        adj = adj & keep
+    return adj.to(pos.dtype)
 
 
 def left_normalize(adj: torch.Tensor) -> torch.Tensor:
@@ -34,7 +46,11 @@ def left_normalize(adj: torch.Tensor) -> torch.Tensor:
 
 
 def support_matrix(
-    pos: torch.Tensor, radius: float, active: torch.Tensor, dist: torch.Tensor | None = None
+    pos: torch.Tensor,
+    radius: float,
+    active: torch.Tensor,
+    dist: torch.Tensor | None = None,
+    max_neighbors: int | None = None,
 ) -> torch.Tensor:
     """The graph support ``S[B, N, N]`` used by the model: left-normalized adjacency."""
-    return left_normalize(adjacency(pos, radius, active, dist))
+    return left_normalize(adjacency(pos, radius, active, dist, max_neighbors))
