@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import torch
 
 
 def require(cond: bool, name: str, accepted: str, value: object) -> None:
@@ -46,3 +50,25 @@ def require_extra(module: str, extra: str, what: str) -> None:
         raise MissingExtraError(
             f"{what} needs {module}, which is not installed: pip install 'lgtc[{extra}]'"
         ) from None
+
+
+DEVICES = ("cpu", "cuda", "auto")
+
+
+def resolve_device(device: str | torch.device) -> torch.device:
+    """``'cpu'``, ``'cuda'`` (or ``'cuda:k'``), ``'auto'`` (cuda when available, else cpu) or a
+    ``torch.device`` -> ``torch.device``. Raises ``ValueError`` naming the accepted values, or
+    saying that CUDA is not available."""
+    import torch
+
+    if isinstance(device, torch.device):
+        name = device.type
+    elif isinstance(device, str) and (device in DEVICES or device.startswith("cuda:")):
+        name = device
+    else:
+        raise ValueError(f"device={device!r} is invalid: accepted values are {DEVICES} or 'cuda:k'")
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device={device!r}: CUDA is not available on this machine (use 'auto')")
+    return torch.device(device)

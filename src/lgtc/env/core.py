@@ -27,6 +27,7 @@ from lgtc.env.obs import Obs
 from lgtc.env.rewards import SATISFIED_TOL, TERMS, Transition, reward_terms
 from lgtc.env.scenario import Scene, sample_scene
 from lgtc.env.targets import nearest_wanting
+from lgtc.validation import resolve_device
 
 #: A policy: ``(env, obs) -> actions [B, N, n]`` (the trained network, the expert, the
 #: heuristic, a safety-filtered policy). The environment is passed for policies that use
@@ -75,7 +76,8 @@ class ResourceEnv:
                 f"dtype={dtype!r} is invalid: accepted values are torch.float32, torch.float64"
             )
         self.cfg = cfg if cfg is not None else EnvConfig()
-        self.B, self.device, self.dtype = batch_size, torch.device(device), dtype
+        # "auto": CUDA when available; the Eq. QP solver runs on the CPU (lgtc.assign)
+        self.B, self.device, self.dtype = batch_size, resolve_device(device), dtype
         self.gen = torch.Generator()
         self.gen.manual_seed(0 if seed is None else seed)
         modes = torch.tensor(self.cfg.kind_modes, dtype=torch.long, device=self.device)

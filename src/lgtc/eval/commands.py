@@ -16,6 +16,7 @@ from lgtc.configio import to_dict
 from lgtc.env import EnvConfig, Policy
 from lgtc.eval.policy import NetPolicy, policy_from_checkpoint
 from lgtc.eval.rollout import run_episodes
+from lgtc.validation import resolve_device
 
 
 def _task(cfg: EnvConfig, n_agents: int | None, n_consumers: int | None) -> EnvConfig:
@@ -48,11 +49,16 @@ def warn_if_other_task(trained: EnvConfig, evaluated: EnvConfig, what: str) -> l
 
 
 def compare(
-    env_cfg: EnvConfig, policies: dict[str, Policy], episodes: int, seed: int, batch_size: int
+    env_cfg: EnvConfig,
+    policies: dict[str, Policy],
+    episodes: int,
+    seed: int,
+    batch_size: int,
+    device: str | torch.device = "cpu",
 ) -> dict[str, dict]:
     """Every policy on the same seeded episodes; metrics per policy (see ``run_episodes``)."""
     return {
-        name: run_episodes(env_cfg, pol, episodes, seed, batch_size)
+        name: run_episodes(env_cfg, pol, episodes, seed, batch_size, device=device)
         for name, pol in policies.items()
     }
 
@@ -83,6 +89,7 @@ def eval_command(
     n_consumers: int | None = None,
     baselines: bool = True,
     output: str | None = None,
+    device: str = "cpu",
 ) -> dict[str, dict]:
     """Evaluate a checkpoint (deterministic policy) against the expert and the heuristic on
     the same seeded episodes: mean return per agent, demand satisfied, collisions.
@@ -96,14 +103,18 @@ def eval_command(
         n_consumers: evaluate at another M; default: the training task's.
         baselines: also run the expert and the heuristic.
         output: optional JSON file for the results.
+        device: 'cpu', 'cuda' or 'auto' (cuda when available): the environments and the
+            network; the Eq. QP solver and the expert's QPs run on the CPU.
     """
+    dev = resolve_device(device)
     policy, cfg = policy_from_checkpoint(checkpoint)
+    policy.net.to(dev)
     env_cfg = _task(cfg.env, n_agents, n_consumers)
     warn_if_other_task(cfg.env, env_cfg, "evaluating")
     policies = {cfg.algo: policy}
     if baselines:
         policies.update(_baselines(env_cfg))
-    res = compare(env_cfg, policies, episodes, seed, batch_size)
+    res = compare(env_cfg, policies, episodes, seed, batch_size, dev)
     _print_table(res)
     if output:
         atomic_write_text(output, json.dumps(res, indent=1))

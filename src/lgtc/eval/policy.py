@@ -60,6 +60,7 @@ class NetPolicy:
         noise = None
         if not self.deterministic:
             noise = torch.randn(out.mean.shape, generator=self.gen, dtype=out.mean.dtype)
+            noise = noise.to(out.mean.device)  # drawn on the CPU generator: same on any device
         return out.action(self.net.cfg.v_max, self.squash, noise)
 
     @staticmethod
