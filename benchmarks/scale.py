@@ -10,7 +10,8 @@ Per N, on one torch thread (``--threads``), with the committed guided checkpoint
 - ``step_ms``: ``ResourceEnv.step`` with the policy's actions (mid-episode reassignments
   included); ``tick_ms``: one team policy tick (``NetPolicy``, inference mode);
 - ``expert_ms``: one tick of the centralized expert (with its joint CBF-QP); sizes above
-  ``--expert-max`` are recorded as not computed;
+  ``--expert-max``, or above the first size whose tick took over ``--expert-budget``
+  seconds, are recorded as not computed;
 - ``train_ms``: one gradient step of the policy network (forward + backward of a surrogate
   loss on 4 observations): the network part of a training iteration, not a full PPO
   iteration (which adds T x B env steps and policy ticks: see ``step_ms`` and ``tick_ms``);
@@ -88,6 +89,26 @@ def assignment(env: ResourceEnv) -> dict:
     }
 
 
+_EXPERT = {"over": None}  # the first N whose expert tick exceeded --expert-budget
+
+
+def expert_cost(N: int, cfg: EnvConfig, env: ResourceEnv, args) -> dict:
+    """Median expert tick (ms, wall and CPU) over ``reps // 3`` ticks after one warm-up tick,
+    or None where not computed: above ``--expert-max``, or once a tick took longer than
+    ``--expert-budget`` seconds (then that size keeps its one tick and larger ones are skipped)."""
+    if args.expert_max < N or _EXPERT["over"] is not None:
+        return {"expert_ms": None, "expert_cpu_ms": None, "expert_note": "not computed"}
+    expert = Expert(cfg)
+    t, c = time.perf_counter(), time.process_time()
+    expert(env)  # warm-up (slots), timed to decide whether to go on
+    first = 1e3 * (time.perf_counter() - t), 1e3 * (time.process_time() - c)
+    if first[0] > 1e3 * args.expert_budget:
+        _EXPERT["over"] = N
+        return {"expert_ms": first[0], "expert_cpu_ms": first[1], "expert_note": "one tick"}
+    w, cp = timed(lambda: expert(env), max(1, args.reps // 3))
+    return {"expert_ms": w, "expert_cpu_ms": cp}
+
+
 def one_size(N: int, base: EnvConfig, policy, args, device: torch.device) -> dict:
     """The figures of one team size (see the module doc)."""
     cfg = replace(base, n_agents=N, n_consumers=max(1, N // 4))
@@ -113,13 +134,7 @@ def one_size(N: int, base: EnvConfig, policy, args, device: torch.device) -> dic
             walls.append(1e3 * (time.perf_counter() - t))
             cpus.append(1e3 * (time.process_time() - c))
         row["step_ms"], row["step_cpu_ms"] = statistics.median(walls), statistics.median(cpus)
-    if args.expert_max >= N:
-        expert = Expert(cfg)
-        expert(env)  # warm-up (slots)
-        reps = max(1, args.reps // 3)
-        row["expert_ms"], row["expert_cpu_ms"] = timed(lambda: expert(env), reps)
-    else:
-        row["expert_ms"] = row["expert_cpu_ms"] = None  # not computed (see --expert-max)
+    row |= expert_cost(N, cfg, env, args)
     net = policy.net
     obs4 = env.observe().map(lambda v: v.expand(4, *v.shape[1:]).contiguous())
     net.train()
@@ -202,6 +217,7 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[10, 40, 100, 300, 1000, 3000])
     ap.add_argument("--reps", type=int, default=10)
     ap.add_argument("--expert-max", type=int, default=1000, help="largest N for the expert")
+    ap.add_argument("--expert-budget", type=float, default=20.0, help="seconds per expert tick")
     ap.add_argument("--max-neighbors", type=int, default=None, help="EnvConfig.comm_max_neighbors")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu")
