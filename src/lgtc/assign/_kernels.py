@@ -67,12 +67,14 @@ def greedy(so, sq, c, de):
 
 
 @nb.njit(cache=True)
-def local_search(a, so, sq, c, de, cover: bool, z: int, tol: float):
+def local_search(a, so, sq, c, de, cover: bool, z: int, tol: float, max_rounds: int):
     """Make ``a`` [n] feasible and locally optimal, in place: coverage repair, moves, swaps.
 
     ``cover``: each consumer needs one agent; ``z`` zero-supply agents can fill uncovered ones
     (the caller guarantees ``n + z >= M`` when ``cover``). Every accepted move or swap lowers
-    the value by more than ``tol``, so the loop terminates.
+    the value by more than ``tol``, so the loop terminates; ``max_rounds`` > 0 stops it after
+    that many rounds of moves and swaps (feasibility is repaired first, so the result is
+    feasible either way), -1 runs it to a local optimum.
     """
     n, k = so.shape
     m_ = de.shape[0]
@@ -112,7 +114,9 @@ def local_search(a, so, sq, c, de, cover: bool, z: int, tol: float):
                 S[m, kd] += so[bi, kd]
             unc -= 1
     improved = True
-    while improved:
+    rounds = 0
+    while improved and rounds != max_rounds:
+        rounds += 1
         improved = False
         unc = 0
         for m in range(m_):

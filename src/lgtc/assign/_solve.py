@@ -153,7 +153,7 @@ def solve_one(so_all, de, dist, act, time_limit, params):
         s0, s1 = starts[r], starts[r + 1]
         so_r, sq_r, c_r = so[s0:s1], sq[s0:s1], c[s0:s1]
         inc = greedy(so_r, sq_r, c_r, de)
-        local_search(inc, so_r, sq_r, c_r, de, off, nil, tol)
+        local_search(inc, so_r, sq_r, c_r, de, off, nil, tol, nil - 1)  # to a local optimum
         val = value_of(inc, so_r, c_r, de)
         ce, cid, rl, dmin = _alone(s1 - s0, m_)
         v, a_r, lb, pr, nd = branch_and_bound(
@@ -249,7 +249,7 @@ def _phase2(so, sq, c, de, same_prev, starts, sol1, vals, lbs, cnt1, z, tol, dea
     comp_end[n] = n
     for start in (sol1, greedy(so, sq, c, de)):  # local-search incumbents
         a = start.copy()
-        local_search(a, so, sq, c, de, n >= 0, z, tol)  # (a run-time True)
+        local_search(a, so, sq, c, de, n >= 0, z, tol, n * 0 - 1)  # (a run-time True, -1)
         v = value_of(a, so, c, de)
         if v < best_v:
             best, best_v = a, v

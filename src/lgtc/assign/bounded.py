@@ -16,36 +16,45 @@ import numpy as np
 
 from ._kernels import _now, greedy, local_search
 from ._relax import fw_bound
-from .problem import agent_costs, finish, objective
+from .problem import agent_costs, finish
 
 #: Frank-Wolfe iterations at most (the time limit usually stops it first on large instances).
 MAX_ITER = 2000
+#: Rounds of moves and swaps of a warm-started local search (a mid-episode event changes a
+#: few demands: the previous assignment is nearly locally optimal; measured in
+#: ``benchmarks/scale.py``, the env step at N = 1000 was dominated by running it to the end).
+WARM_ROUNDS = 2
 
 
 def heuristic_assignment(
-    so: np.ndarray, de: np.ndarray, dist: np.ndarray, start: np.ndarray | None = None
+    so: np.ndarray,
+    de: np.ndarray,
+    c: np.ndarray,
+    start: np.ndarray | None = None,
+    max_rounds: int = -1,
 ) -> np.ndarray:
     """A feasible assignment [n] of ``n`` (active) agents: greedy (or ``start``) then local
     search.
 
-    The column constraint is enforced when ``n >= M``. ``so`` [n, K], ``de`` [M, K],
-    ``dist`` [n, M]; ``start`` [n] a previous assignment to improve (entries < 0: agents to
-    place, each at its cheapest consumer), None to start from the greedy insertion.
+    The column constraint is enforced when ``n >= M``. ``so`` [n, K], ``de`` [M, K], ``c``
+    [n, M] (``problem.agent_costs``); ``start`` [n] a previous assignment to improve (entries
+    < 0: agents to place, each at its cheapest consumer), None to start from the greedy
+    insertion; ``max_rounds``: rounds of the local search (-1: to a local optimum).
     """
     n = so.shape[0]
     sq = (so**2).sum(axis=1)
     order = np.argsort(-sq, kind="stable")
     s = np.ascontiguousarray(so[order])
-    c = np.ascontiguousarray(agent_costs(s, de, dist[order]))
+    cs = np.ascontiguousarray(c[order])
     q = np.ascontiguousarray(sq[order])
     if start is None:
-        a = greedy(s, q, c, de)
+        a = greedy(s, q, cs, de)
     else:
         a = np.ascontiguousarray(start[order], dtype=np.int64)
         new = a < 0
-        a[new] = c[new].argmin(axis=1)
+        a[new] = cs[new].argmin(axis=1)
     tol = 1e-10 * max(1.0, float((de**2).sum()))
-    local_search(a, s, q, c, de, n >= de.shape[0], 0, tol)
+    local_search(a, s, q, cs, de, n >= de.shape[0], 0, tol, max_rounds)
     out = np.empty(n, dtype=np.int64)
     out[order] = a
     return out
@@ -61,7 +70,7 @@ def solve_bounded_one(
     start: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float, float]:
     """One instance: ``(assignment [N] (-1 inactive), objective, lower bound)``; ``start``
-    [N] a previous assignment to warm-start from (``heuristic_assignment``) or None."""
+    [N] a previous assignment to warm-start from (``WARM_ROUNDS`` of local search) or None."""
     t0 = _now()
     out = -np.ones(so.shape[0], dtype=np.int64)
     idx = np.flatnonzero(act)
@@ -69,13 +78,15 @@ def solve_bounded_one(
         v = float((de**2).sum())
         return out, v, v
     s = np.ascontiguousarray(so[idx])
-    d = np.ascontiguousarray(dist[idx])
+    c = np.ascontiguousarray(agent_costs(s, de, dist[idx]))
     warm = None if start is None or not (start[idx] >= 0).any() else start[idx]
-    out[idx] = heuristic_assignment(s, de, d, warm)
-    v = objective(so, de, dist, out)
-    c = np.ascontiguousarray(agent_costs(s, de, d))
+    a = heuristic_assignment(s, de, c, warm, -1 if warm is None else WARM_ROUNDS)
+    out[idx] = a
+    delivered = np.zeros_like(de)
+    np.add.at(delivered, a, s)
+    v = float(((de - delivered) ** 2).sum() + c[np.arange(idx.size), a].sum())  # Eq. QP
     target = v - rel_gap * max(1.0, abs(v))
-    lower, _ = fw_bound(s, de, c, out[idx], MAX_ITER, t0 + time_limit, target)
+    lower, _ = fw_bound(s, de, c, a, MAX_ITER, t0 + time_limit, target)
     return out, v, min(float(lower), v)
 
 
