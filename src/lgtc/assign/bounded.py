@@ -23,7 +23,7 @@ MAX_ITER = 2000
 #: Rounds of moves and swaps of a warm-started local search (a mid-episode event changes a
 #: few demands: the previous assignment is nearly locally optimal; measured in
 #: ``benchmarks/scale.py``, the env step at N = 1000 was dominated by running it to the end).
-WARM_ROUNDS = 2
+WARM_ROUNDS = 1
 
 
 def heuristic_assignment(
