@@ -166,22 +166,23 @@ def env_rate(B: int, seconds: float, device: torch.device) -> float:
 
 
 def plot(rows: list[dict], path: Path) -> None:
-    """Log-log cost against N (ms per call)."""
+    """Log-log CPU cost against N (ms per call; the assignment in wall ms, it runs to a time
+    limit)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5.5, 4))
-    for key, label in (("step_ms", "env step"), ("tick_ms", "policy tick"),
-                       ("expert_ms", "expert tick"), ("train_ms", "train step (B=4)"),
-                       ("assign_s", "assignment (s x 1e3)")):  # fmt: skip
+    for key, label in (("step_cpu_ms", "env step"), ("tick_cpu_ms", "policy tick"),
+                       ("expert_cpu_ms", "expert tick"), ("train_cpu_ms", "train step (B=4)"),
+                       ("assign_s", "reset assignment (wall)")):  # fmt: skip
         pts = [(r["N"], r[key] * (1e3 if key == "assign_s" else 1)) for r in rows if r[key]]
         if pts:
             ax.loglog(*zip(*pts, strict=True), "o-", label=label)
     ns = [r["N"] for r in rows]
     ax.axhline(20, color="grey", ls=":", lw=1)
-    ax.set(xlabel="agents N (M = N/4)", ylabel="ms per call (B = 1, one thread)", xticks=ns)
+    ax.set(xlabel="agents N (M = N/4)", ylabel="CPU ms per call (B = 1, one thread)", xticks=ns)
     ax.set_xticklabels([str(n) for n in ns])
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -1,4 +1,4 @@
-"""EnvConfig.assign_solver: 'auto' (the default) is 'exact' at the paper's sizes, bit for bit,
+"""EnvConfig.assign_solver: 'auto' is 'exact' at the paper's sizes, bit for bit,
 and 'bounded' for large teams, with the gap reported."""
 
 from __future__ import annotations
@@ -23,14 +23,14 @@ def _rollout(cfg: EnvConfig, steps: int = 30) -> list[torch.Tensor]:
 
 
 def test_auto_default_is_bit_identical_to_exact() -> None:
-    cfg = EnvConfig()
-    assert cfg.assign_solver == "auto" and cfg.n_agents <= cfg.assign_exact_max_agents
+    cfg = EnvConfig(assign_solver="auto")  # the default task's size: 'auto' runs 'exact'
+    assert cfg.n_agents <= cfg.assign_exact_max_agents
     for a, b in zip(_rollout(cfg), _rollout(replace(cfg, assign_solver="exact")), strict=True):
         assert torch.equal(a, b)
 
 
 def test_large_team_uses_the_bounded_solver_and_reports_its_gap() -> None:
-    cfg = EnvConfig(n_agents=120, n_consumers=30, assign_time_limit=0.2)
+    cfg = EnvConfig(n_agents=120, n_consumers=30, assign_solver="auto", assign_time_limit=0.2)
     env = ResourceEnv(cfg, batch_size=2, seed=0)
     a = env.assignment
     assert ((a >= 0) & (a < 30)).all()

@@ -136,11 +136,13 @@ class EnvConfig:
     drawn uniformly in [T/4, 3T/4), of an agent drawn among those carrying a persistent kind
     (it lands: its consumer must be covered by another agent). 0: none (training on such
     episodes teaches reallocation; docs/design.md)."""
-    assign_solver: str = "auto"
+    assign_solver: str = "exact"
     """Assignment solver for rw_id (``lgtc.assign.solve_assignment``): 'exact' (branch and bound,
     proven optimal), 'scip' (PySCIPOpt reference), 'bounded' (heuristic with a proven gap, in
     ``assign_time_limit``) or 'auto' ('exact' up to ``assign_exact_max_agents`` active agents,
-    'bounded' above: the same results as 'exact' at the paper's sizes)."""
+    'bounded' above: the same results as 'exact' at the paper's sizes, bit for bit; use it
+    for large teams). The default stays 'exact': the stored run records and checkpoints say
+    'exact', and ``experiments.compare`` treats another value as another setting."""
     assign_demand_floor: float = 0.01
     """Eq. QP sees demands floored at this value (``max(de_ml, floor)``), so bringing a kind a
     consumer does not demand costs ``so / floor`` in l2. The literal reading of Eq. (3) (skip the
