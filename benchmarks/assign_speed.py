@@ -6,9 +6,13 @@ same instances one by one through ``lgtc.assign.solve_assignment`` (SCIP only th
 ``--scip-instances`` of them, it is slow); the exact solver also solves the whole batch in one
 call. Printed per size: median ms per instance, throughput, speedup on the common instances,
 how many were proven optimal, and how many objectives disagree (rtol 1e-7, atol 1e-9).
-The last line is one JSON object.
+Then the time-bounded solver (``method="bounded"``, issue 22): on the same (40, 10)
+instances against the exact optimum (how often it finds it, its excess, and whether its lower
+bound stays below the optimum), and alone at the sizes beyond the exact solver
+(``--bounded-sizes``), with its proven relative gap. The last line is one JSON object.
 
     python benchmarks/assign_speed.py [--instances 200] [--scip-instances 100 30 10] [--seed 0]
+        [--bounded-sizes 100 300 1000] [--time-limit 0.5] [--skip-scip]
 """
 
 from __future__ import annotations
@@ -48,6 +52,9 @@ def main() -> None:
         help="SCIP instances for (10,4), (20,6), (40,10) (a prefix of the exact ones)",
     )  # fmt: skip
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--bounded-sizes", type=int, nargs="*", default=[100, 300, 1000])
+    ap.add_argument("--time-limit", type=float, default=0.5, help="bounded: seconds/instance")
+    ap.add_argument("--skip-scip", action="store_true", help="only the bounded solver part")
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
     torch.set_num_threads(1)
@@ -55,11 +62,62 @@ def main() -> None:
     # warm-up: loads (or compiles, once) the numba kernels, outside the timings
     w = [torch.from_numpy(x) for x in random_instances(rng, 2, 6, 3)]
     solve_assignment(*w)
-    solve_assignment(*w, method="scip")
+    if not args.skip_scip:
+        solve_assignment(*w, method="scip")
+    solve_assignment(*w, method="bounded")
 
     summary: dict[str, float | int] = {}
+    if not args.skip_scip:
+        summary |= exact_vs_scip(rng, args)
+    summary |= bounded_part(rng, args)
+    print(json.dumps(summary))
+
+
+def bounded_part(rng: np.random.Generator, args) -> dict:
+    """The bounded solver against the exact optimum at (40, 10), then alone at larger sizes."""
+    out: dict = {}
+    count = min(args.instances, 50)
+    so, de, dist = (torch.from_numpy(x) for x in random_instances(rng, count, 40, 10))
+    ex = solve_assignment(so, de, dist, method="exact")
+    secs = np.zeros(count)
+    obj, low = np.zeros(count), np.zeros(count)
+    for b in range(count):
+        t = time.perf_counter()
+        r = solve_assignment(so[b : b + 1], de[b : b + 1], dist[b : b + 1], method="bounded",
+                             time_limit=args.time_limit)  # fmt: skip
+        secs[b] = time.perf_counter() - t
+        obj[b], low[b] = float(r.objective[0]), float(r.objective[0] - r.gap[0])
+    opt = ex.objective.numpy()
+    hit = int(np.isclose(obj, opt, rtol=1e-9).sum())
+    excess = (obj - opt) / opt
+    valid = bool((low <= opt * (1 + 1e-9)).all())
+    print(f"\nbounded vs exact, (40, 10), {count} instances: optimum found {hit}/{count}, "
+          f"excess median {np.median(excess):.2%} max {excess.max():.2%}, lower bound valid: "
+          f"{valid}, gap median {np.median((obj - low) / obj):.2%}, "
+          f"median {np.median(secs) * 1e3:.1f} ms")  # fmt: skip
+    out |= {"bounded_hits_n40_m10": hit, "bounded_excess_max_n40_m10": float(excess.max()),
+            "bounded_lower_valid_n40_m10": valid}  # fmt: skip
+    for n in args.bounded_sizes:
+        so, de, dist = (torch.from_numpy(x) for x in random_instances(rng, 3, n, n // 4))
+        gaps, secs = [], []
+        for b in range(3):
+            t = time.perf_counter()
+            r = solve_assignment(so[b : b + 1], de[b : b + 1], dist[b : b + 1], method="bounded",
+                                 time_limit=args.time_limit)  # fmt: skip
+            secs.append(time.perf_counter() - t)
+            gaps.append(float(r.gap[0] / r.objective[0]))
+        print(f"bounded, (N, M) = ({n}, {n // 4}), 3 instances: median {np.median(secs):.2f} s, "
+              f"relative gap median {np.median(gaps):.2%} max {max(gaps):.2%}")  # fmt: skip
+        out[f"bounded_s_n{n}"] = float(np.median(secs))
+        out[f"bounded_rel_gap_n{n}"] = float(np.median(gaps))
+    return out
+
+
+def exact_vs_scip(rng: np.random.Generator, args) -> dict:
+    """The exact solver against SCIP on ``SIZES`` (see the module doc)."""
+    summary: dict[str, float | int] = {}
     total_disagree = 0
-    for (n, m), n_scip in zip(SIZES, args.scip_instances):
+    for (n, m), n_scip in zip(SIZES, args.scip_instances, strict=True):
         count = max(args.instances, n_scip)
         so, de, dist = (torch.from_numpy(x) for x in random_instances(rng, count, n, m, 4, 2, 1))
         ex_s, ex_o, ex_p = _time_each(so, de, dist, "exact", count)
@@ -97,7 +155,7 @@ def main() -> None:
         summary[f"scip_instances_{tag}"] = n_scip
         summary[f"exact_proven_{tag}"] = ex_p
     summary["instances_disagreeing_with_scip"] = total_disagree
-    print(json.dumps(summary))
+    return summary
 
 
 if __name__ == "__main__":
