@@ -77,3 +77,12 @@ def test_comm_max_neighbors_keeps_the_nearest() -> None:
     assert torch.equal(loose.observe().S, full)
     with pytest.raises(ValueError, match="comm_max_neighbors"):
         EnvConfig(comm_max_neighbors=0)
+
+
+def test_comm_max_neighbors_ties_go_to_the_lower_index() -> None:
+    from lgtc.env.graph import adjacency
+
+    pos = torch.tensor([[[0.0, 0.0], [0.5, 0.0], [-0.5, 0.0], [0.0, 0.5], [0.9, 0.0]]])
+    A = adjacency(pos, 1.0, torch.ones(1, 5, dtype=torch.bool), max_neighbors=2)
+    assert A[0, 0].nonzero().flatten().tolist() == [1, 2]  # 1, 2, 3 all at 0.5: lowest two
+    assert A[0, 4].nonzero().flatten().tolist() == [0, 1]  # 1 at 0.4, 0 at 0.9 (2, 3: > C)

@@ -33,9 +33,11 @@ def adjacency(
     adj = (d <= radius) & both & ~eye
     if max_neighbors is not None and max_neighbors < N - 1:
         far = d.masked_fill(~adj, float("inf"))
-        order = far.argsort(dim=-1, stable=True)[..., :max_neighbors]  # k nearest, by index
-        keep = torch.zeros_like(adj).scatter_(-1, order, True)
-        adj = adj & keep
+        kth = far.kthvalue(max_neighbors, dim=-1, keepdim=True).values  # k-th nearest distance
+        less = far < kth
+        tie = adj & (far == kth)  # at the k-th distance: the lowest indices fill what is left
+        room = max_neighbors - less.sum(-1, keepdim=True)
+        adj = adj & (less | (tie & (tie.cumsum(-1) <= room)))
     return adj.to(pos.dtype)
 
 
