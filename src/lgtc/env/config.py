@@ -15,6 +15,8 @@ from lgtc.validation import require as _require
 INSTANTANEOUS = 0
 PERSISTENT = 1
 ASSIGN_TARGETS = ("assignment", "nearest")
+#: Accepted ``EnvConfig.assign_solver`` values (as ``lgtc.assign.METHODS``).
+ASSIGN_SOLVERS = ("exact", "scip", "bounded", "auto")
 GLOBAL_SHARES = ("team", "own")
 
 
@@ -135,7 +137,12 @@ class EnvConfig:
     (it lands: its consumer must be covered by another agent). 0: none (training on such
     episodes teaches reallocation; docs/design.md)."""
     assign_solver: str = "exact"
-    """Assignment solver for rw_id: 'exact' (fast, proven optimal) or 'scip' (PySCIPOpt reference)."""
+    """Assignment solver for rw_id (``lgtc.assign.solve_assignment``): 'exact' (branch and bound,
+    proven optimal), 'scip' (PySCIPOpt reference), 'bounded' (heuristic with a proven gap, in
+    ``assign_time_limit``) or 'auto' ('exact' up to ``assign_exact_max_agents`` active agents,
+    'bounded' above: the same results as 'exact' at the paper's sizes, bit for bit; use it
+    for large teams). The default stays 'exact': the stored run records and checkpoints say
+    'exact', and ``experiments.compare`` treats another value as another setting."""
     assign_demand_floor: float = 0.01
     """Eq. QP sees demands floored at this value (``max(de_ml, floor)``), so bringing a kind a
     consumer does not demand costs ``so / floor`` in l2. The literal reading of Eq. (3) (skip the
@@ -143,6 +150,21 @@ class EnvConfig:
     agents to consumers that do not want their kind (see docs/design.md)."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Gains of the reward terms."""
+    assign_exact_max_agents: int = 40
+    """assign_solver='auto': the most active agents solved by 'exact' (larger: 'bounded')."""
+    assign_time_limit: float = 0.5
+    """Seconds per environment for the 'bounded' solver's lower bound (its heuristic always
+    finishes); the gap to the bound is reported in ``ResourceEnv.assign_gap``."""
+    assign_event_time_limit: float = 0.005
+    """Seconds for the 'bounded' lower bound of a mid-episode reassignment (an event), which
+    starts from the current assignment (local search from it) rather than from scratch."""
+    assign_rel_gap: float = 1e-3
+    """'bounded' stops improving its bound once the gap is at most this fraction of the
+    objective."""
+    comm_max_neighbors: int | None = None
+    """At most this many neighbours per agent (its nearest within ``comm_radius``, ties to the
+    lower index), as a radio tracking k peers; None: all within the radius (paper §II). Makes
+    the graph sparse at large N (``lgtc.models.graph``: neighbour lists)."""
 
     def __post_init__(self) -> None:
         ints = {
@@ -281,10 +303,42 @@ class EnvConfig:
         )
         _require(isinstance(self.reward, RewardConfig), "reward", "a RewardConfig", self.reward)
         _require(
-            self.assign_solver in ("exact", "scip"),
+            self.assign_solver in ASSIGN_SOLVERS,
             "assign_solver",
-            "'exact' or 'scip'",
+            " or ".join(repr(s) for s in ASSIGN_SOLVERS),
             self.assign_solver,
+        )
+        v = self.assign_exact_max_agents
+        _require(
+            isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+            "assign_exact_max_agents",
+            "an integer >= 0",
+            v,
+        )
+        _require(
+            _finite(self.assign_time_limit) and self.assign_time_limit > 0,
+            "assign_time_limit",
+            "a finite number of seconds > 0",
+            self.assign_time_limit,
+        )
+        _require(
+            _finite(self.assign_event_time_limit) and self.assign_event_time_limit > 0,
+            "assign_event_time_limit",
+            "a finite number of seconds > 0",
+            self.assign_event_time_limit,
+        )
+        v = self.comm_max_neighbors
+        _require(
+            v is None or (isinstance(v, int) and not isinstance(v, bool) and v >= 1),
+            "comm_max_neighbors",
+            "None or an integer >= 1",
+            v,
+        )
+        _require(
+            _finite(self.assign_rel_gap) and self.assign_rel_gap >= 0,
+            "assign_rel_gap",
+            "a finite number >= 0",
+            self.assign_rel_gap,
         )
 
     @property

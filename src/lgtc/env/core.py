@@ -27,6 +27,7 @@ from lgtc.env.obs import Obs
 from lgtc.env.rewards import SATISFIED_TOL, TERMS, Transition, reward_terms
 from lgtc.env.scenario import Scene, sample_scene
 from lgtc.env.targets import nearest_wanting
+from lgtc.validation import resolve_device
 
 #: A policy: ``(env, obs) -> actions [B, N, n]`` (the trained network, the expert, the
 #: heuristic, a safety-filtered policy). The environment is passed for policies that use
@@ -75,7 +76,8 @@ class ResourceEnv:
                 f"dtype={dtype!r} is invalid: accepted values are torch.float32, torch.float64"
             )
         self.cfg = cfg if cfg is not None else EnvConfig()
-        self.B, self.device, self.dtype = batch_size, torch.device(device), dtype
+        # "auto": CUDA when available; the Eq. QP solver runs on the CPU (lgtc.assign)
+        self.B, self.device, self.dtype = batch_size, resolve_device(device), dtype
         self.gen = torch.Generator()
         self.gen.manual_seed(0 if seed is None else seed)
         modes = torch.tensor(self.cfg.kind_modes, dtype=torch.long, device=self.device)
@@ -102,6 +104,7 @@ class ResourceEnv:
         self.contributed = torch.zeros(B, N, M, K, dtype=torch.bool, device=self.device)
         self.assignment = torch.zeros(B, N, dtype=torch.long, device=self.device)
         self.assign_optimal = torch.ones(B, dtype=torch.bool, device=self.device)
+        self.assign_gap = torch.zeros(B, dtype=torch.float64, device=self.device)  # Eq. QP gap
         self.steps = torch.zeros(B, dtype=torch.long, device=self.device)
         self.outstanding = torch.zeros(B, M, K, **f)
         self.pers_met_sum = torch.zeros(B, **f)  # sum over steps of persistent demand met
@@ -195,7 +198,7 @@ class ResourceEnv:
     _STATE = (
         "pos", "supply", "supply0", "consumer_pos", "demand0", "remaining", "radius", "active",
         "contributed", "assignment", "assign_optimal", "steps", "outstanding", "pers_met_sum",
-        "pers_delivered", "collisions", "drain_step", "drain_agent",
+        "pers_delivered", "collisions", "drain_step", "drain_agent", "assign_gap",
     )  # fmt: skip
 
     def state_dict(self) -> dict[str, torch.Tensor]:
@@ -205,7 +208,7 @@ class ResourceEnv:
         return sd
 
     #: State added after checkpoints were first written: restored when present, else derived.
-    _LATER = ("pers_delivered", "drain_step", "drain_agent")
+    _LATER = ("pers_delivered", "drain_step", "drain_agent", "assign_gap")
 
     def load_state_dict(self, sd: dict[str, torch.Tensor]) -> None:
         """Restore ``state_dict()``. A state saved before ``pers_delivered`` existed gets it
@@ -260,15 +263,24 @@ class ResourceEnv:
 
         req = self.remaining[idx] * self._inst + self.demand0[idx] * self._pers
         req = req.clamp_min(self.cfg.assign_demand_floor)  # see EnvConfig.assign_demand_floor
+        # mid-episode ("bounded" only): improve the current assignment, in the event time limit
+        start = torch.where(self.steps[idx, None] > 0, self.assignment[idx], -1).cpu()
+        warm = bool((start >= 0).any())
+        limit = self.cfg.assign_event_time_limit if warm else self.cfg.assign_time_limit
         res = solve_assignment(
             self.supply[idx],
             req,
             self._dist(idx),
             self.active[idx],
             method=self.cfg.assign_solver,
+            time_limit=limit if self.cfg.assign_solver in ("bounded", "auto") else None,
+            rel_gap=self.cfg.assign_rel_gap,
+            exact_max_agents=self.cfg.assign_exact_max_agents,
+            start=start,
         )
         self.assignment[idx] = res.assignment.to(self.device)
         self.assign_optimal[idx] = res.optimal.to(self.device)
+        self.assign_gap[idx] = res.gap.to(self.device)
 
     def _reward_target(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The consumer ``rw_id`` aims each agent at ``[B, N]`` and whether it has one: the
@@ -291,7 +303,9 @@ class ResourceEnv:
             consumer_demand=self.outstanding.clone(),
             consumer_radius=self.radius.clone(),
             kind_mode=self.kind_mode,
-            S=support_matrix(self.pos, self.cfg.comm_radius, self.active, pair_dist),
+            S=support_matrix(
+                self.pos, self.cfg.comm_radius, self.active, pair_dist, self.cfg.comm_max_neighbors
+            ),
             active=self.active.clone(),
         )
 
