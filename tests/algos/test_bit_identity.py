@@ -50,6 +50,11 @@ def digest(tensors: dict[str, torch.Tensor]) -> str:
     return h.hexdigest()
 
 
+#: Env state tensors that later changes added to the checkpoint (they did not exist when the
+#: digests were recorded): left out of the ``state`` digest, checked for their neutral value.
+ADDED_AFTER_RECORDING = {"assign_gap": 0.0}
+
+
 def run_digests(cfg) -> dict[str, str]:
     tr = make_trainer(cfg)
     for _ in range(2):
@@ -57,6 +62,9 @@ def run_digests(cfg) -> dict[str, str]:
     params = {f"policy.{k}": v for k, v in tr.policy.state_dict().items()}
     params.update({f"value.{k}": v for k, v in tr.value.state_dict().items()})
     tensors, meta = tr.state_dict()
+    for k in [k for k in tensors if k.rsplit(".", 1)[-1] in ADDED_AFTER_RECORDING]:
+        t = tensors.pop(k)
+        assert torch.all(t == ADDED_AFTER_RECORDING[k.rsplit(".", 1)[-1]]), k
     return {
         "params": digest(params),
         "state": digest(tensors),
