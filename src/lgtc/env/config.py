@@ -143,6 +143,18 @@ class EnvConfig:
     agents to consumers that do not want their kind (see docs/design.md)."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Gains of the reward terms."""
+    event_kinds: tuple[str, ...] = ()
+    """Mid-episode events (``lgtc.env.events``): each episode has, with probability
+    ``event_prob``, one event of a kind drawn uniformly from this tuple ('drain', 'loss',
+    'loss2', 'join', 'demand'; a kind listed twice is drawn twice as often). (): none, the
+    default task (its random stream is unchanged)."""
+    event_prob: float = 1.0
+    """Probability that an episode has an event (with ``event_kinds`` non-empty)."""
+    event_window: tuple[float, float] = (0.25, 0.75)
+    """The event's step is drawn uniformly in ``[lo, hi) * max_steps`` (at least step 1)."""
+    event_target: str = "covering"
+    """Which agent a 'drain' / 'loss' takes: 'covering' (an agent alone inside a consumer's
+    area first, so that the event uncovers it; the paper's rule) or 'random'."""
 
     def __post_init__(self) -> None:
         ints = {
@@ -280,11 +292,56 @@ class EnvConfig:
             self.assign_demand_floor,
         )
         _require(isinstance(self.reward, RewardConfig), "reward", "a RewardConfig", self.reward)
+        self._check_events()
         _require(
             self.assign_solver in ("exact", "scip"),
             "assign_solver",
             "'exact' or 'scip'",
             self.assign_solver,
+        )
+
+    def _check_events(self) -> None:
+        from lgtc.env.events import EVENT_KINDS, EVENT_TARGETS
+
+        kinds = self.event_kinds
+        _require(
+            isinstance(kinds, tuple) and all(k in EVENT_KINDS for k in kinds),
+            "event_kinds",
+            f"a tuple of names in {EVENT_KINDS}",
+            kinds,
+        )
+        need = 3 if "loss2" in kinds else 2
+        _require(
+            not kinds or self.n_agents >= need,
+            "n_agents",
+            f">= {need} with event_kinds={kinds}",
+            self.n_agents,
+        )
+        _require(
+            "drain" not in kinds or PERSISTENT in self.kind_modes,
+            "event_kinds",
+            "without 'drain' unless some kind is persistent (modes)",
+            kinds,
+        )
+        _require(
+            _finite(self.event_prob) and 0 <= self.event_prob <= 1,
+            "event_prob",
+            "a number in [0, 1]",
+            self.event_prob,
+        )
+        w = self.event_window
+        _require(
+            isinstance(w, tuple) and len(w) == 2 and all(_finite(x) for x in w)
+            and 0 < w[0] < w[1] <= 1,
+            "event_window",
+            "a pair (lo, hi) with 0 < lo < hi <= 1",
+            w,
+        )  # fmt: skip
+        _require(
+            self.event_target in EVENT_TARGETS,
+            "event_target",
+            f"one of {EVENT_TARGETS}",
+            self.event_target,
         )
 
     @property

@@ -22,6 +22,7 @@ import torch
 
 from lgtc.env.config import PERSISTENT, EnvConfig
 from lgtc.env.delivery import at_consumer, ordered_release
+from lgtc.env.events import EVENT_STATE, alloc_events, apply_events, draw_events
 from lgtc.env.graph import pairwise_dist, support_matrix
 from lgtc.env.obs import Obs
 from lgtc.env.rewards import SATISFIED_TOL, TERMS, Transition, reward_terms
@@ -109,6 +110,7 @@ class ResourceEnv:
         self.collisions = torch.zeros(B, dtype=torch.long, device=self.device)
         self.drain_step = torch.full((B,), -1, dtype=torch.long, device=self.device)  # random
         self.drain_agent = torch.zeros(B, dtype=torch.long, device=self.device)
+        alloc_events(self)  # mid-episode events (lgtc.env.events)
 
     def reset(self, seed: int | None = None, env_index: int | None = None) -> Obs:
         """Reset all environments, or only ``env_index``; ``seed`` reseeds the generator first.
@@ -175,6 +177,7 @@ class ResourceEnv:
         self.pers_met_sum[idx] = 0.0
         self.collisions[idx] = 0
         self._draw_drains(idx)
+        draw_events(self, idx)
         at = at_consumer(self._dist(idx), self.radius[idx], self.active[idx])
         out, deliv = self._outstanding(at, self.supply[idx], idx)
         self.outstanding[idx] = out
@@ -195,7 +198,7 @@ class ResourceEnv:
     _STATE = (
         "pos", "supply", "supply0", "consumer_pos", "demand0", "remaining", "radius", "active",
         "contributed", "assignment", "assign_optimal", "steps", "outstanding", "pers_met_sum",
-        "pers_delivered", "collisions", "drain_step", "drain_agent",
+        "pers_delivered", "collisions", "drain_step", "drain_agent", *EVENT_STATE,
     )  # fmt: skip
 
     def state_dict(self) -> dict[str, torch.Tensor]:
@@ -205,7 +208,7 @@ class ResourceEnv:
         return sd
 
     #: State added after checkpoints were first written: restored when present, else derived.
-    _LATER = ("pers_delivered", "drain_step", "drain_agent")
+    _LATER = ("pers_delivered", "drain_step", "drain_agent", *EVENT_STATE)
 
     def load_state_dict(self, sd: dict[str, torch.Tensor]) -> None:
         """Restore ``state_dict()``. A state saved before ``pers_delivered`` existed gets it
@@ -334,7 +337,7 @@ class ResourceEnv:
         if bool((self.steps >= c.max_steps).any()):
             raise RuntimeError("step() called on an episode past max_steps: call reset() first")
         # Scripted drains happen before motion: a drained agent is disabled at once.
-        drained = self._apply_drains()
+        drained = self._apply_drains() | apply_events(self)  # lgtc.env.events
         newly_disabled = self._disable_empty() if c.discharging else torch.zeros_like(self.active)
         rewarded = self.active.clone()  # agents in the game for this step's reward
         u = u * self.active.unsqueeze(-1)  # disabled agents stop
