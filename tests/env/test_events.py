@@ -9,7 +9,7 @@ import torch
 
 from lgtc.assign import solve_assignment
 from lgtc.control.heuristic import NearestDemandHeuristic
-from lgtc.env import EnvConfig, ResourceEnv
+from lgtc.env import SATISFIED_TOL, EnvConfig, ResourceEnv
 from lgtc.env.delivery import at_consumer
 from lgtc.env.events import EVENT_KINDS
 from lgtc.env.scenario import sample_scene
@@ -103,7 +103,8 @@ def test_covering_takes_an_agent_alone_at_a_consumer_when_there_is_one():
     for _ in range(15):
         obs, *_ = env.step(pol(env, obs))
     at = at_consumer(env._dist(), env.radius, env.active)
-    alone = (at & (at.sum(1, keepdim=True) == 1)).any(-1)  # [B, N]
+    needs = (env.requirement() > SATISFIED_TOL).any(-1)  # [B, M]
+    alone = (at & ((at.sum(1) == 1) & needs).unsqueeze(1)).any(-1)  # [B, N]
     assert alone.any(-1).sum() >= B // 2  # the check below has cases
     env.step(torch.zeros(B, 6, 2))
     who = env.event_agents[:, 0]

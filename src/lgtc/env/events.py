@@ -16,8 +16,8 @@ uniformly in ``event_window * max_steps`` (at least step 1). Kinds:
   event.
 
 Which agent a ``drain`` / ``loss`` takes (``EnvConfig.event_target``): ``covering`` prefers an
-active agent that is alone inside a consumer's area at that moment (so the event uncovers a
-consumer, the paper's rule; ``lgtc.experiments.discharge``), then any active agent
+active agent that is alone inside the area of a consumer that still requires something at
+that moment (so the event uncovers it, the paper's rule; ``lgtc.experiments.discharge``), then any active agent
 (``drain``: carrying a persistent kind), in the order of a random score drawn at reset;
 ``random`` ignores coverage. The event is applied before the step's motion, like a scripted
 drain; the outstanding demand is recomputed at once (the event itself pays no reward) and the
@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING
 import torch
 
 from lgtc.env.delivery import at_consumer
+from lgtc.env.rewards import SATISFIED_TOL
 
 if TYPE_CHECKING:
     from lgtc.env.core import ResourceEnv
@@ -122,7 +123,8 @@ def _pick(env: ResourceEnv, b: torch.Tensor, eligible: torch.Tensor, count: int)
     score = env.event_score[b].clone()
     if env.cfg.event_target == "covering":
         at = at_consumer(env._dist(b), env.radius[b], env.active[b])  # [b, N, M]
-        alone = (at & (at.sum(1, keepdim=True) == 1)).any(-1)  # [b, N]
+        needs = (env.requirement()[b] > SATISFIED_TOL).any(-1)  # [b, M]
+        alone = (at & ((at.sum(1) == 1) & needs).unsqueeze(1)).any(-1)  # [b, N]
         score = score + 2.0 * alone.to(score.dtype)  # scores are in [0, 1)
     score = score.masked_fill(~eligible, -1.0)
     top = score.topk(count, dim=-1)
