@@ -169,11 +169,20 @@ def test_a_new_consumer_appears_with_its_dealt_demand():
     other = torch.ones(B, cfg.n_consumers, dtype=torch.bool)
     other[b, m] = False
     assert torch.equal(env.demand0[other], ref.demand.to(env.dtype)[other])
+    # Eq. QP is solved without the consumer yet to appear: nobody is parked there.
+    keep = torch.ones(B, cfg.n_consumers, dtype=torch.bool)
+    keep[b, m] = False
+    req = env.requirement().clamp_min(cfg.assign_demand_floor)[keep].view(B, -1, cfg.n_kinds)
+    dist = env._dist().transpose(1, 2)[keep].view(B, -1, cfg.n_agents).transpose(1, 2)
+    res = solve_assignment(env.supply, req, dist, env.active)
+    cols = keep.nonzero()[:, 1].view(B, -1)
+    assert torch.equal(env.assignment, cols.gather(1, res.assignment))
     env.event_step[:] = 15
     pol = NearestDemandHeuristic(env.cfg)
     obs = env.observe()
     for _ in range(15):
         obs, *_ = env.step(pol(env, obs))
+        assert not (env.assignment == m.unsqueeze(-1)).any()
     before = {k: v.clone() for k, v in env.state_dict().items() if k != "generator"}
     _, _, _, _, info = env.step(torch.zeros(B, 6, 2))
     assert torch.equal(env.demand0, ref.demand.to(env.dtype))  # every consumer as dealt
@@ -224,6 +233,7 @@ def test_the_events_resume_bit_for_bit():
         ({"event_kinds": ("loss",), "event_window": (0.6, 0.5)}, "event_window"),
         ({"event_kinds": ("loss",), "event_target": "nearest"}, "event_target"),
         ({"event_kinds": ("drain",), "modes": (0, 0, 0, 0)}, "event_kinds"),
+        ({"event_kinds": ("demand",), "n_consumers": 1}, "n_consumers"),
         ({"event_kinds": ("loss2",), "n_agents": 2, "n_consumers": 1, "n_kinds": 2,
           "kinds_per_consumer": 1}, "n_agents"),
     ],

@@ -318,6 +318,12 @@ class EnvConfig:
             self.n_agents,
         )
         _require(
+            "demand" not in kinds or self.n_consumers >= 2,
+            "n_consumers",
+            ">= 2 with a 'demand' event (a consumer appears beside the others)",
+            self.n_consumers,
+        )
+        _require(
             "drain" not in kinds or PERSISTENT in self.kind_modes,
             "event_kinds",
             "without 'drain' unless some kind is persistent (modes)",

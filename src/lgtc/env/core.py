@@ -22,7 +22,13 @@ import torch
 
 from lgtc.env.config import PERSISTENT, EnvConfig
 from lgtc.env.delivery import at_consumer, ordered_release
-from lgtc.env.events import EVENT_STATE, alloc_events, apply_events, draw_events
+from lgtc.env.events import (
+    EVENT_STATE,
+    alloc_events,
+    apply_events,
+    draw_events,
+    hidden_consumer_assignment,
+)
 from lgtc.env.graph import pairwise_dist, support_matrix
 from lgtc.env.obs import Obs
 from lgtc.env.rewards import SATISFIED_TOL, TERMS, Transition, reward_terms
@@ -272,6 +278,7 @@ class ResourceEnv:
         )
         self.assignment[idx] = res.assignment.to(self.device)
         self.assign_optimal[idx] = res.optimal.to(self.device)
+        hidden_consumer_assignment(self, idx)  # lgtc.env.events: a consumer yet to appear
 
     def _reward_target(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The consumer ``rw_id`` aims each agent at ``[B, N]`` and whether it has one: the
