@@ -175,6 +175,7 @@ def compare_args(argv: list[str]):
 
 def experiment_main(argv: list[str]) -> None:
     """``lgtc experiment {compare,scaling,clustering,discharge,report,replot}``."""
+    from lgtc.experiments.adapt import adapt_command
     from lgtc.experiments.clustering import clustering_command
     from lgtc.experiments.compare import compare_command
     from lgtc.experiments.discharge import discharge_command
@@ -190,6 +191,7 @@ def experiment_main(argv: list[str]) -> None:
             "scaling": scaling_command,
             "clustering": clustering_command,
             "discharge": discharge_command,
+            "adapt": adapt_command,
             "report": report_command,
             "replot": replot_command,
         },

@@ -14,6 +14,7 @@ from lgtc.algos.runner import make_trainer, save_trainer
 from lgtc.env import EnvConfig
 from lgtc.eval.policy import NetPolicy, load_networks
 from lgtc.experiments import compare as compare_module
+from lgtc.experiments.adapt import AdaptArgs
 from lgtc.experiments.clustering import ClusteringArgs, clustering_command, plot_clustering
 from lgtc.experiments.common import (
     PolicyStateView,
@@ -181,7 +182,9 @@ def test_discharge_given_agent_and_validation(ckpt_ippo, tmp_path):
 
 
 def test_reproduce_writes_report(ckpt, tmp_path, monkeypatch):
-    budget = Budget(agents=(3,), consumers=(2,), trials=1, duration_s=1.0, drain_time_s=0.5)
+    adapt = AdaptArgs(episodes=2, steps=20, discharge_steps=20, batch_size=2)
+    budget = Budget(agents=(3,), consumers=(2,), trials=1, duration_s=1.0, drain_time_s=0.5,
+                    adapt=adapt)  # fmt: skip
     compare = tmp_path / "compare_runs"
     (compare / "runs").mkdir(parents=True)
     (compare / "runs" / "ippo_s0.json").write_text(json.dumps({"algo": "ippo"}))
@@ -202,7 +205,8 @@ def test_reproduce_writes_report(ckpt, tmp_path, monkeypatch):
     text = report.read_text()
     for needle in ("Paper Fig. 5", "Paper Fig. 3", "Paper Figs. 6-7", "Paper Fig. 4",
                    "scaling/scaling_return.png", "discharge/discharge_states.png",
-                   "compare/compare.png", "| IPPO | 1 |", "reallocation time"):  # fmt: skip
+                   "compare/compare.png", "| IPPO | 1 |", "reallocation time",
+                   "adapt/recover_times.png", "| discharge | expert | 2 |"):  # fmt: skip
         assert needle in text, needle
     for link in (line.split("](")[1].rstrip(")") for line in text.splitlines() if "![" in line):
         assert (tmp_path / "rep" / link).is_file(), link

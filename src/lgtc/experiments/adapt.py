@@ -230,6 +230,8 @@ def run_adapt(
     checkpoints: tuple[str, ...], a: AdaptArgs = AdaptArgs(), verbose: bool = True
 ) -> dict:
     """Run the suite for the checkpoints' policies, the expert (and the heuristic)."""
+    if not checkpoints:
+        raise ValueError("checkpoints=() is invalid: accepted values are one checkpoint or more")
     nets = {Path(c).resolve().name: load_networks(c) for c in checkpoints}
     envs = {n.cfg.env for n in nets.values()}
     if len(envs) != 1:

@@ -1,8 +1,9 @@
 """One command for the paper's evaluation (docs/semantics.md §7): scaling, clustering, discharging,
-and the learning comparison if its results exist; then a single Markdown report.
+the adaptation suite (issue 21), and the learning comparison if its results exist; then a
+single Markdown report.
 
-Layout of ``out``: ``scaling/``, ``clustering/``, ``discharge/`` (each ``results.json`` and
-its PNGs), ``compare/`` (figures of ``lgtc.experiments.compare`` when available), ``reproduce.json``
+Layout of ``out``: ``scaling/``, ``clustering/``, ``discharge/``, ``adapt/`` (each
+``results.json`` and its PNGs; ``adapt.json`` the suite's summary), ``compare/`` (figures of ``lgtc.experiments.compare`` when available), ``reproduce.json``
 (budget, timings, notes) and ``report.md``. ``write_report`` rebuilds the report from these
 JSON files alone.
 """
@@ -12,12 +13,13 @@ from __future__ import annotations
 import os
 import platform
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
 from tyro.conf import Positional
 
+from lgtc.experiments.adapt import AdaptArgs
 from lgtc.experiments.common import read_json, write_json
 
 
@@ -43,6 +45,8 @@ class Budget:
     """Environment steps between the comparison's evaluations."""
     compare_eval_episodes: int = 50
     """Evaluation episodes of the comparison."""
+    adapt: AdaptArgs = field(default_factory=AdaptArgs)
+    """The adaptation suite (``lgtc experiment adapt``): events per scenario, episode lengths."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.trials, int) or self.trials < 1:
@@ -70,6 +74,7 @@ FULL = Budget(
 QUICK = Budget(
     agents=(5, 10, 20, 30, 50), consumers=(2, 4, 6, 10), trials=3, duration_s=95.0,
     compare_seeds=2, compare_steps=24_576, compare_eval_every=12_288, compare_eval_episodes=10,
+    adapt=AdaptArgs(episodes=20, batch_size=20),
 )  # fmt: skip
 
 
@@ -153,6 +158,7 @@ def run_reproduce(
     train_compare: bool = False,
 ) -> Path:
     """``reproduce_command`` with an explicit :class:`Budget`; returns the report's path."""
+    from lgtc.experiments.adapt import adapt_command
     from lgtc.experiments.clustering import ClusteringArgs, clustering_command
     from lgtc.experiments.discharge import DischargeArgs, discharge_command
     from lgtc.experiments.scaling import ScalingArgs, scaling_command
@@ -169,6 +175,8 @@ def run_reproduce(
         ("clustering", lambda: clustering_command(checkpoint, ClusteringArgs(seed=seed),
                                                   out=str(root / "clustering"))),
         ("discharge", lambda: discharge_command(checkpoint, discharge, out=str(root / "discharge"))),
+        ("adapt", lambda: adapt_command((checkpoint,), budget.adapt, out=str(root / "adapt"),
+                                        summary=str(root / "adapt.json"))),
         ("compare", lambda: _compare(budget, compare_dir, root / "compare", train_compare)),
     )  # fmt: skip
     compare: dict = {}
@@ -232,11 +240,26 @@ def write_report(root: str | Path) -> Path:
     for name in ("reproduce", "scaling", "clustering", "discharge"):
         p = root / ("reproduce.json" if name == "reproduce" else f"{name}/results.json")
         data[name] = read_json(p) if p.is_file() else None
-    text = render_report(data, root)
+    text = render_report(data, root) + _adapt_section(root)
     from lgtc.checkpoint import atomic_write_text
 
     atomic_write_text(root / "report.md", text)
     return root / "report.md"
+
+
+def _adapt_section(root: Path) -> str:
+    """The report's section of the adaptation suite (its table and figure), or a note."""
+    table = root / "adapt" / "table.md"
+    head = "\n## Adaptation: one event per episode (issue 21; the paper's Figs. 6-7 claim)\n\n"
+    if not table.is_file():
+        return head + "Not included: no adaptation results (`adapt/table.md`).\n"
+    return (
+        head + "Re-cover rate: the share of events after which every consumer that the expert "
+        "re-covers is covered again for 1 s; times in seconds after the event (never: not "
+        "re-covered within the episode); `lgtc.experiments.adapt`.\n\n"
+        + table.read_text()
+        + "\n![re-cover times](adapt/recover_times.png)\n"
+    )
 
 
 def replot_command(results: Positional[str], out: str | None = None) -> list[Path]:
