@@ -24,22 +24,26 @@ def test_recover_time_counts_only_the_consumers_the_expert_re_covers():
     expert = _line("11100111", "11111111", "11000000")  # re-covers 0 (at step 5) and 1, not 2
     dt, hold = 0.5, 2
     # A method that re-covers 0 and 1 together from step 6 on: 3 steps after the event at 3.
-    t, vacuous, lost = recover_time(_line("11100011", "11111111", "00000000"), expert, 3, dt, hold)
+    t, vacuous, lost, _ = recover_time(
+        _line("11100011", "11111111", "00000000"), expert, 3, dt, hold
+    )
     assert (t, vacuous, lost) == (1.5, False, True)
+    *_, before = recover_time(_line("11100011", "11111111", "0" * 8), expert, 3, dt, hold)
+    assert before  # both were fine at step 2
+    *_, before = recover_time(_line("10000011", "11111111", "0" * 8), expert, 3, dt, hold)
+    assert not before  # consumer 0 was not
     # Never: consumer 1 is lost for good (consumer 2, which the expert drops too, is ignored).
-    t, _, _ = recover_time(_line("11111111", "11110000", "11111111"), expert, 3, dt, hold)
+    t, *_ = recover_time(_line("11111111", "11110000", "11111111"), expert, 3, dt, hold)
     assert t is None
     # Covered through the event: 0 s, and the event uncovered nothing.
-    assert recover_time(_line("1" * 8, "1" * 8, "0" * 8), expert, 3, dt, hold) == (
-        0.0,
-        False,
-        False,
-    )
+    fine = _line("1" * 8, "1" * 8, "0" * 8)
+    assert recover_time(fine, expert, 3, dt, hold) == (0.0, False, False, True)
     # A short blink does not count as re-covered (hold = 2 steps); a run to the end does.
-    t, _, _ = recover_time(_line("11101001", "11111111", "00000000"), expert, 3, dt, hold)
+    t, *_ = recover_time(_line("11101001", "11111111", "00000000"), expert, 3, dt, hold)
     assert t == 2.0
     # The expert re-covers nothing: vacuous.
-    assert recover_time(_line("00000000"), _line("11100000"), 3, dt, hold) == (0.0, True, False)
+    fine, expert = _line("00000000"), _line("11100000")
+    assert recover_time(fine, expert, 3, dt, hold) == (0.0, True, False, True)
 
 
 class _FrozenAfterEvent:
@@ -76,6 +80,7 @@ def test_a_policy_that_re_covers_scores_1_and_one_that_never_does_scores_0():
     assert s["again"]["recover_times_s"] == s["expert"]["recover_times_s"]
     assert s["frozen"]["recover_rate"] == 0.0
     assert s["frozen"]["recover_median_s"] is None and s["frozen"]["uncovered_by_event"] == 1.0
+    assert s["frozen"]["covered_before"] == 1.0  # it lost coverage, it did not lack it
     assert s["expert"]["recover_median_s"] > 0  # the events did uncover a consumer
     assert s["expert"]["demand_after_over_expert"] == 1.0
     assert s["frozen"]["demand_after_over_expert"] < 1.0  # the lost consumer stays unserved

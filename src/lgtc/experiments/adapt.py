@@ -20,7 +20,9 @@ method's run (``env.event_done``):
 - ``recover_median_s``, ``recover_p90_s``: quantiles of the time to re-cover, an event never
   re-covered counting as infinite (None when the quantile is infinite); ``..._of_recovered``:
   the median over the re-covered events only.
-- ``uncovered_by_event``: the share of events that left some such consumer uncovered.
+- ``uncovered_by_event``: the share of events that left some such consumer uncovered;
+  ``covered_before``: the share in which they were all fine on the step before the event (a
+  method that never covered one of them fails to re-cover without having lost it).
 - ``demand_after``: the demand open at the event that is met after it: (instantaneous demand
   released from the event on + the persistent demand met, averaged over those steps) / (the
   instantaneous demand open at the event + the persistent demand); ``demand_after_over_expert``
@@ -176,15 +178,17 @@ def collect(
 
 def recover_time(
     fine: np.ndarray, expert_fine: np.ndarray, s: int, dt: float, hold: int
-) -> tuple[float | None, bool, bool]:
-    """One episode's ``(time to re-cover or None, vacuous, uncovered_by_event)`` of a method
-    whose timeline is ``fine [T, M]``, against the expert's ``expert_fine [T, M]`` (module
-    docstring); the event at step ``s``."""
+) -> tuple[float | None, bool, bool, bool]:
+    """One episode's ``(time to re-cover or None, vacuous, uncovered_by_event,
+    covered_before)`` of a method whose timeline is ``fine [T, M]``, against the expert's
+    ``expert_fine [T, M]`` (module docstring); the event at step ``s`` (``covered_before``:
+    those consumers were all fine on the step before it)."""
     keep = [m for m in range(fine.shape[1]) if reallocation_time(expert_fine[:, m], s, dt, hold) is not None]  # fmt: skip
     if not keep:
-        return 0.0, True, False
+        return 0.0, True, False, True
     together = fine[:, keep].all(-1)
-    return reallocation_time(together, s, dt, hold), False, not bool(together[s])
+    before = bool(together[s - 1]) if s >= 1 else True
+    return reallocation_time(together, s, dt, hold), False, not bool(together[s]), before
 
 
 def _quantile(t: np.ndarray, q: float) -> float | None:
@@ -200,12 +204,12 @@ def summarize(runs: dict[str, dict], dt: float, hold: int) -> dict[str, dict]:
     idx = np.nonzero(done)[0]
     out: dict[str, dict] = {}
     for name, r in runs.items():
-        times, vac, lost = [], 0, 0
+        times, vac, lost, before = [], 0, 0, 0
         for e in idx:
             s = int(ex["event_step"][e])
-            t, v, u = recover_time(r["fine"][e], ex["fine"][e], s, dt, hold)
+            t, v, u, c = recover_time(r["fine"][e], ex["fine"][e], s, dt, hold)
             times.append(t)
-            vac, lost = vac + v, lost + u
+            vac, lost, before = vac + v, lost + u, before + c
         arr = np.array([np.inf if t is None else t for t in times], dtype=np.float64)
         ok = np.isfinite(arr)
         da = r["demand_after"][idx]
@@ -216,6 +220,7 @@ def summarize(runs: dict[str, dict], dt: float, hold: int) -> dict[str, dict]:
             "recover_p90_s": _quantile(arr, 0.9),
             "recover_median_s_of_recovered": float(np.median(arr[ok])) if ok.any() else None,
             "uncovered_by_event": lost / max(len(idx), 1),
+            "covered_before": before / max(len(idx), 1),
             "vacuous": vac,
             "demand_after": float(np.nanmean(da)),
             "demand_after_over_expert": float(np.nanmean(da) / np.nanmean(ex["demand_after"][idx])),

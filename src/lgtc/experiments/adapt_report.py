@@ -13,7 +13,7 @@ EXPERIMENT = "adapt"
 #: The keys of ``docs/results/adapt.json`` per scenario and method.
 SUMMARY_KEYS = (
     "events", "recover_rate", "recover_median_s", "recover_p90_s",
-    "recover_median_s_of_recovered", "uncovered_by_event", "demand_after",
+    "recover_median_s_of_recovered", "uncovered_by_event", "covered_before", "demand_after",
     "demand_after_over_expert", "collisions", "collisions_after", "wall_s", "cpu_s",
 )  # fmt: skip
 
@@ -26,15 +26,16 @@ def adapt_table(res: dict) -> str:
     """A Markdown table: one row per scenario and method."""
     lines = [
         "| scenario | method | events | re-cover rate | median (s) | p90 (s) | median of re-covered (s) "
-        "| uncovered by the event | demand after / expert | collisions (after) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| covered before | uncovered by the event | demand after / expert | collisions (after) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, sc in res["scenarios"].items():
         for label, m in sc["methods"].items():
             lines.append(
                 f"| {name} | {label} | {m['events']} | {m['recover_rate']:.2f} | "
                 f"{_s(m['recover_median_s'])} | {_s(m['recover_p90_s'])} | "
-                f"{_s(m['recover_median_s_of_recovered'])} | {m['uncovered_by_event']:.2f} | "
+                f"{_s(m['recover_median_s_of_recovered'])} | {m['covered_before']:.2f} | "
+                f"{m['uncovered_by_event']:.2f} | "
                 f"{m['demand_after_over_expert']:.3f} | {m['collisions']:.1f} "
                 f"({m['collisions_after']:.1f}) |"
             )
@@ -78,8 +79,9 @@ def plot_adapt(results: str | Path, out: str | Path | None = None) -> list[Path]
         ax.set(title=f"{name} ({sc['n_agents']} agents, {sc['n_consumers']} consumers)",
                xlabel="time after the event (s)", ylabel="share re-covered", ylim=(0, 1.02))  # fmt: skip
         ax.set_xscale("symlog", linthresh=1.0)
+        ax.set_xlim(0, horizon)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="best")
     for ax in axes.ravel()[len(scen) :]:
         ax.axis("off")
     fig.tight_layout()
