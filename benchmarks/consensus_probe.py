@@ -104,6 +104,9 @@ def probe(ckpt: str, kind: str, scenes: int, ticks: int, seed: int) -> dict:
         ),
         "gate_flipped_share": float(flipped.double().mean()),
         "action_change_agent0": float(da.double().mean()),
+        "action_change_agent0_state_unchanged": (
+            float(da[~moved].double().mean()) if (~moved).any() else None
+        ),
         "has_state": nets.has_state,
         **cell_numbers(net),
         "encoder": nets.cfg.model_config.encoder,
