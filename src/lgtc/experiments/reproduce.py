@@ -263,14 +263,16 @@ def _adapt_section(root: Path) -> str:
 
 
 def replot_command(results: Positional[str], out: str | None = None) -> list[Path]:
-    """Redraw an experiment's figures from its ``results.json`` alone (scaling, clustering or
-    discharge, read from the file's ``"experiment"`` field) into ``out`` (default: the JSON's
-    folder)."""
+    """Redraw an experiment's figures from its ``results.json`` alone (scaling, clustering,
+    discharge or adapt, read from the file's ``"experiment"`` field) into ``out`` (default: the
+    JSON's folder)."""
+    from lgtc.experiments.adapt_report import plot_adapt
     from lgtc.experiments.clustering import plot_clustering
     from lgtc.experiments.discharge_plots import plot_discharge
     from lgtc.experiments.scaling import plot_scaling
 
-    plotters = {"scaling": plot_scaling, "clustering": plot_clustering, "discharge": plot_discharge}
+    plotters = {"scaling": plot_scaling, "clustering": plot_clustering,
+                "discharge": plot_discharge, "adapt": plot_adapt}  # fmt: skip
     kind = read_json(results).get("experiment")
     if kind not in plotters:
         raise ValueError(
