@@ -68,8 +68,9 @@ class AdaptArgs:
     """Scenarios to run (a subset of drain, loss, loss2, join, demand, discharge)."""
     episodes: int = 100
     """Episodes (one event each) per scenario."""
-    seed: int = 100_000
-    """Seed of the first episode batch (scenario ``i`` adds ``1000 i``): held-out seeds."""
+    seed: int = 200_000
+    """Seed of the first episode batch (scenario ``i`` adds ``1000 i``): held out from the
+    training runs and from the learning evaluations (``CompareArgs.eval_seed = 100_000``)."""
     steps: int = 300
     """Episode length of the training-task scenarios (300 = 15 s at 20 Hz)."""
     discharge_steps: int = 600
@@ -113,6 +114,15 @@ def scenario_env(train_env: EnvConfig, name: str, a: AdaptArgs) -> tuple[EnvConf
         return replace(cfg, event_kinds=("drain",), **ev), battery
     base = replace(train_env, max_steps=a.steps, random_drain_prob=0.0, drain_events=())
     return replace(base, event_kinds=(name,), **ev), None
+
+
+def _task(env: EnvConfig) -> EnvConfig:
+    """The training task without its events and random drains (the suite sets its own)."""
+    d = EnvConfig()
+    return replace(
+        env, event_kinds=(), event_prob=d.event_prob, event_window=d.event_window,
+        event_target=d.event_target, random_drain_prob=0.0, drain_events=(),
+    )  # fmt: skip
 
 
 def _discharge_reset(a: AdaptArgs, battery: int, seed: int):
@@ -238,7 +248,7 @@ def run_adapt(
     if not checkpoints:
         raise ValueError("checkpoints=() is invalid: accepted values are one checkpoint or more")
     nets = {Path(c).resolve().name: load_networks(c) for c in checkpoints}
-    envs = {n.cfg.env for n in nets.values()}
+    envs = {_task(n.cfg.env) for n in nets.values()}
     if len(envs) != 1:
         raise ValueError(
             f"checkpoints={checkpoints!r} are invalid: accepted values share one training task"
