@@ -206,6 +206,12 @@ def _quantile(t: np.ndarray, q: float) -> float | None:
     return v if np.isfinite(v) else None
 
 
+def _ratio(a: np.ndarray, b: np.ndarray) -> float | None:
+    """``nanmean(a) / nanmean(b)``, None where either has no finite value."""
+    a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+    return float(a.mean() / b.mean()) if len(a) and len(b) and b.mean() > 0 else None
+
+
 def summarize(runs: dict[str, dict], dt: float, hold: int) -> dict[str, dict]:
     """Per method, the suite's metrics (module docstring) from ``collect``'s outputs;
     ``runs`` must hold ``"expert"``."""
@@ -222,7 +228,7 @@ def summarize(runs: dict[str, dict], dt: float, hold: int) -> dict[str, dict]:
             vac, lost, before = vac + v, lost + u, before + c
         arr = np.array([np.inf if t is None else t for t in times], dtype=np.float64)
         ok = np.isfinite(arr)
-        da = r["demand_after"][idx]
+        da = r["demand_after"][idx] if len(idx) else np.array([np.nan])
         out[name] = {
             "events": len(idx),
             "recover_rate": float(ok.mean()) if len(idx) else None,
@@ -232,10 +238,10 @@ def summarize(runs: dict[str, dict], dt: float, hold: int) -> dict[str, dict]:
             "uncovered_by_event": lost / max(len(idx), 1),
             "covered_before": before / max(len(idx), 1),
             "vacuous": vac,
-            "demand_after": float(np.nanmean(da)),
-            "demand_after_over_expert": float(np.nanmean(da) / np.nanmean(ex["demand_after"][idx])),
-            "collisions": float(r["collisions"][idx].mean()),
-            "collisions_after": float(r["collisions_after"][idx].mean()),
+            "demand_after": float(np.nanmean(da)) if np.isfinite(da).any() else None,
+            "demand_after_over_expert": _ratio(da, ex["demand_after"][idx]),
+            "collisions": float(r["collisions"][idx].mean()) if len(idx) else None,
+            "collisions_after": float(r["collisions_after"][idx].mean()) if len(idx) else None,
             "recover_times_s": times,
         }
     return out
@@ -281,13 +287,17 @@ def run_adapt(
             "seed": seed, "methods": summary,
         }  # fmt: skip
         if verbose:
+            from lgtc.experiments.adapt_report import fmt
+
             for label, m in summary.items():
                 med = m["recover_median_s"]
                 print(
                     f"[adapt] {name:<9} {label:<24} events {m['events']}  re-cover "
-                    f"{m['recover_rate']:.2f}  median {'never' if med is None else f'{med:.2f} s'}"
-                    f"  demand after / expert {m['demand_after_over_expert']:.3f}  collisions "
-                    f"{m['collisions']:.1f}  ({m['wall_s']:.1f} s wall, {m['cpu_s']:.1f} s CPU)",
+                    f"{fmt(m['recover_rate'], '.2f')}  median "
+                    f"{'never' if med is None else f'{med:.2f} s'}  demand after / expert "
+                    f"{fmt(m['demand_after_over_expert'], '.3f')}  collisions "
+                    f"{fmt(m['collisions'], '.1f')}  ({m['wall_s']:.1f} s wall, "
+                    f"{m['cpu_s']:.1f} s CPU)",
                     flush=True,
                 )
     return {

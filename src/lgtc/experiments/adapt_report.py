@@ -22,6 +22,11 @@ def _s(t: float | None) -> str:
     return "never" if t is None else f"{t:.2f}"
 
 
+def fmt(v: float | None, spec: str) -> str:
+    """``v`` formatted, or '-' where there is no value (no event took place: None or NaN)."""
+    return "-" if v is None or v != v else format(v, spec)
+
+
 def adapt_table(res: dict) -> str:
     """A Markdown table: one row per scenario and method."""
     lines = [
@@ -32,12 +37,12 @@ def adapt_table(res: dict) -> str:
     for name, sc in res["scenarios"].items():
         for label, m in sc["methods"].items():
             lines.append(
-                f"| {name} | {label} | {m['events']} | {m['recover_rate']:.2f} | "
+                f"| {name} | {label} | {m['events']} | {fmt(m['recover_rate'], '.2f')} | "
                 f"{_s(m['recover_median_s'])} | {_s(m['recover_p90_s'])} | "
-                f"{_s(m['recover_median_s_of_recovered'])} | {m['covered_before']:.2f} | "
-                f"{m['uncovered_by_event']:.2f} | "
-                f"{m['demand_after_over_expert']:.3f} | {m['collisions']:.1f} "
-                f"({m['collisions_after']:.1f}) |"
+                f"{_s(m['recover_median_s_of_recovered'])} | {fmt(m['covered_before'], '.2f')} | "
+                f"{fmt(m['uncovered_by_event'], '.2f')} | "
+                f"{fmt(m['demand_after_over_expert'], '.3f')} | {fmt(m['collisions'], '.1f')} "
+                f"({fmt(m['collisions_after'], '.1f')}) |"
             )
     return "\n".join(lines) + "\n"
 
