@@ -268,7 +268,8 @@ def compare_default(argv: list[str]):
 
 
 def experiment_main(argv: list[str]) -> None:
-    """``lgtc experiment {compare,scaling,clustering,discharge,report,replot}``."""
+    """``lgtc experiment {compare,scaling,clustering,discharge,adapt,report,replot}``."""
+    from lgtc.experiments.adapt import adapt_command
     from lgtc.experiments.clustering import clustering_command
     from lgtc.experiments.compare import compare_command, compare_command_for
     from lgtc.experiments.discharge import discharge_command
@@ -283,6 +284,7 @@ def experiment_main(argv: list[str]) -> None:
         "scaling": scaling_command,
         "clustering": clustering_command,
         "discharge": discharge_command,
+        "adapt": adapt_command,
         "report": report_command,
         "replot": replot_command,
     }

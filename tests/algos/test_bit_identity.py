@@ -52,7 +52,12 @@ def digest(tensors: dict[str, torch.Tensor]) -> str:
 
 #: Env state tensors that later changes added to the checkpoint (they did not exist when the
 #: digests were recorded): left out of the ``state`` digest, checked for their neutral value.
-ADDED_AFTER_RECORDING = {"assign_gap": 0.0}
+ADDED_AFTER_RECORDING = {
+    "assign_gap": 0.0,  # the 'bounded' solver's gap (0: exact)
+    # lgtc.env.events, none configured: no event step, kind, agents or consumer
+    **dict.fromkeys(("event_step", "event_kind", "event_agents", "event_consumer"), -1),
+    **dict.fromkeys(("event_score", "event_demand", "event_done"), 0),
+}
 
 
 def run_digests(cfg) -> dict[str, str]:
