@@ -149,8 +149,23 @@ def _bars(
 def draw(ax: Axes, snap: Snapshot, show_assignment: bool = True, legend: bool = True) -> None:
     """Paint ``snap`` on ``ax`` (the arena ``[-1, 1]^2``, x-y projection in 3-D)."""
     p, d = snap.agent_pos[:, :2], snap.consumer_pos[:, :2]
-    N, K = snap.supply.shape
     q = max(snap.qmax, 1e-12)
+    _arena(ax)
+    _links(ax, snap, p)
+    _consumers(ax, snap, d, q)
+    main = np.argmax(snap.supply0, axis=1)  # kind each agent carries most of
+    if show_assignment:
+        _assignment(ax, snap, p, d, main)
+    _agents(ax, snap, p, q, main)
+    ax.set_title(
+        f"step {snap.step}/{snap.max_steps}    demand satisfied {100 * snap.demand_satisfied:.1f}%",
+        fontsize=10,
+    )
+    if legend:
+        _legend(ax, snap.kind_mode, snap.supply.shape[1])
+
+
+def _arena(ax: Axes) -> None:
     ax.set_xlim(-1.04, 1.04)
     ax.set_ylim(-1.04, 1.04)
     ax.set_aspect("equal")
@@ -161,6 +176,8 @@ def draw(ax: Axes, snap: Snapshot, show_assignment: bool = True, legend: bool = 
         Rectangle((-1, -1), 2, 2, facecolor="#fafafa", edgecolor="#555555", lw=1.0, zorder=0)
     )
 
+
+def _links(ax: Axes, snap: Snapshot, p: np.ndarray) -> None:
     # Communication links S_ij > 0 (undirected for the picture).
     link = (snap.S > 0) | (snap.S.T > 0)
     ii, jj = np.nonzero(np.triu(link, k=1))
@@ -170,6 +187,8 @@ def draw(ax: Axes, snap: Snapshot, show_assignment: bool = True, legend: bool = 
             LineCollection(segs, colors="#b0b0b0", linewidths=0.5, alpha=0.7, zorder=1)
         )
 
+
+def _consumers(ax: Axes, snap: Snapshot, d: np.ndarray, q: float) -> None:
     # Consumers: interaction area, centre, demand bars (outline de0, filled de(t)).
     bar_w, bar_h = 0.035, 0.22
     for m in range(len(d)):
@@ -213,16 +232,17 @@ def draw(ax: Axes, snap: Snapshot, show_assignment: bool = True, legend: bool = 
         zorder=6,
     )
 
-    # Assignment: faint dotted line agent -> its consumer.
-    main = np.argmax(snap.supply0, axis=1)  # kind each agent carries most of
-    if show_assignment:
-        ok = np.nonzero(snap.active & (snap.assignment >= 0))[0]
-        segs = np.stack([p[ok], d[snap.assignment[ok]]], axis=1)
-        cols = [to_rgba(_kind_color(int(main[i])), 0.45) for i in ok]
-        ax.add_collection(
-            LineCollection(segs, colors=cols, linestyles=":", linewidths=0.8, zorder=2)
-        )
 
+def _assignment(ax: Axes, snap: Snapshot, p: np.ndarray, d: np.ndarray, main: np.ndarray) -> None:
+    # Assignment: faint dotted line agent -> its consumer.
+    ok = np.nonzero(snap.active & (snap.assignment >= 0))[0]
+    segs = np.stack([p[ok], d[snap.assignment[ok]]], axis=1)
+    cols = [to_rgba(_kind_color(int(main[i])), 0.45) for i in ok]
+    ax.add_collection(LineCollection(segs, colors=cols, linestyles=":", linewidths=0.8, zorder=2))
+
+
+def _agents(ax: Axes, snap: Snapshot, p: np.ndarray, q: float, main: np.ndarray) -> None:
+    N = snap.supply.shape[0]
     # Agents: dot in the main kind's colour, supply bars per carried kind; disabled greyed.
     cols = [_kind_color(int(k)) if a else DISABLED_COLOR for k, a in zip(main, snap.active)]
     ax.scatter(p[:, 0], p[:, 1], s=36, c=cols, edgecolors="black", linewidths=0.5, zorder=7)
@@ -257,39 +277,36 @@ def draw(ax: Axes, snap: Snapshot, show_assignment: bool = True, legend: bool = 
                 0.09,
             )
 
-    ax.set_title(
-        f"step {snap.step}/{snap.max_steps}    demand satisfied {100 * snap.demand_satisfied:.1f}%",
-        fontsize=10,
-    )
-    if legend:
-        hs: list = [
-            Patch(
-                facecolor=_kind_color(k),
-                hatch="////" if snap.kind_mode[k] == PERSISTENT else None,
-                edgecolor="white",
-                label=f"kind {k} ({'persistent' if snap.kind_mode[k] == PERSISTENT else 'instant.'})",
-            )
-            for k in range(K)
-        ]
-        hs += [
-            Line2D([], [], marker="o", ls="none", color=CONSUMER_COLOR, label="consumer / area"),
-            Line2D([], [], color="#b0b0b0", lw=1.0, label="comm. link"),
-            Line2D([], [], color="#666666", lw=1.0, ls=":", label="assignment"),
-            Line2D([], [], marker="x", ls="none", color="black", label="disabled agent"),
-            Patch(
-                facecolor="#c8c8c8",
-                edgecolor="#333333",
-                label="bars: filled now,\noutline at reset",
-            ),
-        ]
-        ax.legend(
-            handles=hs,
-            loc="upper left",
-            bbox_to_anchor=(1.01, 1.0),
-            fontsize=7,
-            frameon=False,
-            borderaxespad=0.0,
+
+def _legend(ax: Axes, kind_mode: np.ndarray, K: int) -> None:
+    hs: list = [
+        Patch(
+            facecolor=_kind_color(k),
+            hatch="////" if kind_mode[k] == PERSISTENT else None,
+            edgecolor="white",
+            label=f"kind {k} ({'persistent' if kind_mode[k] == PERSISTENT else 'instant.'})",
         )
+        for k in range(K)
+    ]
+    hs += [
+        Line2D([], [], marker="o", ls="none", color=CONSUMER_COLOR, label="consumer / area"),
+        Line2D([], [], color="#b0b0b0", lw=1.0, label="comm. link"),
+        Line2D([], [], color="#666666", lw=1.0, ls=":", label="assignment"),
+        Line2D([], [], marker="x", ls="none", color="black", label="disabled agent"),
+        Patch(
+            facecolor="#c8c8c8",
+            edgecolor="#333333",
+            label="bars: filled now,\noutline at reset",
+        ),
+    ]
+    ax.legend(
+        handles=hs,
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        fontsize=7,
+        frameon=False,
+        borderaxespad=0.0,
+    )
 
 
 def render_frame(
