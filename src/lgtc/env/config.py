@@ -179,6 +179,14 @@ class EnvConfig:
     area first, so that the event uncovers it; the paper's rule) or 'random'."""
 
     def __post_init__(self) -> None:
+        self._check_sizes()
+        self._check_geometry()
+        self._check_modes_and_drains()
+        _require(isinstance(self.reward, RewardConfig), "reward", "a RewardConfig", self.reward)
+        self._check_events()
+        self._check_assign()
+
+    def _check_sizes(self) -> None:
         ints = {
             "n_agents": (1, "an integer >= 1"),
             "n_consumers": (1, "an integer >= 1"),
@@ -217,6 +225,8 @@ class EnvConfig:
             "can be carried by some agent",
             self.n_agents,
         )
+
+    def _check_geometry(self) -> None:
         pos = {
             "dt": self.dt,
             "v_max": self.v_max,
@@ -257,6 +267,8 @@ class EnvConfig:
             "a finite number >= 0",
             self.min_consumer_separation,
         )
+
+    def _check_modes_and_drains(self) -> None:
         if self.modes is not None:
             _require(
                 isinstance(self.modes, tuple)
@@ -313,8 +325,8 @@ class EnvConfig:
             "a finite number >= 0 (0: the literal Eq. QP)",
             self.assign_demand_floor,
         )
-        _require(isinstance(self.reward, RewardConfig), "reward", "a RewardConfig", self.reward)
-        self._check_events()
+
+    def _check_assign(self) -> None:
         _require(
             self.assign_solver in ASSIGN_SOLVERS,
             "assign_solver",
