@@ -7,12 +7,15 @@ from dataclasses import fields
 import torch
 
 from lgtc.env import EnvConfig, Obs, ResourceEnv
-from lgtc.env.obs import BATCHED_FIELDS
+from lgtc.env.obs import BATCHED_FIELDS, OPTIONAL_FIELDS
 
 
 def test_map_applies_to_every_batched_field_and_keeps_the_kind_modes():
     obs = ResourceEnv(EnvConfig(), batch_size=3, seed=0).observe()
-    assert set(BATCHED_FIELDS) == {f.name for f in fields(Obs)} - {"kind_mode"}
+    assert set(BATCHED_FIELDS) | set(OPTIONAL_FIELDS) == {f.name for f in fields(Obs)} - {
+        "kind_mode"
+    }
+    assert all(getattr(obs, name) is None for name in OPTIONAL_FIELDS)  # the default task
     doubled = obs.map(lambda v: torch.cat([v, v]))
     for name in BATCHED_FIELDS:
         assert getattr(doubled, name).shape[0] == 6, name
@@ -31,4 +34,5 @@ def test_stack_index_and_to():
     assert one.batch_size == 1 and torch.equal(one.consumer_demand[0], b.consumer_demand[1])
     assert torch.equal(b.index(torch.tensor([2, 0])).active, b.active[[2, 0]])
     moved = b.to("cpu")
-    assert all(torch.equal(getattr(moved, f.name), getattr(b, f.name)) for f in fields(Obs))
+    assert all(torch.equal(getattr(moved, n), getattr(b, n)) for n in BATCHED_FIELDS)
+    assert all(getattr(moved, n) is None and getattr(seq, n) is None for n in OPTIONAL_FIELDS)

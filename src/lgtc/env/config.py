@@ -155,6 +155,11 @@ class EnvConfig:
     event_target: str = "covering"
     """Which agent a 'drain' / 'loss' takes: 'covering' (an agent alone inside a consumer's
     area first, so that the event uncovers it; the paper's rule) or 'random'."""
+    observe_coverage: bool = False
+    """Each consumer also broadcasts its initial demand ``de0_m`` and the persistent supply
+    present inside its area (``Obs.consumer_demand0``, ``Obs.consumer_supply``): what an agent
+    inside a covered consumer needs to tell whether it is needed there or redundant (issue
+    21). False: the observation of the paper (its fields are None; the task is unchanged)."""
 
     def __post_init__(self) -> None:
         ints = {
@@ -293,6 +298,12 @@ class EnvConfig:
         )
         _require(isinstance(self.reward, RewardConfig), "reward", "a RewardConfig", self.reward)
         self._check_events()
+        _require(
+            isinstance(self.observe_coverage, bool),
+            "observe_coverage",
+            "True or False",
+            self.observe_coverage,
+        )
         _require(
             self.assign_solver in ("exact", "scip"),
             "assign_solver",

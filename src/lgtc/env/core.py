@@ -303,7 +303,15 @@ class ResourceEnv:
             kind_mode=self.kind_mode,
             S=support_matrix(self.pos, self.cfg.comm_radius, self.active, pair_dist),
             active=self.active.clone(),
+            **(self._coverage_obs() if self.cfg.observe_coverage else {}),
         )
+
+    def _coverage_obs(self) -> dict[str, torch.Tensor]:
+        """``EnvConfig.observe_coverage``: each consumer's initial demand and the persistent
+        supply of the active agents at it (the same ``at_consumer`` rule as the delivery)."""
+        at = at_consumer(self._dist(), self.radius, self.active).to(self.dtype)  # [B, N, M]
+        present = torch.einsum("bnm,bnk->bmk", at, self.supply * self._pers)
+        return {"consumer_demand0": self.demand0.clone(), "consumer_supply": present}
 
     def _check_actions(self, actions: torch.Tensor) -> torch.Tensor:
         c = self.cfg

@@ -34,6 +34,11 @@ class Obs:
     """[B, N, N] left-normalized adjacency D^-1 A of the communication graph (zero rows if isolated)."""
     active: torch.Tensor
     """[B, N] bool, False for disabled agents (they are not in the graph)."""
+    consumer_demand0: torch.Tensor | None = None
+    """[B, M, K] initial demands de_m(0) (``EnvConfig.observe_coverage``; else None)."""
+    consumer_supply: torch.Tensor | None = None
+    """[B, M, K] persistent supply of the active agents *at* consumer m (``at_consumer``;
+    zero on instantaneous kinds; ``EnvConfig.observe_coverage``; else None)."""
 
     @property
     def batch_size(self) -> int:
@@ -50,12 +55,19 @@ class Obs:
     def map(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> Obs:
         """``fn`` applied to every batched field (all but ``kind_mode``, which is kept):
         indexing, reshaping, chunking or moving the whole observation at once."""
-        return replace(self, **{name: fn(getattr(self, name)) for name in BATCHED_FIELDS})
+        kw = {name: fn(getattr(self, name)) for name in BATCHED_FIELDS}
+        for name in OPTIONAL_FIELDS:
+            v = getattr(self, name)
+            kw[name] = None if v is None else fn(v)
+        return replace(self, **kw)
 
     @staticmethod
     def stack(seq: Sequence[Obs]) -> Obs:
         """Observations of consecutive steps, ``[B, ...]`` each, as one ``[T, B, ...]``."""
         kw = {name: torch.stack([getattr(o, name) for o in seq]) for name in BATCHED_FIELDS}
+        for name in OPTIONAL_FIELDS:
+            if getattr(seq[0], name) is not None:
+                kw[name] = torch.stack([getattr(o, name) for o in seq])
         return Obs(**kw, kind_mode=seq[0].kind_mode)
 
     def index(self, idx: torch.Tensor | slice | int) -> Obs:
@@ -68,8 +80,13 @@ class Obs:
         return replace(self.map(lambda v: v.to(device)), kind_mode=self.kind_mode.to(device))
 
 
-#: Every field of ``Obs`` with the batch dimension (all but ``kind_mode``).
-BATCHED_FIELDS = tuple(f.name for f in fields(Obs) if f.name != "kind_mode")
+#: The optional fields (None unless ``EnvConfig.observe_coverage``), batched when present.
+OPTIONAL_FIELDS = ("consumer_demand0", "consumer_supply")
+#: Every field of ``Obs`` that is always present with the batch dimension (all but
+#: ``kind_mode`` and the optional ones).
+BATCHED_FIELDS = tuple(
+    f.name for f in fields(Obs) if f.name != "kind_mode" and f.name not in OPTIONAL_FIELDS
+)
 
 
 def flatten_obs(obs: Obs) -> torch.Tensor:

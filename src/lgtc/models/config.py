@@ -93,6 +93,11 @@ class ModelConfig:
     """Margin m_tau that the regularizer asks of the leak: tau >= m_tau."""
     reg_sharpness: float = 10.0
     """beta of the regularizer's softplus(beta * (m - c)) / beta (larger: closer to a hinge)."""
+    coverage_features: bool = False
+    """'relative' encoder: also read each consumer's initial demand and the persistent supply
+    present at it (the env's ``observe_coverage``), and the pair cue ``spare_im``: what agent
+    i's persistent supply delivers at m beyond the others there (``relative.PairEncoder``;
+    issue 21). False: the encoder of the default recipe."""
 
     def __post_init__(self) -> None:
         pos_ints = (
@@ -109,6 +114,13 @@ class ModelConfig:
             _require(_is_int(v) and v >= 1, name, "an integer >= 1", v)
         _require(self.variant in VARIANTS, "variant", f"one of {VARIANTS}", self.variant)
         _require(self.encoder in ENCODERS, "encoder", f"one of {ENCODERS}", self.encoder)
+        _require(
+            isinstance(self.coverage_features, bool)
+            and not (self.coverage_features and self.encoder != "relative"),
+            "coverage_features",
+            "True or False (True only with encoder='relative')",
+            self.coverage_features,
+        )
         _require(
             isinstance(self.neighbor_scales, tuple)
             and all(_is_real(v) and v > 0 for v in self.neighbor_scales),

@@ -42,7 +42,13 @@ from lgtc.models.encoders import AgentEncoder, ConsumerEncoder
 from lgtc.models.graph import GraphFilter, mask_support, out_degree_weight
 from lgtc.models.lgtc_cell import LGTCCell, attention_logits
 from lgtc.models.regularizer import contraction_penalty, contraction_rate
-from lgtc.models.relative import PRIOR_CUES, FlatAgentEncoder, NeighborEncoder, PairEncoder
+from lgtc.models.relative import (
+    COVERAGE_CUES,
+    PRIOR_CUES,
+    FlatAgentEncoder,
+    NeighborEncoder,
+    PairEncoder,
+)
 
 HEADS = ("policy", "value", "vector_value", "soft_q")
 _ACT = {"tanh": torch.tanh, "relu": torch.relu, "elu": F_.elu, "silu": F_.silu}
@@ -192,8 +198,9 @@ class LGTCNet(nn.Module):
         )
         self.psi_filter = GraphFilter(G, G)  # sum_k S^k Psi B_k + b_u
         if cfg.relative:
-            self.pair_enc = PairEncoder(cfg.dim, cfg.n_kinds, H, G)
-            self.prior = nn.Linear(PRIOR_CUES, 1, bias=False) if cfg.attention_prior else None
+            self.pair_enc = PairEncoder(cfg.dim, cfg.n_kinds, H, G, cfg.coverage_features)
+            cues = PRIOR_CUES + (COVERAGE_CUES if cfg.coverage_features else 0)
+            self.prior = nn.Linear(cues, 1, bias=False) if cfg.attention_prior else None
             if self.prior is not None:
                 nn.init.zeros_(self.prior.weight)  # learned from zero: no rule hand-coded
             scales = cfg.neighbor_scales
@@ -305,9 +312,12 @@ class LGTCNet(nn.Module):
         enc = Encoded(phi, delta, S, a.unsqueeze(-1), active, obs.agent_pos)
         if not self.cfg.relative:
             return enc
+        cov = None
+        if obs.consumer_demand0 is not None and obs.consumer_supply is not None:
+            cov = (obs.consumer_demand0, obs.consumer_supply, active)
         pair, rel, cues = self.pair_enc(
             obs.agent_pos, obs.agent_supply, obs.consumer_pos, obs.consumer_radius,
-            obs.consumer_demand, mode,
+            obs.consumer_demand, mode, cov,
         )  # fmt: skip
         bias = None if self.prior is None else self.prior(cues).squeeze(-1)  # [B, N, M]
         nbr = None if self.nbr_enc is None else self.nbr_enc(obs.agent_pos, S)

@@ -25,8 +25,12 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from lgtc.env.delivery import at_consumer
+
 #: Number of scalar pair cues fed to the attention prior (match, deliverable, dist, inside).
 PRIOR_CUES = 4
+#: Cues added with ``ModelConfig.coverage_features`` (spare match, spare deliverable).
+COVERAGE_CUES = 2
 
 
 class PairEncoder(nn.Module):
@@ -38,19 +42,30 @@ class PairEncoder(nn.Module):
     The first layer is evaluated as an agent part, a consumer part and a pair part (only the
     pair part is computed per (i, m)).
 
+    With ``coverage`` (``ModelConfig.coverage_features``) the consumer part also reads
+    ``de0_m`` and the persistent supply ``sp_m`` present at m, and the pair part the *spare*
+    delivery ``spare_im = min(so_i, (de0_m - (sp_m - at_im so_i))^+)`` on persistent kinds:
+    what i delivers at m beyond the others at m (0 where i is redundant, ``min(so_i, de0_m)``
+    at an empty consumer), whereas ``min(so_i, de_m)`` is 0 at a consumer that i itself
+    covers. Two cues follow it (``COVERAGE_CUES``: ``spare > 0`` on some kind, its sum).
+
     Args:
         dim: n, space dimension.
         n_kinds: K.
         hidden: width H of the first layer.
         out_dim: G.
+        coverage: read the consumers' coverage (above).
     """
 
-    def __init__(self, dim: int, n_kinds: int, hidden: int, out_dim: int) -> None:
+    def __init__(
+        self, dim: int, n_kinds: int, hidden: int, out_dim: int, coverage: bool = False
+    ) -> None:
         super().__init__()
-        K = n_kinds
-        self.pair_in = nn.Linear(dim + 3 + K, hidden)  # [ctx_im, min(so_i, de_m)]
+        K, c = n_kinds, int(coverage)
+        self.coverage = coverage
+        self.pair_in = nn.Linear(dim + 3 + K * (1 + c), hidden)  # [ctx, min(so, de), spare]
         self.agent_in = nn.Linear(K, hidden, bias=False)  # so_i
-        self.consumer_in = nn.Linear(2 * K, hidden, bias=False)  # [de_m, mode]
+        self.consumer_in = nn.Linear(2 * K * (1 + c), hidden, bias=False)  # [de, mode, de0, sp]
         self.out = nn.Linear(hidden, out_dim)
 
     def forward(
@@ -61,21 +76,57 @@ class PairEncoder(nn.Module):
         consumer_radius: torch.Tensor,
         consumer_demand: torch.Tensor,
         kind_mode: torch.Tensor,
+        coverage: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``[B,N,n], [B,N,K], [B,M,n], [B,M], [B,M,K], [K]`` ->
-        ``(P [B, N, M, G], rel [B, N, M, n] = d_m - p_i, cues [B, N, M, PRIOR_CUES])``."""
+        """``[B,N,n], [B,N,K], [B,M,n], [B,M], [B,M,K], [K]`` and, with ``coverage``,
+        ``(de0 [B,M,K], sp [B,M,K], active [B,N])`` -> ``(P [B, N, M, G],
+        rel [B, N, M, n] = d_m - p_i, cues [B, N, M, PRIOR_CUES (+ COVERAGE_CUES)])``."""
         rel = consumer_pos.unsqueeze(1) - agent_pos.unsqueeze(2)  # [B, N, M, n]
         dist = torch.linalg.vector_norm(rel, dim=-1, keepdim=True)  # [B, N, M, 1]
         R = consumer_radius.unsqueeze(1).unsqueeze(-1).expand_as(dist)  # [B, N, M, 1]
         q = torch.minimum(agent_supply.unsqueeze(2), consumer_demand.unsqueeze(1))  # [B,N,M,K]
         mode = kind_mode.to(consumer_demand.dtype).expand_as(consumer_demand)  # [B, M, K]
-        h = self.pair_in(torch.cat([rel, dist, dist - R, R, q], dim=-1))  # [B, N, M, H]
+        pair, cons = [rel, dist, dist - R, R, q], [consumer_demand, mode]
+        if self.coverage:
+            if coverage is None:
+                raise ValueError(
+                    "coverage_features=True needs the consumers' coverage in the observation "
+                    "(EnvConfig.observe_coverage=True)"
+                )
+            demand0, present, active = coverage
+            spare = spare_delivery(agent_supply, dist.squeeze(-1), consumer_radius, active,
+                                   demand0, present, mode[:, :1])  # fmt: skip
+            pair, cons = [*pair, spare], [*cons, demand0, present]
+        h = self.pair_in(torch.cat(pair, dim=-1))  # [B, N, M, H]
         h = h + self.agent_in(agent_supply).unsqueeze(2)
-        h = h + self.consumer_in(torch.cat([consumer_demand, mode], -1)).unsqueeze(1)
+        h = h + self.consumer_in(torch.cat(cons, -1)).unsqueeze(1)
         P = self.out(torch.relu(h))  # [B, N, M, G]
         match = (q > 0).any(-1, keepdim=True).to(P.dtype)  # i carries a kind m still wants
-        cues = torch.cat([match, q.sum(-1, keepdim=True), dist, (dist <= R).to(P.dtype)], -1)
-        return P, rel, cues
+        cues = [match, q.sum(-1, keepdim=True), dist, (dist <= R).to(P.dtype)]
+        if self.coverage:
+            cues += [(spare > 0).any(-1, keepdim=True).to(P.dtype), spare.sum(-1, keepdim=True)]
+        return P, rel, torch.cat(cues, -1)
+
+
+def spare_delivery(
+    supply: torch.Tensor,
+    dist: torch.Tensor,
+    radius: torch.Tensor,
+    active: torch.Tensor,
+    demand0: torch.Tensor,
+    present: torch.Tensor,
+    pers: torch.Tensor,
+) -> torch.Tensor:
+    """``spare_im = min(so_i, (de0_m - (sp_m - at_im so_i))^+)`` on persistent kinds (0 on the
+    others), ``[B, N, M, K]``, from ``so [B,N,K]``, ``|p_i - d_m| [B,N,M]``, ``R [B,M]``,
+    ``active [B,N]``, ``de0, sp [B,M,K]`` and ``pers [B|1, 1, K]`` (1 on persistent kinds).
+    ``at_im`` is the env's rule (``lgtc.env.delivery.at_consumer``), which agent i evaluates
+    from its own position and the consumers' areas."""
+    at = at_consumer(dist, radius, active).unsqueeze(-1).to(supply.dtype)  # [B, N, M, 1]
+    so = (supply * pers).unsqueeze(2)  # [B, N, 1, K]
+    others = present.unsqueeze(1) - at * so  # [B, N, M, K] supply at m without i's
+    need = ((demand0 * pers).unsqueeze(1) - others).clamp_min(0.0)
+    return torch.minimum(so, need)
 
 
 class FlatAgentEncoder(nn.Module):
