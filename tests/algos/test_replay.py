@@ -27,7 +27,10 @@ def _collect(env: ResourceEnv, steps: int, gen: torch.Generator):
 
 
 def _obs_equal(a: Obs, b: Obs) -> bool:
-    return all(torch.equal(getattr(a, f.name), getattr(b, f.name)) for f in fields(Obs))
+    def same(u, v) -> bool:
+        return (u is None and v is None) or torch.equal(u, v)
+
+    return all(same(getattr(a, f.name), getattr(b, f.name)) for f in fields(Obs))
 
 
 def test_buffer_returns_exactly_what_was_stored_and_overwrites_the_oldest():

@@ -114,11 +114,7 @@ def test_forward_sequence_matches_step_by_step(variant: str, head: str) -> None:
     steps = [random_obs(B, N, M, gen=gen, radius=0.9) for _ in range(T)]
     reset = torch.rand(T, B, generator=gen) < 0.3
     x0 = torch.rand(B, N, net.cfg.state_features, generator=gen, dtype=torch.float64) * 2 - 1
-    seq = {
-        k: steps[0].kind_mode if k == "kind_mode" else torch.stack([getattr(o, k) for o in steps])
-        for k in steps[0].__dataclass_fields__
-    }
-    out_seq, x_seq, aux_seq = net.forward_sequence(type(steps[0])(**seq), x0, reset)
+    out_seq, x_seq, aux_seq = net.forward_sequence(type(steps[0]).stack(steps), x0, reset)
     x = x0
     for t, o in enumerate(steps):
         x = LGTCNet.reset_state(x, reset[t])

@@ -12,11 +12,7 @@ from lgtc.models import LGTCCell, LGTCNet, ModelConfig, contraction_penalty
 
 
 def _stack(obs_list: list[Obs]) -> Obs:
-    kw = {}
-    for k in obs_list[0].__dataclass_fields__:
-        vals = [getattr(o, k) for o in obs_list]
-        kw[k] = vals[0] if k == "kind_mode" else torch.stack(vals)
-    return Obs(**kw)
+    return Obs.stack(obs_list)
 
 
 def test_finite_gradients_through_100_unrolled_steps() -> None:
