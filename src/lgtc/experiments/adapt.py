@@ -313,7 +313,7 @@ def adapt_command(
     checkpoints: Positional[tuple[str, ...]],
     args: Annotated[AdaptArgs, tyro.conf.arg(name="")] = AdaptArgs(),
     out: str = "docs/results/adapt",
-    summary: str = "docs/results/adapt.json",
+    summary: str | None = None,
 ) -> Path:
     """The adaptation suite (issue 21): one event per episode (drain, loss, loss2, join,
     demand, the paper's discharge scene), the checkpoints' policies, the expert and the
@@ -326,7 +326,8 @@ def adapt_command(
             one training task.
         args: the suite.
         out: output folder.
-        summary: the summary JSON (the benchmark keys; '' for none).
+        summary: the summary JSON (the benchmark keys); None: ``<out>.json`` beside the folder
+            (``docs/results/adapt.json`` for the default ``out``), '' for none.
     """
     from lgtc.experiments.adapt_report import adapt_summary, adapt_table, plot_adapt
 
@@ -335,6 +336,8 @@ def adapt_command(
     text = adapt_table(res)
     atomic_write_text(Path(out) / "table.md", text)
     plot_adapt(path)
+    if summary is None:
+        summary = str(Path(out).with_suffix(".json"))
     if summary:
         write_json(summary, adapt_summary(res))
     print(text)
