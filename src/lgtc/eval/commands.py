@@ -90,6 +90,7 @@ def eval_command(
     baselines: bool = True,
     output: str | None = None,
     device: str = "cpu",
+    assign_solver: str | None = None,
 ) -> dict[str, dict]:
     """Evaluate a checkpoint (deterministic policy) against the expert and the heuristic on
     the same seeded episodes: mean return per agent, demand satisfied, collisions.
@@ -105,11 +106,16 @@ def eval_command(
         output: optional JSON file for the results.
         device: 'cpu', 'cuda' or 'auto' (cuda when available): the environments and the
             network; the Eq. QP solver and the expert's QPs run on the CPU.
+        assign_solver: Eq. QP's solver for the evaluation ('exact', 'scip', 'bounded',
+            'auto'); default: the training task's ('auto' for large teams: 'exact' grows
+            exponentially with N).
     """
     dev = resolve_device(device)
     policy, cfg = policy_from_checkpoint(checkpoint)
     policy.net.to(dev)
     env_cfg = _task(cfg.env, n_agents, n_consumers)
+    if assign_solver is not None:
+        env_cfg = replace(env_cfg, assign_solver=assign_solver)  # validated by EnvConfig
     warn_if_other_task(cfg.env, env_cfg, "evaluating")
     policies = {cfg.algo: policy}
     if baselines:
