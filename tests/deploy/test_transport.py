@@ -169,3 +169,33 @@ def test_a_round_waits_only_for_possible_neighbours():
     # 1 in range; 2 just outside C but may have come within it; 3 silent for 4 ticks (gone);
     # 4 too far to be a neighbour now
     assert _expected(others, heard, where, 0, 21, pos, spec, 1.0) == {1, 2}
+
+
+def test_velocities_travel_with_observations_and_messages():
+    o = unpack_obs(pack_obs(0, 1, 2.0, True, [0.1, -0.2], [0.5], [[1, 2]], [[1]], [0.15],
+                            vel=[0.7, -0.3]), 2, 1)  # fmt: skip
+    np.testing.assert_array_equal(o.vel, [0.7, -0.3])
+    np.testing.assert_array_equal(o.consumer_radius, [0.15])
+    m = unpack_msg(pack_msg(0, 4, 1, 3, 9.0, np.arange(5, dtype=np.float32), [0.25, -1.5]))
+    np.testing.assert_array_equal(m.vel, [0.25, -1.5])
+    np.testing.assert_array_equal(m.data, np.arange(5))
+    assert unpack_msg(pack_msg(0, 4, 1, 3, 9.0, np.arange(5, dtype=np.float32))).vel.shape == (0,)
+
+
+def test_inbox_bursty_loss_has_the_rate_and_the_mean_burst_length():
+    """Gilbert-Elliott per sender: loss rate 0.3, mean burst 5 messages (runs of losses)."""
+    box = Inbox(me=0, loss=0.3, latency_s=0.0, seed=3, burst=5.0)
+    lost = []
+    for t in range(20000):
+        before = box.lost
+        box.on_sample(_Sample(pack_msg(0, t, 0, 1, 0.0, np.zeros(3, np.float32))))
+        lost.append(box.lost > before)
+    runs, k = [], 0
+    for x in [*lost, False]:
+        if x:
+            k += 1
+        elif k:
+            runs.append(k)
+            k = 0
+    assert 0.27 < np.mean(lost) < 0.33
+    assert 4.5 < np.mean(runs) < 5.5  # independent loss at 0.3 would give 1 / 0.7 = 1.43

@@ -417,3 +417,12 @@ class SafePolicy:
     def __call__(self, env: ResourceEnv, obs: Obs) -> torch.Tensor:
         u_ref = self.policy(env, obs)
         return self.cbf.filter(obs.agent_pos, u_ref, obs.S, obs.active)
+
+
+def stopping_point(pos, vel, tau: float):
+    """``z = p + tau v``: where a robot whose velocity loop is the first-order lag
+    ``v' = (u - v) / tau`` comes to rest if its set-point ``u`` drops to 0 now. Under that
+    model ``z' = u`` exactly, also over a tick with ``u`` held (see "Velocity-tracking
+    robots" in the module docstring), so this filter applied to ``z`` is the single-integrator
+    filter again. Works on numpy arrays and tensors."""
+    return pos + tau * vel

@@ -58,12 +58,19 @@ class AgentSpec:
     """A missing message is replaced by the sender's last one if at most this many ticks old."""
     loss: float = 0.0
     """Probability that a received message is dropped (emulated loss)."""
+    loss_burst: float | None = None
+    """Mean length of a loss burst in messages (a Gilbert-Elliott chain per sender,
+    ``lgtc.deploy.faults``); None: independent losses."""
     latency_ms: float = 0.0
     """Emulated one-way latency of the agent-to-agent messages."""
     seed: int = 0
     """Seed of the loss emulation (agent i uses seed + 7919 i)."""
     cbf: dict | None = field(default=None)
     """``CBFConfig`` fields of the local safety filter, or None: no filter."""
+    lag_tau: float = 0.0
+    """tau of the robots' velocity loop: > 0 filters the stopping points ``p + tau v`` (own
+    velocity from the robot, the neighbours' from their messages; docs/deploy.md §4); 0: the
+    positions (single integrators)."""
     log_dir: str = "."
     """Where ``agent_<i>.jsonl`` goes."""
     idle_timeout_s: float = 30.0
@@ -81,12 +88,14 @@ class AgentSpec:
 class Inbox:
     """The neighbours' latest messages as received (after emulated loss and latency)."""
 
-    def __init__(self, me: int, loss: float, latency_s: float, seed: int) -> None:
+    def __init__(self, me: int, loss: float, latency_s: float, seed: int,
+                 burst: float | None = None) -> None:  # fmt: skip
         from lgtc.deploy.transport import unpack_msg
 
         self._unpack = unpack_msg
-        self.me, self.loss, self.latency = me, loss, latency_s
+        self.me, self.loss, self.latency, self.burst = me, loss, latency_s, burst
         self.rng = np.random.default_rng(seed)
+        self.links: dict = {}  # sender -> its GilbertElliott chain (bursty loss)
         self.cond = threading.Condition()
         self.latest: dict = {}  # sender -> MsgSample
         self.pending: list = []  # (available_at, MsgSample) under emulated latency
@@ -99,7 +108,7 @@ class Inbox:
             return
         with self.cond:
             self.received += 1
-            if self.loss > 0 and self.rng.random() < self.loss:
+            if self.loss > 0 and self._lost(m.sender):
                 self.lost += 1
                 return
             if self.latency > 0:
@@ -107,6 +116,15 @@ class Inbox:
             else:
                 self._store(m)
             self.cond.notify_all()
+
+    def _lost(self, sender: int) -> bool:
+        if self.burst is None:
+            return bool(self.rng.random() < self.loss)
+        from lgtc.deploy.faults import GilbertElliott
+
+        if sender not in self.links:
+            self.links[sender] = GilbertElliott(self.loss, self.burst, self.rng)
+        return self.links[sender].lost()
 
     def _store(self, m) -> None:
         prev = self.latest.get(m.sender)
@@ -204,7 +222,7 @@ def run_agent(spec: AgentSpec, me: int) -> int:
     mode = np.asarray(man["kind_modes"], np.int64)
     cbf = None
     if spec.cbf is not None:
-        from lgtc.control.cbf import CBFConfig, CBFFilter
+        from lgtc.control.cbf import CBFConfig, CBFFilter, stopping_point
 
         cbf = CBFFilter(CBFConfig(**spec.cbf))
     stop = threading.Event()
@@ -212,7 +230,7 @@ def run_agent(spec: AgentSpec, me: int) -> int:
     log_path = Path(spec.log_dir) / f"agent_{me}.jsonl"
     log_path.parent.mkdir(parents=True, exist_ok=True)
     session = zenoh.open(zenoh_config([spec.listen[me]], list(spec.connect), spec.allow_lan))
-    inbox = Inbox(me, spec.loss, spec.latency_ms / 1e3, spec.seed + 7919 * me)
+    inbox = Inbox(me, spec.loss, spec.latency_ms / 1e3, spec.seed + 7919 * me, spec.loss_burst)
     robot = SimRobot(session, spec.run, me, n, K)
     subs = [
         session.declare_subscriber(key(spec.run, "msg", "*"), inbox.on_sample),  # type: ignore[arg-type]
@@ -252,22 +270,24 @@ def run_agent(spec: AgentSpec, me: int) -> int:
                     episode, heard, where, first = tk.episode, {}, {}, tk.tick
                     x = np.zeros(F, np.float32)
                     inbox.reset()
-                if not tk.active:  # landed: sends nothing, commands nothing
+                if not tk.active:  # landed: sends nothing, commands nothing; alive: may rejoin
+                    ready.put(b"1")
                     x = np.zeros(F, np.float32)
                     tk = robot.wait_tick(spec.idle_timeout_s, stop)
                     continue
                 pos, sup = robot.read_pose(), robot.read_supply()
+                vel = robot.read_velocity() if spec.lag_tau > 0 else np.zeros(n)
                 lost0 = inbox.lost
                 ages: list[int] = []
                 missing_ids: list[int] = []
                 act = np.zeros(n, np.float32)
                 compute = 0.0
-                nbr_pos = np.zeros((0, n))
+                nbr_pos, used = np.zeros((0, n)), []
                 for rnd in range(U):
                     c0 = time.perf_counter()
                     m = agent.message(pos, sup, mode, x if F else None)
                     compute += time.perf_counter() - c0
-                    pub.put(pack_msg(episode, tk.tick, rnd, me, time.time(), m))
+                    pub.put(pack_msg(episode, tk.tick, rnd, me, time.time(), m, vel))
                     expected = _expected(others, heard, where, first, tk.tick, pos, spec, vmax)
                     deadline = tk.t_start + spec.exchange_ms / 1e3 * (rnd + 1) / U
                     latest, fresh = inbox.gather(episode, tk.tick, rnd, expected, deadline, stop)
@@ -289,7 +309,11 @@ def run_agent(spec: AgentSpec, me: int) -> int:
                     compute += time.perf_counter() - c0
                 c0 = time.perf_counter()
                 u = act.astype(np.float64)
-                if cbf is not None:
+                if cbf is not None and spec.lag_tau > 0:  # the stopping points
+                    nv = np.stack([w.vel for w in used]) if used else np.zeros((0, n))
+                    z, nz = stopping_point(pos, vel, spec.lag_tau), stopping_point(nbr_pos, nv, spec.lag_tau)  # fmt: skip
+                    u = _filtered(cbf, z, u, nz, torch)
+                elif cbf is not None:
                     u = _filtered(cbf, pos, u, nbr_pos, torch)
                 compute += time.perf_counter() - c0
                 robot.send_velocity(u)

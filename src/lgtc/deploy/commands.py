@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Annotated
 
+import tyro
 from tyro.conf import Positional
 
 from lgtc.checkpoint import atomic_write_text
+from lgtc.deploy.config import DeployConfig
 
 
 def export_command(
@@ -64,71 +67,28 @@ def export_command(
     return report
 
 
-def deploy_sim_command(
-    checkpoint: Positional[str],
-    out: str = "deploy",
-    episodes: int = 1,
-    seed: int = 0,
-    steps: int | None = None,
-    n_agents: int | None = None,
-    n_consumers: int | None = None,
-    scenario: str = "task",
-    dynamics: str = "integrator",
-    message_loss: float = 0.0,
-    latency_ms: float = 0.0,
-    kill_agent: str | None = None,
-    cbf: bool = True,
-    exchange_ms: float = 20.0,
-    max_stale_ticks: int = 2,
-    setpoint_timeout_s: float = 0.5,
-    gif: bool = True,
-    export_dir: str | None = None,
-) -> dict:
+def deploy_sim_command(cfg: Annotated[DeployConfig, tyro.conf.arg(name="")]) -> dict:
     """A decentralized run on one machine: one simulator process (B = 1, 20 Hz wall-clock)
     and one OS process per agent running the exported policy (onnxruntime) and the local CBF
     filter, talking to neighbours within C over Eclipse Zenoh on loopback
-    (``lgtc.deploy.runtime``; docs/deploy.md). Writes OUT/results.json, OUT/episode.gif and the
-    per-tick logs.
+    (``lgtc.deploy.runtime``; docs/deploy.md). Faults with ``--fault``, repeatable
+    (``--fault kill:2@5s --fault stall:1@8s+0.3s --fault loss:0.3,burst=5``). Writes
+    OUT/results.json, OUT/episode.gif and the per-tick logs."""
+    from lgtc.deploy.supervisor import run_deploy
 
-    Args:
-        checkpoint: a run directory (its latest checkpoint) or a checkpoint directory.
-        out: output directory.
-        episodes: episodes back to back (episode k uses seed + k, as lgtc eval --batch-size 1).
-        seed: seed of the first episode.
-        steps: ticks per episode (default: the task's episode length).
-        n_agents: N (default: the training task's; 5 for --scenario discharge).
-        n_consumers: M (default: the training task's; 3 for --scenario discharge).
-        scenario: 'task' (the training task) or 'discharge' (the paper's hardware scenario).
-        dynamics: 'integrator' or 'quadrotor' (MuJoCo Crazyflie-size quadrotors).
-        message_loss: probability that an agent-to-agent message is lost.
-        latency_ms: one-way latency added to every agent-to-agent message.
-        kill_agent: 'A@Ts': SIGKILL agent A's process T seconds into the episode.
-        cbf: filter commands with the local CBF.
-        exchange_ms: deadline of the neighbour exchange within the 50 ms tick.
-        max_stale_ticks: a lost message is replaced by the sender's last one up to this age.
-        setpoint_timeout_s: an agent silent this long is treated as landed (disabled).
-        gif: write OUT/episode.gif of the first episode.
-        export_dir: run an existing export instead of exporting the checkpoint.
-    """
-    from lgtc.deploy.runtime import DeployConfig, run_deploy
-
-    cfg = DeployConfig(
-        checkpoint=checkpoint, out=out, export_dir=export_dir, episodes=episodes, seed=seed,
-        steps=steps, n_agents=n_agents, n_consumers=n_consumers, scenario=scenario,
-        dynamics=dynamics, message_loss=message_loss, latency_ms=latency_ms,
-        kill_agent=kill_agent, cbf=cbf, exchange_ms=exchange_ms,
-        max_stale_ticks=max_stale_ticks, setpoint_timeout_s=setpoint_timeout_s, gif=gif,
-    )  # fmt: skip
     res = run_deploy(cfg)
     m, r = res["deploy-sim"], res["runtime"]
     print(
         f"deploy sim: {m['episodes']} episode(s), demand satisfied {m['demand_satisfied']:.3f}, "
         f"collisions {m['collisions']:.2f}, min distance {r['min_pairwise_distance']:.3f}; "
-        f"deadline misses {r['deadline_misses']} ({r['miss_ticks']} ticks of {r['ticks']}), "
-        f"stale messages {100 * r['stale_fraction']:.1f} %, set-point p99 "
-        f"{r['setpoint_ms_p99']} ms; processes left: {r['processes_left']}"
+        f"deadline misses {r['deadline_misses']} ({r['miss_ticks']} ticks of {r['ticks']}; "
+        f"{r['fault_misses']} in fault windows), stale messages "
+        f"{100 * r['stale_fraction']:.1f} %, set-point p99 {r['setpoint_ms_p99']} ms; "
+        f"processes left: {r['processes_left']}"
     )
-    if "kill" in r:
-        print(f"killed: {r['kill']}")
-    print(f"wrote {out}/results.json" + (", episode.gif" if gif else ""))
+    for f in r["faults"]:
+        print(f"fault: {f}")
+    if any(r["rejoined"]):
+        print(f"rejoined (agent, tick) per episode: {r['rejoined']}")
+    print(f"wrote {cfg.out}/results.json" + (", episode.gif" if cfg.gif else ""))
     return res

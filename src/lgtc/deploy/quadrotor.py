@@ -89,6 +89,12 @@ class QuadrotorConfig:
         )  # fmt: skip
 
     @property
+    def velocity_lag(self) -> float:
+        """tau = 1 / k_v: the velocity loop as a first-order lag ``v' = (v_ref - v) / tau``
+        (what the stopping-point CBF models, docs/deploy.md §4), s."""
+        return 1.0 / self.k_v
+
+    @property
     def arm(self) -> float:
         """Motor offset along each body axis (X layout), m."""
         return self.motor_to_motor / 2 / np.sqrt(2)

@@ -39,6 +39,11 @@ class Robot(ABC):
     def read_supply(self) -> np.ndarray:
         """The latest supply per resource kind ``[K]`` (battery, payload)."""
 
+    def read_velocity(self) -> np.ndarray:
+        """The latest velocity estimate ``[n]`` (the stopping-point CBF filter needs it,
+        docs/deploy.md §4; a back end without one cannot run that filter)."""
+        raise NotImplementedError(f"{type(self).__name__} has no velocity estimate")
+
     def close(self) -> None:  # noqa: B027 (optional hook)
         """Release the link (default: nothing to release)."""
 
@@ -121,6 +126,9 @@ class SimRobot(Robot):
 
     def read_supply(self) -> np.ndarray:
         return np.array(self._obs.supply, dtype=np.float64)
+
+    def read_velocity(self) -> np.ndarray:
+        return np.array(self._obs.vel, dtype=np.float64)
 
     def send_velocity(self, u: np.ndarray) -> None:
         o = self._obs

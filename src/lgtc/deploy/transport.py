@@ -122,11 +122,15 @@ class ObsSample:
     consumer_pos: np.ndarray
     consumer_demand: np.ndarray
     consumer_radius: np.ndarray
+    vel: np.ndarray
+    """[n] the robot's velocity estimate (the stopping-point filter's input)."""
 
 
-def pack_obs(episode, tick, t_start, active, pos, supply, cpos, cdem, crad) -> bytes:
+def pack_obs(episode, tick, t_start, active, pos, supply, cpos, cdem, crad, vel=None) -> bytes:
+    """``vel`` None: zeros."""
     M = len(crad)
-    return pack(episode, tick, t_start, float(active), M, pos, supply, cpos, cdem, crad)
+    vel = np.zeros(len(pos)) if vel is None else vel
+    return pack(episode, tick, t_start, float(active), M, pos, supply, cpos, cdem, crad, vel)
 
 
 def unpack_obs(payload: bytes, n: int, K: int) -> ObsSample:
@@ -138,8 +142,9 @@ def unpack_obs(payload: bytes, n: int, K: int) -> ObsSample:
     sup, o = v[o : o + K], o + K
     cpos, o = v[o : o + M * n].reshape(M, n), o + M * n
     cdem, o = v[o : o + M * K].reshape(M, K), o + M * K
-    crad = v[o : o + M]
-    return ObsSample(int(ep), int(tick), float(t0), bool(act > 0), pos, sup, cpos, cdem, crad)
+    crad, o = v[o : o + M], o + M
+    vel = v[o : o + n]
+    return ObsSample(int(ep), int(tick), float(t0), bool(act > 0), pos, sup, cpos, cdem, crad, vel)
 
 
 @dataclass(frozen=True)
@@ -153,15 +158,21 @@ class MsgSample:
     sent_at: float
     data: np.ndarray
     """[D] float32, the output of the message graph: ``[p, Psi, x]``."""
+    vel: np.ndarray
+    """[n] the sender's velocity estimate (float64; the stopping-point filter's input)."""
 
 
-def pack_msg(episode, tick, rnd, sender, sent_at, data) -> bytes:
-    return pack(episode, tick, rnd, sender, sent_at, data)
+def pack_msg(episode, tick, rnd, sender, sent_at, data, vel=()) -> bytes:
+    """``vel`` may be empty (a robot without a velocity estimate)."""
+    vel = np.asarray(vel, dtype="<f8").ravel()
+    return pack(episode, tick, rnd, sender, sent_at, len(vel), vel, data)
 
 
 def unpack_msg(payload: bytes) -> MsgSample:
     v = unpack(payload)
-    return MsgSample(int(v[0]), int(v[1]), int(v[2]), int(v[3]), float(v[4]), v[5:].astype(np.float32))  # fmt: skip
+    n = int(v[5])
+    return MsgSample(int(v[0]), int(v[1]), int(v[2]), int(v[3]), float(v[4]),
+                     v[6 + n :].astype(np.float32), v[6 : 6 + n].copy())  # fmt: skip
 
 
 @dataclass(frozen=True)

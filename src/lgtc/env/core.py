@@ -478,6 +478,22 @@ class ResourceEnv:
         self.active[:, agent] = self.active[:, agent] & ~mask
         self._reassign(changed.nonzero().squeeze(-1))
 
+    def enable(self, agent: int, env_mask: torch.Tensor | None = None) -> None:
+        """Put ``agent`` back into the game in the environments of ``env_mask[B]`` (all if
+        None), the inverse of ``disable``: a landed drone that flies again (the deployment
+        runtime's rule for an agent whose process is back). It rejoins the communication graph
+        and the assignment is recomputed where it was inactive."""
+        if not isinstance(agent, int) or not 0 <= agent < self.cfg.n_agents:
+            raise ValueError(
+                f"agent={agent!r} is invalid: accepted values are ints in [0, {self.cfg.n_agents})"
+            )
+        mask = torch.ones(self.B, dtype=torch.bool, device=self.device)
+        if env_mask is not None:
+            mask = env_mask.to(device=self.device, dtype=torch.bool)
+        changed = mask & ~self.active[:, agent]
+        self.active[:, agent] = self.active[:, agent] | mask
+        self._reassign(changed.nonzero().squeeze(-1))
+
     def _disable_empty(self) -> torch.Tensor:
         """Disable agents whose persistent supplies all reached zero (they carried some)."""
         had = (self.supply0 * self._pers).sum(-1) > 0

@@ -1,0 +1,267 @@
+"""The simulator of ``lgtc deploy sim``: the environment with ``B = 1`` stepping at ``1 / dt``
+wall-clock, publishing each agent's observation and applying its velocity set-point
+(docs/deploy.md §2).
+
+Tick ``t``: at ``T_t = T_0 + t dt`` the observers' ``tick_start`` runs (the fault injector
+acts on the processes there), landed agents that announced themselves again are re-enabled,
+every agent's observation is published; the simulator then waits for the active agents'
+set-points of tick ``t`` until ``T_t + dt`` (the deadline) and steps the environment as soon
+as all are in (or at the deadline). A set-point that misses the deadline is a *deadline
+miss*; the robot then holds its last set-point (as a Crazyflie's commander does). An agent
+with no set-point on time for ``setpoint_timeout_s`` is landed (``ResourceEnv.disable``).
+After the step every observer's ``stepped`` gets the tick's ``TickRecord`` (metrics, the
+JSONL log, the animation, the fault injector's coverage of a lost agent's consumer).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+class Commands:
+    """The set-points and announcements received by the simulator (Zenoh callbacks)."""
+
+    def __init__(self, n: int, dim: int) -> None:
+        self.cond = threading.Condition()
+        self.latest: dict[int, tuple[int, int, np.ndarray, float]] = {}
+        self.ready: set[int] = set()
+        self.announced: dict[int, float] = {}
+        """Agent -> when it last announced itself (``ready``), for the rejoin rule."""
+        self.n, self.dim = n, dim
+
+    def on_cmd(self, sample) -> None:
+        from lgtc.deploy.transport import index_of, unpack_cmd
+
+        i = index_of(sample.key_expr)
+        c = unpack_cmd(sample.payload.to_bytes())
+        with self.cond:
+            prev = self.latest.get(i)
+            if prev is None or (c.episode, c.tick) >= (prev[0], prev[1]):
+                self.latest[i] = (c.episode, c.tick, c.u[: self.dim], time.time())
+            self.cond.notify_all()
+
+    def on_ready(self, sample) -> None:
+        from lgtc.deploy.transport import index_of
+
+        with self.cond:
+            i = index_of(sample.key_expr)
+            self.ready.add(i)
+            self.announced[i] = time.time()
+            self.cond.notify_all()
+
+    def wait(self, episode: int, tick: int, agents: list[int], deadline: float) -> dict[int, float]:
+        """Wait until each of ``agents`` has a set-point of (episode, tick) or ``deadline``;
+        ``{agent: arrival time}`` of those that made it."""
+        with self.cond:
+            while True:
+                got = {i: v[3] for i, v in self.latest.items() if (v[0], v[1]) == (episode, tick)}
+                left = deadline - time.time()
+                if set(agents) <= set(got) or left <= 0:
+                    return {i: t for i, t in got.items() if t <= deadline}
+                self.cond.wait(min(left, 0.05))
+
+
+def sleep_until(t: float) -> None:
+    while True:
+        left = t - time.time()
+        if left <= 0:
+            return
+        time.sleep(min(left, 0.002) if left < 0.004 else left - 0.002)
+
+
+@dataclass
+class TickRecord:
+    """What happened in one tick, as the observers see it after the step."""
+
+    ep: int
+    tick: int
+    T: float
+    """Scheduled start (wall clock)."""
+    late: float
+    """How late the tick started (s)."""
+    arrivals: dict[int, float]
+    missed: list[int]
+    faulted: set[int]
+    """Agents inside a fault window (their misses are the fault's, not the runtime's)."""
+    landed: list[int]
+    """Agents landed by the set-point timeout in this tick."""
+    rejoined: list[int]
+    """Landed agents let back in at the start of this tick."""
+    pos: np.ndarray
+    active: np.ndarray
+    reward: np.ndarray
+    info: dict
+
+
+class Observer:
+    """Notified by the simulator; every hook is optional."""
+
+    def episode_start(self, sim: Simulator, ep: int) -> None: ...
+
+    def tick_start(self, sim: Simulator, tick: int) -> None: ...
+
+    def stepped(self, sim: Simulator, rec: TickRecord) -> None: ...
+
+    def episode_end(self, sim: Simulator, ep: int) -> None: ...
+
+
+@dataclass
+class Robots:
+    """The simulated robots of an episode: the env, and the quadrotors if they fly."""
+
+    env: object
+    dyn: object | None
+    last_u: np.ndarray
+    last_ok: np.ndarray
+    landed: dict[int, float] = field(default_factory=dict)
+    """Agents the runtime disabled by the set-point timeout (they may rejoin) -> when."""
+
+
+class Simulator:
+    """The tick loop (see the module docstring) over ``cfg.episodes`` episodes."""
+
+    def __init__(self, cfg, env_cfg, scene, session, run: str, cmds: Commands,
+                 observers: list[Observer], dynamics_factory=None, faulted=None) -> None:  # fmt: skip
+        self.cfg, self.env_cfg, self.scene = cfg, env_cfg, scene
+        self.session, self.run, self.cmds = session, run, cmds
+        self.observers, self.dynamics_factory = observers, dynamics_factory
+        self.faulted = faulted if faulted is not None else (lambda: set())
+        self.N, self.n, self.dt = env_cfg.n_agents, env_cfg.dim, env_cfg.dt
+        # the simulated robots: the env steps with its single integrator, or the quadrotors fly
+        self.sim_cfg = env_cfg if cfg.dynamics == "integrator" else replace(env_cfg, strict_actions=False, v_max=4 * env_cfg.v_max)  # fmt: skip
+        self.robots: Robots | None = None
+        self.ep = 0
+
+    def _notify(self, hook: str, *args) -> None:
+        for o in self.observers:
+            getattr(o, hook)(self, *args)
+
+    def run_episodes(self) -> None:
+        """Every episode, back to back (episode k: seed + k)."""
+        import zenoh
+
+        from lgtc.deploy.transport import key
+
+        prio = zenoh.Priority.REAL_TIME
+        self.pubs = [self.session.declare_publisher(key(self.run, "obs", i), express=True, priority=prio) for i in range(self.N)]  # fmt: skip
+        for ep in range(self.cfg.episodes):
+            self.episode(ep)
+            time.sleep(0.2)
+
+    def episode(self, ep: int) -> None:
+        from lgtc.env import ResourceEnv
+
+        seed = self.cfg.seed + ep
+        env = ResourceEnv(self.sim_cfg, batch_size=1, seed=seed)
+        if self.scene is not None:
+            self.scene(env, seed)
+        dyn = None if self.dynamics_factory is None else self.dynamics_factory(env.pos[0].numpy())
+        self.ep, self._u_env = ep, None
+        self.robots = Robots(env, dyn, np.zeros((self.N, self.n)), np.full(self.N, time.time() + 1.0))  # fmt: skip
+        self._notify("episode_start", ep)
+        t0 = time.time() + 0.3
+        for t in range(self.env_cfg.max_steps):
+            self.tick(t, t0 + t * self.dt)
+        self._notify("episode_end", ep)
+
+    def tick(self, t: int, T: float) -> None:
+        from lgtc.deploy.transport import pack_obs
+
+        rb, ep, N = self.robots, self.ep, self.N
+        env = rb.env
+        sleep_until(T)
+        self._notify("tick_start", t)
+        rejoined = self._rejoin(t)
+        late = time.time() - T
+        o = env.observe()
+        cp, cd, cr = (o.consumer_pos[0].numpy(), o.consumer_demand[0].numpy(), o.consumer_radius[0].numpy())  # fmt: skip
+        act = env.active[0].numpy().copy()
+        vel = self.velocities()
+        for i in range(N):
+            self.pubs[i].put(pack_obs(ep, t, T, act[i], o.agent_pos[0, i].numpy(), o.agent_supply[0, i].numpy(), cp, cd, cr, vel[i]))  # fmt: skip
+        want = [i for i in range(N) if act[i]]
+        got = self.cmds.wait(ep, t, want, T + self.dt)
+        u, miss = self._setpoints(want, got)
+        faulted = self.faulted()
+        now = time.time()
+        landed = []
+        for i in miss:
+            if now - rb.last_ok[i] > self.cfg.setpoint_timeout_s:
+                env.disable(i)
+                rb.landed[i] = now
+                landed.append(i)
+        if rb.dyn is not None:
+            new_pos = rb.dyn.advance(u, self.dt)
+            u_env = (torch.from_numpy(new_pos).to(env.pos.dtype) - env.pos[0]) / self.dt
+            u_env = u_env * env.active[0].unsqueeze(-1)
+        else:
+            u_env = torch.from_numpy(u).to(env.pos.dtype)
+        self._u_env = u_env
+        _, reward, _, _, info = env.step(u_env.unsqueeze(0))
+        rec = TickRecord(ep, t, T, late, got, miss, set(faulted), landed, rejoined,
+                         env.pos[0].numpy(), env.active[0].numpy(), reward[0].double().numpy(),
+                         info)  # fmt: skip
+        self._notify("stepped", rec)
+
+    def velocities(self) -> np.ndarray:
+        """``[N, n]`` the robots' velocities now: the quadrotors' (their state estimate), or
+        the single integrators' last step."""
+        rb = self.robots
+        if rb.dyn is not None:
+            return rb.dyn.state()[1][:, : self.n]
+        u = getattr(self, "_u_env", None)
+        return np.zeros((self.N, self.n)) if u is None else u.double().numpy()
+
+    def _setpoints(self, want: list[int], got: dict[int, float]) -> tuple[np.ndarray, list[int]]:
+        """This tick's set-points (a late agent's last one held) and the agents that missed."""
+        rb = self.robots
+        u = np.zeros((self.N, self.n))
+        miss = []
+        with self.cmds.cond:
+            for i in want:
+                if i in got:
+                    rb.last_u[i] = self.cmds.latest[i][2]
+                    rb.last_ok[i] = got[i]
+                else:
+                    miss.append(i)
+                u[i] = rb.last_u[i]
+        return u, miss
+
+    def _rejoin(self, t: int) -> list[int]:
+        """Re-enable landed agents that announced themselves after they were landed."""
+        rb = self.robots
+        now = time.time()
+        back = []
+        for i in sorted(rb.landed):
+            at = self.cmds.announced.get(i)
+            if at is not None and at > rb.landed[i]:
+                enable(rb.env, i)
+                del rb.landed[i]
+                rb.last_ok[i] = now
+                rb.last_u[i] = 0.0
+                back.append(i)
+        return back
+
+
+def enable(env, agent: int) -> None:
+    """Put a landed ``agent`` back into the game (the inverse of ``ResourceEnv.disable``)."""
+    env.enable(agent)
+
+
+def wait_until_up(cmds: Commands, N: int, procs, timeout_s: float, out: Path) -> None:
+    """Block until every agent announced itself (or raise: a process died, or the timeout)."""
+    t_wait = time.monotonic() + timeout_s
+    with cmds.cond:
+        while len(cmds.ready) < N:
+            dead = procs.dead()
+            if dead:
+                raise RuntimeError(f"agent process(es) {dead} exited during start-up (see {out / 'agents'})")  # fmt: skip
+            if time.monotonic() > t_wait:
+                raise TimeoutError(f"only agents {sorted(cmds.ready)} of {N} came up in {timeout_s} s")  # fmt: skip
+            cmds.cond.wait(0.1)
