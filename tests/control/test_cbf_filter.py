@@ -148,3 +148,51 @@ def test_bad_shapes_raise():
         cbf.filter(pos, torch.zeros(1, 3, 3), torch.zeros(1, 3, 3))
     with pytest.raises(ValueError, match="graph"):
         cbf.filter(pos, torch.zeros(1, 3, 2), torch.zeros(1, 2, 2))
+
+
+def _lag_step(p, v, u, tau: float, dt: float):
+    """One tick of the first-order velocity loop v' = (u - v) / tau with u held, exactly."""
+    a = np.exp(-dt / tau)
+    return p + dt * u + tau * (1 - a) * (v - u), u + a * (v - u)
+
+
+def test_stopping_point_of_a_velocity_lag_is_a_single_integrator():
+    """z = p + tau v moves by dt u per tick with u held, whatever v is (docs/deploy.md §4)."""
+    from lgtc.control.cbf import stopping_point
+
+    rng = np.random.default_rng(0)
+    p, v = rng.normal(size=(5, 2)), rng.normal(size=(5, 2))
+    for _ in range(20):
+        u = rng.uniform(-1, 1, size=(5, 2))
+        z = stopping_point(p, v, 0.2)
+        p, v = _lag_step(p, v, u, 0.2, 0.05)
+        np.testing.assert_allclose(stopping_point(p, v, 0.2), z + 0.05 * u, atol=1e-12)
+
+
+@pytest.mark.parametrize("lag", [True, False])
+def test_head_on_with_velocity_lag_keeps_the_distance_only_on_stopping_points(lag):
+    """Two robots with a 0.2 s velocity lag fly head-on at v_max. Filtering the stopping
+    points keeps every tick's distance >= d_s (the pair stays on one line, where the
+    positions are a weighted average of past stopping points on the same side: exact); the
+    single-integrator filter on the positions lets them close to well inside d_s."""
+    from lgtc.control.cbf import stopping_point
+
+    tau, c = 0.2, CBFConfig(arena=None)
+    cbf = CBFFilter(c)
+    p = np.array([[-0.6, 0.0], [0.6, 0.0]])
+    v = np.zeros((2, 2))
+    dmin = np.inf
+    for _ in range(80):
+        u_ref = torch.tensor([[[1.0, 0.0], [-1.0, 0.0]]], dtype=F64)
+        q = stopping_point(p, v, tau) if lag else p
+        u = cbf.filter(torch.tensor(q, dtype=F64)[None], u_ref, torch.ones(1, 2, 2, dtype=F64))[
+            0
+        ].numpy()
+        for _k in range(10):  # the continuous lag, 10 sub-steps per tick
+            p, v = _lag_step(p, v, u, tau, c.dt / 10)
+            dmin = min(dmin, float(np.linalg.norm(p[0] - p[1])))
+    if lag:
+        assert dmin >= c.safe_distance * (1 - 1e-9)
+        assert dmin < c.safe_distance + 0.02  # and they did come close
+    else:
+        assert dmin < 0.8 * c.safe_distance

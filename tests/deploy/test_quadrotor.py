@@ -50,3 +50,42 @@ def test_bad_config_is_refused():
         QuadrotorConfig(max_thrust=0.05)
     with pytest.raises(ValueError, match="max_tilt_deg"):
         QuadrotorConfig(max_tilt_deg=90)
+
+
+def _head_on(tau: float, margin: float, offset: float) -> float:
+    """Two quadrotors 1.2 m apart commanded at v_max straight at each other, each filtering
+    its own command with the agent's local CBF (its stopping point and the other's when
+    ``tau > 0``); the smallest distance between the bodies over 3 s at the physics rate."""
+    import torch
+
+    from lgtc.control.cbf import CBFConfig, CBFFilter, stopping_point
+    from lgtc.deploy.agent import _filtered
+
+    cbf = CBFFilter(CBFConfig(safe_distance=CBFConfig().safe_distance + margin))
+    q = QuadrotorTeam(np.array([[-0.6, offset], [0.6, -offset]]))
+    u_ref = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    dmin = np.inf
+    for _ in range(60):
+        z = stopping_point(q.positions(), q.state()[1][:, :2], tau)
+        u = np.stack([_filtered(cbf, z[i], u_ref[i], z[[1 - i]], torch) for i in range(2)])
+        for _k in range(25):  # one 50 ms tick at the 500 Hz physics rate
+            p = q.advance(u, 0.002)
+            dmin = min(dmin, float(np.linalg.norm(p[0] - p[1])))
+    return dmin
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.02])
+def test_head_on_quadrotors_keep_the_safety_distance(offset):
+    """The stopping-point filter with the runtime's margin keeps the bodies >= d_s = 0.11 m
+    apart head-on (and slightly off-axis); they do close in to about d_s + margin. The
+    single-integrator filter on the positions lets the lagging bodies nearly touch."""
+    from lgtc.control.cbf import CBFConfig
+    from lgtc.deploy.config import DeployConfig
+
+    d_s, margin = CBFConfig().safe_distance, DeployConfig("x").cbf_lag_margin
+    tau = QuadrotorConfig().velocity_lag
+    got = _head_on(tau, margin, offset)
+    assert d_s <= got
+    if offset == 0.0:
+        assert got < d_s + margin + 0.005
+        assert _head_on(0.0, margin, offset) < 0.5 * d_s

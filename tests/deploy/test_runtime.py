@@ -6,14 +6,17 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 import pytest
+import tyro
 
 pytest.importorskip("onnxruntime")
 pytest.importorskip("zenoh")
 
-from lgtc.deploy.runtime import DeployConfig, group_alive, parse_kill, run_deploy
+from lgtc.deploy.faults import Kill, Loss, Rejoin, Stall, parse_fault
+from lgtc.deploy.runtime import DeployConfig, group_alive, run_deploy
 
 
 @pytest.fixture(scope="module")
@@ -167,26 +170,100 @@ def test_message_loss_and_latency(checkpoint, tmp_path):
     assert r["stale_fraction"] > 0
 
 
-def test_killed_agent_is_landed_and_dropped(checkpoint, tmp_path):
-    out = tmp_path / "kill"
-    cfg = DeployConfig(checkpoint, out=str(out), steps=40, kill_agent="1@0.5s",
-                       setpoint_timeout_s=0.3, max_stale_ticks=2, gif=False, seed=3)  # fmt: skip
-    res = run_deploy(cfg)
-    r = res["runtime"]
-    assert r["exit_codes"][1] == -9 and [c for i, c in enumerate(r["exit_codes"]) if i != 1] == [0, 0, 0]  # fmt: skip
+def _sim(out: Path) -> list[dict]:
+    return [json.loads(x) for x in (out / "sim.jsonl").read_text().splitlines()]
+
+
+def _clean_exit(r: dict, killed: tuple[int, ...] = ()) -> None:
+    """Every agent's last process exited 0 (-9 for the killed ones); none is left."""
+    assert r["exit_codes"] == [-9 if i in killed else 0 for i in range(4)]
     assert not r["processes_left"]
+
+
+def test_two_agents_killed_at_once_are_landed_and_dropped(checkpoint, tmp_path):
+    out = tmp_path / "kill"
+    cfg = DeployConfig(checkpoint, out=str(out), steps=40, fault=("kill:1@0.5s", "kill:2@0.5s"),
+                       setpoint_timeout_s=0.3, max_stale_ticks=2, gif=False, seed=3)  # fmt: skip
+    r = run_deploy(cfg)["runtime"]
+    _clean_exit(r, killed=(1, 2))
+    assert [(f["fault"], f["agent"], f["tick"]) for f in r["faults"]] == [("kill", 1, 10), ("kill", 2, 10)]  # fmt: skip
     assert r["kill"]["agent"] == 1 and r["kill"]["tick"] == 10
-    assert r["disabled_by_timeout"] == [[1]]
-    sim = [json.loads(x) for x in (out / "sim.jsonl").read_text().splitlines()]
-    off = next(s["tick"] for s in sim if s["active"] == 3)
-    assert 10 < off <= 10 + 0.3 / 0.05 + 6  # landed once its set-points stopped for 0.3 s
-    assert all(s["active"] == 3 for s in sim[off:])
-    # the killed agent's log stops at the kill; the others stop waiting for it
-    assert max(x["tick"] for x in _records(out, 1)) < 10
-    for i in (0, 2, 3):
+    assert sorted(r["disabled_by_timeout"][0]) == [1, 2] and r["rejoined"] == [[]]
+    sim = _sim(out)
+    off = next(s["tick"] for s in sim if s["active"] == 2)
+    assert 10 < off <= 10 + 0.3 / 0.05 + 6  # landed once their set-points stopped for 0.3 s
+    assert all(s["active"] == 2 for s in sim[off:])
+    assert all(s["faulted"] == [1, 2] for s in sim[10:])  # a kill's window never ends
+    # the killed agents' logs stop at the kill; the others stop waiting for them
+    for k in (1, 2):
+        assert max(x["tick"] for x in _records(out, k)) < 10
+    for i in (0, 3):
         late = [x for x in _records(out, i) if x["tick"] >= 10 + 2 + 2]
-        assert late and all(1 not in x["missing_ids"] for x in late)
-    assert r["killed_agent_misses"] >= 1
+        assert late and all(not {1, 2} & set(x["missing_ids"]) for x in late)
+    assert r["fault_misses"] >= 2
+
+
+def test_stalled_agent_is_landed_then_rejoins(checkpoint, tmp_path):
+    """SIGSTOP for 0.8 s (longer than the 0.3 s set-point timeout): the agent is landed,
+    then, its process running again, announces itself, is re-enabled and sends set-points;
+    the other agents take it back into S."""
+    out = tmp_path / "stall"
+    cfg = DeployConfig(checkpoint, out=str(out), steps=80, fault=("stall:2@0.5s+0.8s",),
+                       setpoint_timeout_s=0.3, gif=False, seed=4)  # fmt: skip
+    r = run_deploy(cfg)["runtime"]
+    _clean_exit(r)
+    (f,) = r["faults"]
+    assert (f["fault"], f["agent"], f["tick"]) == ("stall", 2, 10)
+    assert r["disabled_by_timeout"] == [[2]]
+    ((agent, tick),) = r["rejoined"][0]
+    assert agent == 2 and 10 + 0.8 / 0.05 <= tick < 80
+    assert tick <= f["back_tick"] < 80
+    sim = _sim(out)
+    assert sim[tick - 1]["active"] == 3 and all(s["active"] == 4 for s in sim[f["back_tick"] :])
+    assert all(2 not in s["faulted"] for s in sim[f["back_tick"] + 1 :])
+    recs = _records(out, 2)
+    assert not [x for x in recs if 12 <= x["tick"] < 10 + 0.8 / 0.05]  # frozen: no tick logged
+    assert max(x["tick"] for x in recs) == 79  # and back to the end
+    # its neighbours drop it from S once its last message is too old, and use its messages
+    # again once it is back
+    others = [x for i in (0, 1, 3) for x in _records(out, i)]
+    assert not [x for x in others if 10 + 2 < x["tick"] < tick and 2 in x["nbr_ids"]]
+    assert [x for x in others if x["tick"] > f["back_tick"] and 2 in x["nbr_ids"]]
+
+
+def test_restarted_agent_rejoins_the_team(checkpoint, tmp_path):
+    """rejoin: the agent's process is replaced by a fresh one, which comes up (imports, graph
+    loading) while the agent is landed, then rejoins."""
+    out = tmp_path / "rejoin"
+    cfg = DeployConfig(checkpoint, out=str(out), steps=600, fault=("rejoin:1@0.5s",),
+                       setpoint_timeout_s=0.3, gif=False, seed=5)  # fmt: skip
+    r = run_deploy(cfg)["runtime"]
+    _clean_exit(r)
+    assert r["restarted"] == 1
+    (f,) = r["faults"]
+    assert (f["fault"], f["agent"], f["tick"]) == ("rejoin", 1, 10)
+    assert r["disabled_by_timeout"] == [[1]]
+    ((agent, tick),) = r["rejoined"][0]
+    assert agent == 1 and 10 < tick <= f["back_tick"] < 600
+    ticks = [x["tick"] for x in _records(out, 1)]
+    assert max(ticks) == 599 and not [t for t in ticks if 10 < t < tick]  # the new process
+    assert _sim(out)[-1]["active"] == 4
+
+
+def test_bursty_loss(checkpoint, tmp_path):
+    """loss:0.3,burst=4: about 30 % of the messages lost, in runs (a burst longer than
+    max_stale_ticks drops the sender from S for the rest of it)."""
+    out = tmp_path / "burst"
+    cfg = DeployConfig(checkpoint, out=str(out), steps=60, fault=("loss:0.3,burst=4",),
+                       max_stale_ticks=2, gif=False, seed=6)  # fmt: skip
+    r = run_deploy(cfg)["runtime"]
+    _clean_exit(r)
+    recs = [x for i in range(4) for x in _records(out, i)]
+    lost = sum(x["lost"] for x in recs)
+    assert lost == r["messages_lost"] and 0.15 < lost / (3 * len(recs)) < 0.45
+    ages = [a for x in recs for a in x["ages"]]
+    assert max(ages) <= 2 and any(a > 0 for a in ages)
+    assert any(x["nbrs"] < 3 for x in recs)  # bursts longer than 2 ticks drop the sender
 
 
 def test_bad_config_is_refused():
@@ -194,12 +271,42 @@ def test_bad_config_is_refused():
         DeployConfig("x", message_loss=1.0)
     with pytest.raises(ValueError, match="dynamics"):
         DeployConfig("x", dynamics="boat")
-    with pytest.raises(ValueError, match="AGENT@SECONDS"):
-        DeployConfig("x", kill_agent="three")
+    for bad in ("three", "kill:1", "kill:a@2s", "stall:1@2s", "stall:1@2s+0s", "loss:1.0",
+                "loss:0.5,burst=0.5", "jam:1@2s"):  # fmt: skip
+        with pytest.raises(ValueError, match=r"fault=.*accepted values are kill:A@Ts"):
+            DeployConfig("x", fault=(bad,))
     with pytest.raises(ValueError, match="episodes"):
-        DeployConfig("x", kill_agent="1@2s", episodes=2)
-    assert parse_kill("3@50s") == (3, 50.0) and parse_kill("0@1.5") == (0, 1.5)
-    assert np.isfinite(parse_kill("2@0")[1])
+        DeployConfig("x", fault=("kill:1@2s",), episodes=2)
+    with pytest.raises(ValueError, match="message_loss"):
+        DeployConfig("x", fault=("loss:0.2",), message_loss=0.1)
+    with pytest.raises(ValueError, match="at most one loss"):
+        DeployConfig("x", fault=("loss:0.2", "loss:0.1"))
+    assert parse_fault("kill:3@50s") == Kill(3, 50.0) and parse_fault("rejoin:0@1.5") == Rejoin(0, 1.5)  # fmt: skip
+    assert parse_fault("stall:1@8s+0.3s") == Stall(1, 8.0, 0.3)
+    assert parse_fault("loss:0.3,burst=5") == Loss(0.3, 5.0) and parse_fault("loss:0.3") == Loss(
+        0.3
+    )
+    cfg = DeployConfig("x", fault=("kill:2@5s", "kill:7@5s", "stall:1@8s+0.3s", "loss:0.3,burst=5", "rejoin:3@12s"))  # fmt: skip
+    assert [type(f).__name__ for f in cfg.process_faults] == ["Kill", "Kill", "Stall", "Rejoin"]
+    assert cfg.loss == (0.3, 5.0)
+
+
+def test_cli_parses_faults_as_a_list():
+    """``deploy sim`` takes the DeployConfig itself (no field repeated); --fault repeats."""
+    import inspect
+
+    from lgtc.deploy.commands import deploy_sim_command
+
+    (param,) = inspect.signature(deploy_sim_command).parameters.values()
+    assert "DeployConfig" in str(param.annotation)
+    seen = {}
+
+    def capture(cfg: Annotated[DeployConfig, tyro.conf.arg(name="")]) -> None:
+        seen["cfg"] = cfg
+
+    args = ["runs/a", "--fault", "kill:2@5s", "--fault", "kill:7@5s", "--fault", "loss:0.3,burst=5", "--steps", "9"]  # fmt: skip
+    tyro.cli(capture, args=args)
+    assert seen["cfg"] == DeployConfig("runs/a", steps=9, fault=("kill:2@5s", "kill:7@5s", "loss:0.3,burst=5"))  # fmt: skip
 
 
 def test_quadrotor_dynamics_in_the_runtime(checkpoint, tmp_path):

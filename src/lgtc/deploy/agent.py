@@ -323,6 +323,7 @@ def run_agent(spec: AgentSpec, me: int) -> int:
                     "obs_ms": round(1e3 * (t_obs - tk.t_start), 3),
                     "cmd_ms": round(1e3 * (t_cmd - tk.t_start), 3),
                     "compute_ms": round(1e3 * compute, 3), "nbrs": len(ages),
+                    "nbr_ids": [w.sender for w in used],
                     "ages": ages, "missing": len(missing_ids), "missing_ids": missing_ids, "lost": inbox.lost - lost0,
                     "cbf_dev": round(float(np.abs(u - act).max()), 6),
                     "u": np.round(u, 6).tolist(),
@@ -413,7 +414,12 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit("usage: python -m lgtc.deploy.agent AGENT_JSON AGENT_INDEX")
     _die_with_parent()
     spec = AgentSpec.load(args[0])
-    sys.exit(run_agent(spec, int(args[1])))
+    code = run_agent(spec, int(args[1]))
+    # the log is closed and the session too: skip the interpreter's finalization, where the
+    # native libraries' teardown (Zenoh's runtime) can block for seconds on a loaded machine
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 if __name__ == "__main__":

@@ -137,22 +137,26 @@ class Simulator:
         self.sim_cfg = env_cfg if cfg.dynamics == "integrator" else replace(env_cfg, strict_actions=False, v_max=4 * env_cfg.v_max)  # fmt: skip
         self.robots: Robots | None = None
         self.ep = 0
+        import zenoh
+
+        from lgtc.deploy.transport import key
+
+        prio = zenoh.Priority.REAL_TIME
+        self.pubs = [session.declare_publisher(key(run, "obs", i), express=True, priority=prio) for i in range(self.N)]  # fmt: skip
 
     def _notify(self, hook: str, *args) -> None:
         for o in self.observers:
             getattr(o, hook)(self, *args)
 
     def run_episodes(self) -> None:
-        """Every episode, back to back (episode k: seed + k)."""
-        import zenoh
-
-        from lgtc.deploy.transport import key
-
-        prio = zenoh.Priority.REAL_TIME
-        self.pubs = [self.session.declare_publisher(key(self.run, "obs", i), express=True, priority=prio) for i in range(self.N)]  # fmt: skip
-        for ep in range(self.cfg.episodes):
-            self.episode(ep)
-            time.sleep(0.2)
+        """Every episode, back to back (episode k: seed + k); then the publishers go."""
+        try:
+            for ep in range(self.cfg.episodes):
+                self.episode(ep)
+                time.sleep(0.2)
+        finally:
+            for p in self.pubs:
+                p.undeclare()
 
     def episode(self, ep: int) -> None:
         from lgtc.env import ResourceEnv

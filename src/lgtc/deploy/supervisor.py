@@ -61,6 +61,7 @@ class AgentProcesses:
         self.retired: list[subprocess.Popen] = []
         """Processes replaced by a restart."""
         self.pgid = 0
+        self.stopped: set[int] = set()
         self.env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
         log_dir.mkdir(parents=True, exist_ok=True)
         try:
@@ -90,6 +91,10 @@ class AgentProcesses:
 
     def signal(self, i: int, sig: int) -> None:
         """Send ``sig`` to agent ``i``'s process (gone already: nothing)."""
+        if sig == signal.SIGSTOP:
+            self.stopped.add(i)
+        elif sig == signal.SIGCONT:
+            self.stopped.discard(i)
         with contextlib.suppress(ProcessLookupError):
             self.procs[i].send_signal(sig)
 
@@ -114,9 +119,8 @@ class AgentProcesses:
         """Wait ``grace_s`` for the processes to exit, then SIGTERM and SIGKILL the group.
         Returns the exit codes (of each agent's last process)."""
         every = self.procs + self.retired
-        for p in every:  # a stalled process cannot exit
-            with contextlib.suppress(ProcessLookupError):
-                p.send_signal(signal.SIGCONT)
+        for i in sorted(self.stopped):  # a stalled process cannot exit
+            self.signal(i, signal.SIGCONT)
         end = time.monotonic() + grace_s
         for p in every:
             with contextlib.suppress(subprocess.TimeoutExpired):
@@ -236,7 +240,11 @@ def agent_spec(cfg: DeployConfig, env_cfg, export_dir: Path, log_dir: Path, port
 
             tau = QuadrotorConfig().velocity_lag
             kw["safe_distance"] = CBFConfig().safe_distance + cfg.cbf_lag_margin
-        cbf = asdict(CBFConfig.from_env(env_cfg, **kw))
+        c = CBFConfig.from_env(env_cfg, **kw)
+        # neighbours are heard by position, the filter prunes by stopping point
+        reach = c.pruning_radius + 2 * tau * c.v_max
+        _require(env_cfg.comm_radius >= reach, "cbf_lag_margin", f"a margin whose pruning radius plus 2 tau v_max stays within C = {env_cfg.comm_radius:g} (it reaches {reach:.3g})", cfg.cbf_lag_margin)  # fmt: skip
+        cbf = asdict(c)
     loss, burst = cfg.loss
     return AgentSpec(
         run=uuid.uuid4().hex[:12], n_agents=env_cfg.n_agents,
@@ -324,8 +332,6 @@ def simulate(cfg: DeployConfig, env_cfg, scene, session, run: str, procs, out: P
         session.declare_subscriber(key(run, "cmd", "*"), cmds.on_cmd),  # type: ignore[arg-type]
         session.declare_subscriber(key(run, "ready", "*"), cmds.on_ready),  # type: ignore[arg-type]
     ]
-    wait_until_up(cmds, N, procs, cfg.startup_timeout_s, out)
-    time.sleep(0.5)  # let the late subscriptions propagate between the peers
     dyn = None
     if cfg.dynamics == "quadrotor":
         from lgtc.deploy.quadrotor import QuadrotorTeam
@@ -334,7 +340,10 @@ def simulate(cfg: DeployConfig, env_cfg, scene, session, run: str, procs, out: P
     metrics, anim, inj = Metrics(), Animation(), FaultInjector(cfg.process_faults, procs)
     with open(out / "sim.jsonl", "w", buffering=1) as f:
         obs = [inj, metrics, SimLog(f)] + ([anim] if cfg.gif else [])
-        Simulator(cfg, env_cfg, scene, session, run, cmds, obs, dyn, inj.faulted).run_episodes()
+        sim = Simulator(cfg, env_cfg, scene, session, run, cmds, obs, dyn, inj.faulted)
+        wait_until_up(cmds, N, procs, cfg.startup_timeout_s, out)
+        time.sleep(0.5)  # let the late subscriptions propagate between the peers
+        sim.run_episodes()
     for s in subs:
         s.undeclare()
     stop_pub = session.declare_publisher(key(run, "stop"))
