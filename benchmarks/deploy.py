@@ -27,9 +27,25 @@ Figures (the last printed line is one JSON object with all of them):
   simulator with the agent disabled at the kill tick (the reference). ``..._discharge``: the
   paper's hardware scenario (5 agents, 3 consumers, one persistent battery kind), killed at
   ``--kill-s-discharge`` (15 s) of a ``--kill-duration-s-discharge`` (35 s) episode.
+- ``runtime_over_batched_kill2``: on the training task (seed ``--seed``), two agents (the
+  rule above, then the same rule with the first one out) SIGKILLed at once at ``--kill-s``
+  (``--fault kill:A@5s --fault kill:B@5s``): demand satisfied over that of the batched run
+  with the same CBF filter and the same two agents disabled at the same tick; goal >= 0.95.
+- ``runtime_over_batched_burst30``: ``--fault loss:0.3,burst=5`` (30 % of the messages lost in
+  bursts of mean length 5, a Gilbert-Elliott chain per link) over ``lgtc eval``, same seeds
+  as ``..._loss0``; goal >= 0.9 (``..._cbf_``: over the batched run with the filter).
+- ``stall_*``: the agent of the kill rule stalled (SIGSTOP) at ``--kill-s`` for ``--stall-s``
+  (1 s, more than the 0.5 s set-point timeout, so it is landed): whether and when it is back in
+  the team (``stall_back_after_s``: from the stall's end to its first set-point on time), and
+  the deadline misses outside the stall (goal 0).
 - ``quadrotor_over_integrator``: demand satisfied of ``deploy sim --dynamics quadrotor``
-  (MuJoCo Crazyflie-size quadrotors) over ``deploy sim`` with single integrators, same seeds,
-  no faults; goal >= 0.9. With both runs' minimum pairwise distance.
+  (MuJoCo Crazyflie-size quadrotors, the stopping-point CBF filter of docs/deploy.md §4) over
+  ``deploy sim`` with single integrators, same ``--quadrotor-episodes`` (10) seeds, no faults;
+  goal >= 0.95, with ``collisions_quadrotor`` = 0 and ``min_pairwise_distance_quadrotor`` >= the
+  safety distance 0.11 (``safe_distance``).
+
+Every part's wall time and CPU time (this process, and its children: the agent processes) are
+in ``timings``.
 """
 
 from __future__ import annotations
@@ -37,6 +53,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import sys
 import tempfile
@@ -46,7 +63,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-PARTS = ("export", "runtime", "kill", "quadrotor")
+PARTS = ("export", "runtime", "kill", "faults", "quadrotor")
 
 
 def export_figures(checkpoint: str, out: Path, episodes: int, reps: int, rounds: int) -> dict:
@@ -220,7 +237,7 @@ def kill_figures(checkpoint: str, out: Path, scenario: str, kill_s: float, durat
     ref = reallocation_time(cov, 0, dt, max(1, round(1.0 / dt)))
     print(f"[kill{tag}] probe: agent {agent} ({rule}) at {kill_s} s; batched reallocation {ref}")
     res = _deploy(checkpoint, out / f"kill{tag}", export_dir, scenario=scenario, steps=steps,
-                  seed=seed, kill_agent=f"{agent}@{kill_s}s", gif=True)  # fmt: skip
+                  seed=seed, fault=(f"kill:{agent}@{kill_s}s",), gif=True)  # fmt: skip
     kill = res["runtime"]["kill"]
     print(f"[kill{tag}] {kill}")
     return {
@@ -234,11 +251,13 @@ def kill_figures(checkpoint: str, out: Path, scenario: str, kill_s: float, durat
 
 def quadrotor_figures(checkpoint: str, out: Path, episodes: int, seed: int) -> dict:
     export_dir = _ensure_export(checkpoint, out)
+    from lgtc.control.cbf import CBFConfig
+
     base = out / "loss0" / "results.json"
     if base.is_file() and json.loads(base.read_text())["config"]["episodes"] == episodes:
         ri = json.loads(base.read_text())
     else:
-        ri = _deploy(checkpoint, out / "loss0", export_dir, episodes=episodes, seed=seed, gif=False)  # fmt: skip
+        ri = _deploy(checkpoint, out / "integrator", export_dir, episodes=episodes, seed=seed, gif=False)  # fmt: skip
     rq = _deploy(checkpoint, out / "quadrotor", export_dir, episodes=episodes, seed=seed,
                  dynamics="quadrotor", gif=True)  # fmt: skip
     di, dq = ri["deploy-sim"]["demand_satisfied"], rq["deploy-sim"]["demand_satisfied"]
@@ -251,6 +270,90 @@ def quadrotor_figures(checkpoint: str, out: Path, episodes: int, seed: int) -> d
         "collisions_quadrotor": rq["deploy-sim"]["collisions"],
         "collisions_integrator": ri["deploy-sim"]["collisions"],
         "quadrotor_deadline_miss_ticks": rq["runtime"]["miss_ticks"],
+        "quadrotor_episodes": episodes,
+        "safe_distance": CBFConfig().safe_distance,
+        "cbf_lag_margin": rq["config"]["cbf_lag_margin"],
+    }
+
+
+def _pick_two(checkpoint: str, seed: int, kill_s: float, steps: int):
+    """The training task's scene at ``kill_s`` in the batched simulator (with the filter):
+    the kill rule's agent, then the rule's agent with that one out; the env there and the
+    policy (to go on with)."""
+    from lgtc.control.cbf import CBFConfig, CBFFilter, SafePolicy
+    from lgtc.deploy.runtime import DeployConfig, deploy_task
+    from lgtc.env import ResourceEnv
+    from lgtc.eval.policy import load_networks
+    from lgtc.eval.rollout import run_steps
+    from lgtc.experiments.discharge import pick_drained_agent
+
+    nets = load_networks(checkpoint)
+    env_cfg, _ = deploy_task(DeployConfig(checkpoint, steps=steps, seed=seed), nets.cfg.env)
+    pol = SafePolicy(nets.net_policy(), CBFFilter(CBFConfig.from_env(env_cfg)))
+    probe = ResourceEnv(env_cfg, 1, seed=seed)
+    run_steps(probe, pol, round(kill_s / env_cfg.dt))
+    cpos, rad = probe.consumer_pos[0].numpy(), probe.radius[0].numpy()
+    act = probe.active[0].numpy().copy()
+    a, _ = pick_drained_agent(probe.pos[0].numpy(), act, cpos, rad)
+    act[a] = False
+    b, _ = pick_drained_agent(probe.pos[0].numpy(), act, cpos, rad)
+    return (a, b), probe, pol
+
+
+def fault_figures(checkpoint: str, out: Path, episodes: int, seed: int, kill_s: float,
+                  duration_s: float, stall_s: float) -> dict:  # fmt: skip
+    """Two agents killed at once against the batched run with both disabled at that tick;
+    bursty loss; a 1 s stall (see the module docstring)."""
+    from lgtc.deploy.runtime import DeployConfig, deploy_task
+    from lgtc.eval.policy import load_networks
+    from lgtc.eval.rollout import run_steps
+
+    export_dir = _ensure_export(checkpoint, out)
+    steps = round(duration_s / 0.05)
+    (a, b), ref, pol = _pick_two(checkpoint, seed, kill_s, steps)
+    ref.disable(a)
+    ref.disable(b)
+    run_steps(ref, pol, steps - round(kill_s / ref.cfg.dt))
+    ds_ref = float(ref.demand_satisfied()[0])
+    r2 = _deploy(checkpoint, out / "kill2", export_dir, steps=steps, seed=seed, gif=False,
+                 fault=(f"kill:{a}@{kill_s}s", f"kill:{b}@{kill_s}s"))  # fmt: skip
+    ds2 = r2["deploy-sim"]["demand_satisfied"]
+    print(f"[faults] kill {a} and {b} at {kill_s} s: runtime {ds2:.4f}, batched {ds_ref:.4f}")
+    env0, _ = deploy_task(DeployConfig(checkpoint), load_networks(checkpoint).cfg.env)
+    ref0 = _batched(checkpoint, env0, episodes, seed, cbf=False)
+    ref0c = _batched(checkpoint, env0, episodes, seed, cbf=True)
+    rb = _deploy(checkpoint, out / "burst30", export_dir, episodes=episodes, seed=seed, gif=False,
+                 fault=("loss:0.3,burst=5",))  # fmt: skip
+    dsb = rb["deploy-sim"]["demand_satisfied"]
+    rs = _deploy(checkpoint, out / "stall", export_dir, steps=steps, seed=seed, gif=False,
+                 fault=(f"stall:{a}@{kill_s}s+{stall_s}s",))  # fmt: skip
+    st = rs["runtime"]["faults"][0]
+    back = st.get("back_tick")
+    return {
+        "runtime_over_batched_kill2": round(ds2 / ds_ref, 4),
+        "kill2": {
+            "agents": [a, b],
+            "time_s": kill_s,
+            "duration_s": duration_s,
+            "demand_satisfied_runtime": round(ds2, 4),
+            "demand_satisfied_batched": round(ds_ref, 4),
+            "deadline_miss_ticks": r2["runtime"]["miss_ticks"],
+            "faults": r2["runtime"]["faults"],
+        },
+        "runtime_over_batched_burst30": round(dsb / ref0["demand_satisfied"], 4),
+        "runtime_over_batched_cbf_burst30": round(dsb / ref0c["demand_satisfied"], 4),
+        "demand_satisfied_runtime_burst30": round(dsb, 4),
+        "messages_lost_burst30": rb["runtime"]["messages_lost"],
+        "stale_fraction_burst30": rb["runtime"]["stale_fraction"],
+        "deadline_misses_burst30": rb["runtime"]["deadline_misses"],
+        "stall": {**st, "duration_s": stall_s},
+        "stall_rejoined": [list(x) for x in rs["runtime"]["rejoined"][0]],
+        "stall_back_after_s": None
+        if back is None
+        else round((back - st["tick"]) * 0.05 - stall_s, 3),
+        "stall_deadline_misses_outside": rs["runtime"]["deadline_misses"],
+        "stall_fault_misses": rs["runtime"]["fault_misses"],
+        "stall_demand_satisfied": round(rs["deploy-sim"]["demand_satisfied"], 4),
     }
 
 
@@ -265,6 +368,11 @@ def _ensure_export(checkpoint: str, out: Path) -> Path:
         export_policy(nets.policy, nets.cfg.env, d, squash=nets.cfg.spec.squash,
                       config=to_dict(nets.cfg), source=nets.path)  # fmt: skip
     return d
+
+
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def main() -> None:
@@ -282,21 +390,46 @@ def main() -> None:
     ap.add_argument("--kill-duration-s", type=float, default=15.0, help="kill episode (s)")
     ap.add_argument("--kill-s-discharge", type=float, default=15.0, help="kill time, discharge")
     ap.add_argument("--kill-duration-s-discharge", type=float, default=35.0)
+    ap.add_argument("--stall-s", type=float, default=1.0, help="stall duration (s)")
+    ap.add_argument("--quadrotor-episodes", type=int, default=10)
     args = ap.parse_args()
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="lgtc-deploy-bench-"))
     out.mkdir(parents=True, exist_ok=True)
     result: dict = {"checkpoint": str(args.checkpoint), "out": str(out)}
     load0 = round(os.getloadavg()[0], 2)
-    if "export" in args.parts:
-        result.update(export_figures(args.checkpoint, out, args.episodes, args.reps, args.rounds))
-    if "runtime" in args.parts:
-        result.update(runtime_figures(args.checkpoint, out, args.runtime_episodes, args.seed))
-    if "kill" in args.parts:
-        result.update(kill_figures(args.checkpoint, out, "task", args.kill_s, args.kill_duration_s, args.seed))  # fmt: skip
-        result.update(kill_figures(args.checkpoint, out, "discharge", args.kill_s_discharge,
-                                   args.kill_duration_s_discharge, args.seed, "_discharge"))  # fmt: skip
-    if "quadrotor" in args.parts:
-        result.update(quadrotor_figures(args.checkpoint, out, args.runtime_episodes, args.seed))
+    a, ck = args, args.checkpoint
+    jobs = {
+        "export": lambda: export_figures(ck, out, a.episodes, a.reps, a.rounds),
+        "runtime": lambda: runtime_figures(ck, out, a.runtime_episodes, a.seed),
+        "kill": lambda: {
+            **kill_figures(ck, out, "task", a.kill_s, a.kill_duration_s, a.seed),
+            **kill_figures(
+                ck,
+                out,
+                "discharge",
+                a.kill_s_discharge,
+                a.kill_duration_s_discharge,
+                a.seed,
+                "_discharge",
+            ),
+        },
+        "faults": lambda: fault_figures(
+            ck, out, a.runtime_episodes, a.seed, a.kill_s, a.kill_duration_s, a.stall_s
+        ),
+        "quadrotor": lambda: quadrotor_figures(ck, out, a.quadrotor_episodes, a.seed),
+    }
+    timings = {}
+    for part in PARTS:
+        if part in args.parts:
+            t, c, ch = time.perf_counter(), time.process_time(), _children_cpu()
+            result.update(jobs[part]())
+            timings[part] = {
+                "wall_s": round(time.perf_counter() - t, 1),
+                "cpu_s": round(time.process_time() - c, 1),
+                "children_cpu_s": round(_children_cpu() - ch, 1),
+            }
+            print(f"[{part}] {timings[part]}")
+    result["timings"] = timings
     result.update(
         cpu_count=os.cpu_count(), load_avg_1min_start=load0,
         load_avg_1min=round(os.getloadavg()[0], 2),
