@@ -213,16 +213,16 @@ def run_agent(spec: AgentSpec, me: int) -> int:
 
     from lgtc.deploy.export import OnnxAgent
     from lgtc.deploy.robot import SimRobot
-    from lgtc.deploy.transport import key, pack_msg, zenoh_config
+    from lgtc.deploy.transport import key, zenoh_config
 
     torch.set_num_threads(1)
     agent = OnnxAgent(spec.export_dir, threads=1)
     man = agent.manifest
-    n, K, F, U = man["dim"], man["n_kinds"], man["state_dim"], man["unfolds"]
+    n, K, F = man["dim"], man["n_kinds"], man["state_dim"]
     mode = np.asarray(man["kind_modes"], np.int64)
     cbf = None
     if spec.cbf is not None:
-        from lgtc.control.cbf import CBFConfig, CBFFilter, stopping_point
+        from lgtc.control.cbf import CBFConfig, CBFFilter
 
         cbf = CBFFilter(CBFConfig(**spec.cbf))
     stop = threading.Event()
@@ -239,11 +239,9 @@ def run_agent(spec: AgentSpec, me: int) -> int:
     prio = zenoh.Priority.REAL_TIME
     pub = session.declare_publisher(key(spec.run, "msg", me), express=True, priority=prio)
     ready = session.declare_publisher(key(spec.run, "ready", me), express=True)
-    x = np.zeros(F, np.float32)
     _warm_up(agent, cbf, n, K, F, mode, torch)
-    episode, heard, where, first = -1, {}, {}, 0
-    vmax = float(man["v_max"])
-    others = set(range(spec.n_agents)) - {me}
+    ctx = _Ctx(spec, me, agent, mode, cbf, inbox, robot, pub, stop)
+    st = _State(np.zeros(F, np.float32))
     code = 0
     with open(log_path, "a", buffering=1) as log:
         try:
@@ -266,69 +264,16 @@ def run_agent(spec: AgentSpec, me: int) -> int:
                     continue
                 last_tick_at = time.monotonic()
                 t_obs = time.time()
-                if tk.episode != episode:  # a new episode: x(0) = 0, forget the old messages
-                    episode, heard, where, first = tk.episode, {}, {}, tk.tick
-                    x = np.zeros(F, np.float32)
+                if tk.episode != st.episode:  # a new episode: x(0) = 0, forget the old messages
+                    st.episode, st.heard, st.where, st.first = tk.episode, {}, {}, tk.tick
+                    st.x = np.zeros(F, np.float32)
                     inbox.reset()
                 if not tk.active:  # landed: sends nothing, commands nothing; alive: may rejoin
                     ready.put(b"1")
-                    x = np.zeros(F, np.float32)
+                    st.x = np.zeros(F, np.float32)
                     tk = robot.wait_tick(spec.idle_timeout_s, stop)
                     continue
-                pos, sup = robot.read_pose(), robot.read_supply()
-                vel = robot.read_velocity() if spec.lag_tau > 0 else np.zeros(n)
-                lost0 = inbox.lost
-                ages: list[int] = []
-                missing_ids: list[int] = []
-                act = np.zeros(n, np.float32)
-                compute = 0.0
-                nbr_pos, used = np.zeros((0, n)), []
-                for rnd in range(U):
-                    c0 = time.perf_counter()
-                    m = agent.message(pos, sup, mode, x if F else None)
-                    compute += time.perf_counter() - c0
-                    pub.put(pack_msg(episode, tk.tick, rnd, me, time.time(), m, vel))
-                    expected = _expected(others, heard, where, first, tk.tick, pos, spec, vmax)
-                    deadline = tk.t_start + spec.exchange_ms / 1e3 * (rnd + 1) / U
-                    latest, fresh = inbox.gather(episode, tk.tick, rnd, expected, deadline, stop)
-                    for s, mm in latest.items():
-                        if mm.episode == episode and mm.tick >= heard.get(s, -1):
-                            heard[s], where[s] = mm.tick, mm.data[:n].astype(np.float64)
-                    used, ages = _neighbours(latest, episode, tk.tick, rnd, pos, n,
-                                             spec.comm_radius, spec.max_stale_ticks)  # fmt: skip
-                    missing_ids = sorted(expected - fresh)
-                    c0 = time.perf_counter()
-                    D = len(m)
-                    nm = np.stack([u.data for u in used]) if used else np.zeros((0, D), np.float32)
-                    nw = np.full(len(used), 1.0 / max(1, len(used)), np.float32)
-                    act, xn = agent.step(pos, sup, tk.consumer_pos, tk.consumer_demand,
-                                         tk.consumer_radius, mode, nm, nw, x if F else None)  # fmt: skip
-                    if F:
-                        x = xn
-                    nbr_pos = nm[:, :n].astype(np.float64)
-                    compute += time.perf_counter() - c0
-                c0 = time.perf_counter()
-                u = act.astype(np.float64)
-                if cbf is not None and spec.lag_tau > 0:  # the stopping points
-                    nv = np.stack([w.vel for w in used]) if used else np.zeros((0, n))
-                    z, nz = stopping_point(pos, vel, spec.lag_tau), stopping_point(nbr_pos, nv, spec.lag_tau)  # fmt: skip
-                    u = _filtered(cbf, z, u, nz, torch)
-                elif cbf is not None:
-                    u = _filtered(cbf, pos, u, nbr_pos, torch)
-                compute += time.perf_counter() - c0
-                robot.send_velocity(u)
-                t_cmd = time.time()
-                rec = {
-                    "ep": episode, "tick": tk.tick,
-                    "obs_ms": round(1e3 * (t_obs - tk.t_start), 3),
-                    "cmd_ms": round(1e3 * (t_cmd - tk.t_start), 3),
-                    "compute_ms": round(1e3 * compute, 3), "nbrs": len(ages),
-                    "nbr_ids": [w.sender for w in used],
-                    "ages": ages, "missing": len(missing_ids), "missing_ids": missing_ids, "lost": inbox.lost - lost0,
-                    "cbf_dev": round(float(np.abs(u - act).max()), 6),
-                    "u": np.round(u, 6).tolist(),
-                    "cpu_ms": round(1e3 * (time.process_time() - cpu0), 3),
-                }  # fmt: skip
+                rec = _act(ctx, st, tk, t_obs, cpu0)
                 cpu0 = time.process_time()
                 log.write(json.dumps(rec) + "\n")
                 tk = robot.wait_tick(spec.idle_timeout_s, stop)
@@ -341,6 +286,101 @@ def run_agent(spec: AgentSpec, me: int) -> int:
             robot.close()
             session.close()
     return code
+
+
+@dataclass
+class _State:
+    """What an agent carries from tick to tick."""
+
+    x: np.ndarray
+    """Its state x_i (``[F]``)."""
+    episode: int = -1
+    heard: dict = field(default_factory=dict)
+    """sender -> the tick of its newest message."""
+    where: dict = field(default_factory=dict)
+    """sender -> the position in its newest message."""
+    first: int = 0
+    """The episode's first tick as seen by this agent."""
+
+
+class _Ctx:
+    """What an agent's tick works with (fixed for the run)."""
+
+    def __init__(self, spec: AgentSpec, me: int, agent, mode, cbf, inbox, robot, pub, stop):
+        self.spec, self.me, self.agent, self.mode, self.cbf = spec, me, agent, mode, cbf
+        self.inbox, self.robot, self.pub, self.stop = inbox, robot, pub, stop
+        m = agent.manifest
+        self.n, self.F, self.U = m["dim"], m["state_dim"], m["unfolds"]
+        self.vmax = float(m["v_max"])
+        self.others = set(range(spec.n_agents)) - {me}
+
+
+def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
+    """One active tick (module docstring): the ``U`` rounds of messages and steps, the CBF
+    filter, the set-point; returns the tick's log record."""
+    import torch
+
+    from lgtc.control.cbf import stopping_point
+    from lgtc.deploy.transport import pack_msg
+
+    n, F, U = ctx.n, ctx.F, ctx.U
+    pos, sup = ctx.robot.read_pose(), ctx.robot.read_supply()
+    vel = ctx.robot.read_velocity() if ctx.spec.lag_tau > 0 else np.zeros(n)
+    lost0 = ctx.inbox.lost
+    ages: list[int] = []
+    missing_ids: list[int] = []
+    act = np.zeros(n, np.float32)
+    compute = 0.0
+    nbr_pos, used = np.zeros((0, n)), []
+    for rnd in range(U):
+        c0 = time.perf_counter()
+        m = ctx.agent.message(pos, sup, ctx.mode, st.x if F else None)
+        compute += time.perf_counter() - c0
+        ctx.pub.put(pack_msg(st.episode, tk.tick, rnd, ctx.me, time.time(), m, vel))
+        expected = _expected(
+            ctx.others, st.heard, st.where, st.first, tk.tick, pos, ctx.spec, ctx.vmax
+        )
+        deadline = tk.t_start + ctx.spec.exchange_ms / 1e3 * (rnd + 1) / U
+        latest, fresh = ctx.inbox.gather(st.episode, tk.tick, rnd, expected, deadline, ctx.stop)
+        for s, mm in latest.items():
+            if mm.episode == st.episode and mm.tick >= st.heard.get(s, -1):
+                st.heard[s], st.where[s] = mm.tick, mm.data[:n].astype(np.float64)
+        used, ages = _neighbours(latest, st.episode, tk.tick, rnd, pos, n,
+                                 ctx.spec.comm_radius, ctx.spec.max_stale_ticks)  # fmt: skip
+        missing_ids = sorted(expected - fresh)
+        c0 = time.perf_counter()
+        D = len(m)
+        nm = np.stack([u.data for u in used]) if used else np.zeros((0, D), np.float32)
+        nw = np.full(len(used), 1.0 / max(1, len(used)), np.float32)
+        act, xn = ctx.agent.step(pos, sup, tk.consumer_pos, tk.consumer_demand,
+                                 tk.consumer_radius, ctx.mode, nm, nw, st.x if F else None)  # fmt: skip
+        if F:
+            st.x = xn
+        nbr_pos = nm[:, :n].astype(np.float64)
+        compute += time.perf_counter() - c0
+    c0 = time.perf_counter()
+    u = act.astype(np.float64)
+    if ctx.cbf is not None and ctx.spec.lag_tau > 0:  # the stopping points
+        nv = np.stack([w.vel for w in used]) if used else np.zeros((0, n))
+        z, nz = stopping_point(pos, vel, ctx.spec.lag_tau), stopping_point(nbr_pos, nv, ctx.spec.lag_tau)  # fmt: skip
+        u = _filtered(ctx.cbf, z, u, nz, torch)
+    elif ctx.cbf is not None:
+        u = _filtered(ctx.cbf, pos, u, nbr_pos, torch)
+    compute += time.perf_counter() - c0
+    ctx.robot.send_velocity(u)
+    t_cmd = time.time()
+    rec = {
+        "ep": st.episode, "tick": tk.tick,
+        "obs_ms": round(1e3 * (t_obs - tk.t_start), 3),
+        "cmd_ms": round(1e3 * (t_cmd - tk.t_start), 3),
+        "compute_ms": round(1e3 * compute, 3), "nbrs": len(ages),
+        "nbr_ids": [w.sender for w in used],
+        "ages": ages, "missing": len(missing_ids), "missing_ids": missing_ids, "lost": ctx.inbox.lost - lost0,
+        "cbf_dev": round(float(np.abs(u - act).max()), 6),
+        "u": np.round(u, 6).tolist(),
+        "cpu_ms": round(1e3 * (time.process_time() - cpu0), 3),
+    }  # fmt: skip
+    return rec
 
 
 def _warm_up(agent, cbf, n: int, K: int, F: int, mode: np.ndarray, torch) -> None:
