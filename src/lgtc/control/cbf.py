@@ -14,6 +14,21 @@ condition, hence ``h_ij(t + dt) >= (1 - gamma dt) h_ij(t)`` in discrete time
 constraint for every admissible command, so only neighbours closer than that matter; the
 config requires ``comm_radius`` to cover that radius, so dropping non-neighbours is exact.
 
+Velocity-tracking robots (``stopping_point``; docs/deploy.md §4). A quadrotor does not move
+at its set-point: its velocity loop tracks it, ``v' = (u - v) / tau`` to first order
+(``tau = 1 / k_v``), and the filter above, fed positions, lets lagging robots touch. The
+stopping point ``z = p + tau v`` (where the robot comes to rest if ``u`` drops to 0) obeys
+``z' = v + tau v' = u``: a single integrator, exactly, also over a tick with ``u`` held (the
+closed form ``p+ = p + dt u + tau (1 - a)(v - u)``, ``v+ = u + a (v - u)``, ``a = e^(-dt/tau)``
+gives ``z+ = z + dt u``). So the filter applied to ``z`` with a distance ``D`` keeps
+``|z_i - z_j| >= D`` at every tick. The positions follow: ``tau p' + p = z`` makes ``p(t)``
+a weighted average of ``p(0)`` and the past ``z(s)``, so a convex set that holds every
+``z`` holds ``p`` (from rest, ``p(0) = z(0)``): the arena box exactly, and ``|p_i - p_j| >= D``
+whenever the pair's ``z_i - z_j`` stays on one side of a line through the origin (a head-on
+encounter). A pair that turns around each other can cut inside (the average of points
+outside a disk can lie in it), and the real vehicle's tilt limit and attitude loop bend the
+first-order model; the runtime adds a margin ``D = d_s + delta`` for both, measured.
+
 Information: agent ``i`` uses its own position and command, and its neighbours' positions
 (row ``i`` of the graph) -- nothing else. Its result does not depend on any other agent's data
 (tested bit-for-bit: every operation is elementwise per agent, no reduction across agents).
