@@ -66,6 +66,10 @@ class DeployConfig:
     sender is dropped from S."""
     setpoint_timeout_s: float = 0.5
     """An agent without a set-point on time for this long is landed (disabled)."""
+    rejoin_after_s: float = 1.0
+    """A landed agent whose process is back is let in again no sooner than this after it was
+    landed (a slow agent on a starved CPU would otherwise land and rejoin every half second,
+    and each change re-solves the assignment)."""
     gif: bool = True
     """Write OUT/episode.gif of the first episode."""
     startup_timeout_s: float = 180.0
@@ -84,7 +88,7 @@ class DeployConfig:
             "message_loss", "a number in [0, 1)", self.message_loss,
         )  # fmt: skip
         for name in ("latency_ms", "exchange_ms", "setpoint_timeout_s", "startup_timeout_s",
-                     "cbf_lag_margin"):  # fmt: skip
+                     "cbf_lag_margin", "rejoin_after_s"):  # fmt: skip
             v = getattr(self, name)
             _require(is_number(v) and v >= 0, name, "a finite number >= 0", v)
         _require(is_int(self.max_stale_ticks) and self.max_stale_ticks >= 0, "max_stale_ticks", "an integer >= 0", self.max_stale_ticks)  # fmt: skip

@@ -238,13 +238,18 @@ class Simulator:
         return u, miss
 
     def _rejoin(self, t: int) -> list[int]:
-        """Re-enable landed agents that announced themselves after they were landed."""
+        """Re-enable landed agents that announced themselves after they were landed, once
+        ``rejoin_after_s`` has passed since."""
         rb = self.robots
         now = time.time()
         back = []
         for i in sorted(rb.landed):
             at = self.cmds.announced.get(i)
-            if at is not None and at > rb.landed[i]:
+            if (
+                at is not None
+                and at > rb.landed[i]
+                and now - rb.landed[i] >= self.cfg.rejoin_after_s
+            ):
                 enable(rb.env, i)
                 del rb.landed[i]
                 rb.last_ok[i] = now
