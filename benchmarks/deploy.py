@@ -249,17 +249,21 @@ def kill_figures(checkpoint: str, out: Path, scenario: str, kill_s: float, durat
     }
 
 
-def quadrotor_figures(checkpoint: str, out: Path, episodes: int, seed: int) -> dict:
+def quadrotor_figures(checkpoint: str, out: Path, episodes: int, seed: int, on_miss: str) -> dict:
     export_dir = _ensure_export(checkpoint, out)
     from lgtc.control.cbf import CBFConfig
 
     base = out / "loss0" / "results.json"
-    if base.is_file() and json.loads(base.read_text())["config"]["episodes"] == episodes:
+    if (
+        base.is_file()
+        and json.loads(base.read_text())["config"]["episodes"] == episodes
+        and on_miss == "hold"
+    ):
         ri = json.loads(base.read_text())
     else:
-        ri = _deploy(checkpoint, out / "integrator", export_dir, episodes=episodes, seed=seed, gif=False)  # fmt: skip
+        ri = _deploy(checkpoint, out / "integrator", export_dir, episodes=episodes, seed=seed, gif=False, on_miss=on_miss)  # fmt: skip
     rq = _deploy(checkpoint, out / "quadrotor", export_dir, episodes=episodes, seed=seed,
-                 dynamics="quadrotor", gif=True)  # fmt: skip
+                 dynamics="quadrotor", gif=True, on_miss=on_miss)  # fmt: skip
     di, dq = ri["deploy-sim"]["demand_satisfied"], rq["deploy-sim"]["demand_satisfied"]
     return {
         "quadrotor_over_integrator": round(dq / di, 4),
@@ -273,6 +277,7 @@ def quadrotor_figures(checkpoint: str, out: Path, episodes: int, seed: int) -> d
         "quadrotor_episodes": episodes,
         "safe_distance": CBFConfig().safe_distance,
         "cbf_lag_margin": rq["config"]["cbf_lag_margin"],
+        "quadrotor_on_miss": on_miss,
     }
 
 
@@ -392,6 +397,12 @@ def main() -> None:
     ap.add_argument("--kill-duration-s-discharge", type=float, default=35.0)
     ap.add_argument("--stall-s", type=float, default=1.0, help="stall duration (s)")
     ap.add_argument("--quadrotor-episodes", type=int, default=10)
+    ap.add_argument(
+        "--on-miss",
+        default="stop",
+        choices=("hold", "stop"),
+        help="the quadrotor part's rule for a missed set-point (both runs)",
+    )
     args = ap.parse_args()
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="lgtc-deploy-bench-"))
     out.mkdir(parents=True, exist_ok=True)
@@ -416,7 +427,7 @@ def main() -> None:
         "faults": lambda: fault_figures(
             ck, out, a.runtime_episodes, a.seed, a.kill_s, a.kill_duration_s, a.stall_s
         ),
-        "quadrotor": lambda: quadrotor_figures(ck, out, a.quadrotor_episodes, a.seed),
+        "quadrotor": lambda: quadrotor_figures(ck, out, a.quadrotor_episodes, a.seed, a.on_miss),
     }
     timings = {}
     for part in PARTS:

@@ -11,6 +11,7 @@ from lgtc.deploy.faults import parse_faults
 from lgtc.validation import is_int, is_number, requirer
 
 SCENARIOS = ("task", "discharge")
+ON_MISS = ("hold", "stop")
 DYNAMICS = ("integrator", "quadrotor")
 _require = requirer("DeployConfig")
 
@@ -66,6 +67,10 @@ class DeployConfig:
     sender is dropped from S."""
     setpoint_timeout_s: float = 0.5
     """An agent without a set-point on time for this long is landed (disabled)."""
+    on_miss: str = "hold"
+    """A set-point that misses the deadline: 'hold' the robot's last one (a Crazyflie
+    commander's behaviour), or 'stop' (command 0: it satisfies every CBF row while the pair
+    is safe, so the filter's guarantee survives the miss; docs/deploy.md §4)."""
     rejoin_after_s: float = 1.0
     """A landed agent whose process is back is let in again no sooner than this after it was
     landed (a slow agent on a starved CPU would otherwise land and rejoin every half second,
@@ -78,6 +83,7 @@ class DeployConfig:
     def __post_init__(self) -> None:
         _require(self.scenario in SCENARIOS, "scenario", f"one of {SCENARIOS}", self.scenario)
         _require(self.dynamics in DYNAMICS, "dynamics", f"one of {DYNAMICS}", self.dynamics)
+        _require(self.on_miss in ON_MISS, "on_miss", f"one of {ON_MISS}", self.on_miss)
         _require(is_int(self.episodes) and self.episodes >= 1, "episodes", "an integer >= 1", self.episodes)  # fmt: skip
         _require(is_int(self.seed), "seed", "an integer", self.seed)
         for name in ("steps", "n_agents", "n_consumers"):

@@ -223,7 +223,8 @@ class Simulator:
         return np.zeros((self.N, self.n)) if u is None else u.double().numpy()
 
     def _setpoints(self, want: list[int], got: dict[int, float]) -> tuple[np.ndarray, list[int]]:
-        """This tick's set-points (a late agent's last one held) and the agents that missed."""
+        """This tick's set-points (a late agent's last one held, or 0 with ``on_miss='stop'``)
+        and the agents that missed."""
         rb = self.robots
         u = np.zeros((self.N, self.n))
         miss = []
@@ -234,6 +235,8 @@ class Simulator:
                     rb.last_ok[i] = got[i]
                 else:
                     miss.append(i)
+                    if self.cfg.on_miss == "stop":
+                        rb.last_u[i] = 0.0
                 u[i] = rb.last_u[i]
         return u, miss
 
