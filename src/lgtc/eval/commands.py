@@ -64,13 +64,11 @@ def compare(
 
 
 def _print_table(results: dict[str, dict]) -> None:
-    print(f"{'method':<12} {'return/agent':>14} {'demand satisfied':>18} {'collisions':>12}")
-    for name, r in results.items():
-        print(
-            f"{name:<12} {r['return_per_agent']:>8.3f} ± {r['return_per_agent_std']:<5.3f}"
-            f"{r['demand_satisfied']:>10.3f} ± {r['demand_satisfied_std']:<5.3f}"
-            f"{r['collisions']:>8.2f}"
-        )
+    print(f"{'method':<12} {'return/agent':>18} {'demand satisfied':>18} {'collisions':>12}")
+    for name, r in results.items():  # a space before every column, whatever the widths
+        ret = f"{r['return_per_agent']:.3f} ± {r['return_per_agent_std']:.3f}"
+        dem = f"{r['demand_satisfied']:.3f} ± {r['demand_satisfied_std']:.3f}"
+        print(f"{name:<12} {ret:>18} {dem:>18} {r['collisions']:>12.2f}")
 
 
 def _baselines(env_cfg: EnvConfig, avoid: bool = True) -> dict[str, Policy]:
