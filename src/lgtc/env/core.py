@@ -499,6 +499,11 @@ class ResourceEnv:
         whose set-points stop). As for a discharged agent (docs/semantics.md §1), it stops,
         leaves the communication graph, delivers nothing and gets no reward; the assignment is
         recomputed where it was active."""
+        self._set_active(agent, env_mask, False)
+
+    def _set_active(self, agent: int, env_mask: torch.Tensor | None, on: bool) -> None:
+        """``active[:, agent] = on`` where ``env_mask[B]`` (all if None); the assignment is
+        recomputed where that changed it."""
         if not isinstance(agent, int) or not 0 <= agent < self.cfg.n_agents:
             raise ValueError(
                 f"agent={agent!r} is invalid: accepted values are ints in [0, {self.cfg.n_agents})"
@@ -506,8 +511,8 @@ class ResourceEnv:
         mask = torch.ones(self.B, dtype=torch.bool, device=self.device)
         if env_mask is not None:
             mask = env_mask.to(device=self.device, dtype=torch.bool)
-        changed = mask & self.active[:, agent]
-        self.active[:, agent] = self.active[:, agent] & ~mask
+        changed = mask & (self.active[:, agent] != on)
+        self.active[:, agent] = torch.where(mask, on, self.active[:, agent])
         self._reassign(changed.nonzero().squeeze(-1))
 
     def enable(self, agent: int, env_mask: torch.Tensor | None = None) -> None:
@@ -515,16 +520,7 @@ class ResourceEnv:
         None), the inverse of ``disable``: a landed drone that flies again (the deployment
         runtime's rule for an agent whose process is back). It rejoins the communication graph
         and the assignment is recomputed where it was inactive."""
-        if not isinstance(agent, int) or not 0 <= agent < self.cfg.n_agents:
-            raise ValueError(
-                f"agent={agent!r} is invalid: accepted values are ints in [0, {self.cfg.n_agents})"
-            )
-        mask = torch.ones(self.B, dtype=torch.bool, device=self.device)
-        if env_mask is not None:
-            mask = env_mask.to(device=self.device, dtype=torch.bool)
-        changed = mask & ~self.active[:, agent]
-        self.active[:, agent] = self.active[:, agent] | mask
-        self._reassign(changed.nonzero().squeeze(-1))
+        self._set_active(agent, env_mask, True)
 
     def _disable_empty(self) -> torch.Tensor:
         """Disable agents whose persistent supplies all reached zero (they carried some)."""
