@@ -92,7 +92,8 @@ def learning_curve(
     for ax in (ax_r, ax_d):
         steps_axis(ax.xaxis)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:  # a run too short to end an episode has none
+            ax.legend(fontsize=8)
     return save_figure(fig, path)
 
 
