@@ -27,7 +27,7 @@ from lgtc.env.events import (
     alloc_events,
     apply_events,
     draw_events,
-    hidden_consumer_assignment,
+    hidden_consumers,
 )
 from lgtc.env.graph import pairwise_dist, support_matrix
 from lgtc.env.obs import Obs
@@ -265,21 +265,39 @@ class ResourceEnv:
         return self.remaining * self._inst + self.demand0 * self._pers
 
     def _reassign(self, idx: torch.Tensor) -> None:
-        """Recompute the optimal assignment (Eq. QP) for environments ``idx``."""
+        """Recompute the optimal assignment (Eq. QP) for environments ``idx``; where a
+        consumer has yet to appear (a pending ``demand`` event, ``lgtc.env.events``) Eq. QP is
+        solved without it, since its one-agent-per-consumer constraint would park an agent there."""
         if idx.numel() == 0:
             return
+        hidden = hidden_consumers(self, idx)  # [n] the consumer yet to appear, -1: none
+        for sel in (hidden < 0, hidden >= 0):
+            if bool(sel.any()):
+                self._solve_assignment(idx[sel], hidden[sel])
+
+    def _solve_assignment(self, idx: torch.Tensor, hidden: torch.Tensor) -> None:
+        """Eq. QP for environments ``idx``, all without consumer ``hidden [n]`` or all with
+        every consumer (``hidden`` -1)."""
         from lgtc.assign import solve_assignment
 
-        req = self.remaining[idx] * self._inst + self.demand0[idx] * self._pers
-        req = req.clamp_min(self.cfg.assign_demand_floor)  # see EnvConfig.assign_demand_floor
+        req = self.requirement()[idx].clamp_min(self.cfg.assign_demand_floor)  # see the field
+        dist = self._dist(idx)  # [n, N, M]
         # mid-episode ("bounded" only): improve the current assignment, in the event time limit
         start = torch.where(self.steps[idx, None] > 0, self.assignment[idx], -1).cpu()
+        cols = None
+        if bool(hidden[0] >= 0):
+            n, M = len(idx), self.cfg.n_consumers
+            keep = torch.arange(M, device=self.device) != hidden.unsqueeze(-1)
+            cols = keep.nonzero()[:, 1].view(n, M - 1)  # [n, M - 1] the consumers present
+            req = req.gather(1, cols.unsqueeze(-1).expand(-1, -1, self.cfg.n_kinds))
+            dist = dist.gather(2, cols.unsqueeze(1).expand(-1, self.cfg.n_agents, -1))
+            start = torch.full_like(start, -1)  # another problem: solved from scratch
         warm = bool((start >= 0).any())
         limit = self.cfg.assign_event_time_limit if warm else self.cfg.assign_time_limit
         res = solve_assignment(
             self.supply[idx],
             req,
-            self._dist(idx),
+            dist,
             self.active[idx],
             method=self.cfg.assign_solver,
             time_limit=limit if self.cfg.assign_solver in ("bounded", "auto") else None,
@@ -287,10 +305,12 @@ class ResourceEnv:
             exact_max_agents=self.cfg.assign_exact_max_agents,
             start=start,
         )
-        self.assignment[idx] = res.assignment.to(self.device)
+        a = res.assignment.to(self.device)
+        if cols is not None:  # back to the consumers' own indices
+            a = torch.where(a >= 0, cols.gather(1, a.clamp_min(0)), a)
+        self.assignment[idx] = a
         self.assign_optimal[idx] = res.optimal.to(self.device)
         self.assign_gap[idx] = res.gap.to(self.device)
-        hidden_consumer_assignment(self, idx)  # lgtc.env.events: a consumer yet to appear
 
     def _reward_target(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The consumer ``rw_id`` aims each agent at ``[B, N]`` and whether it has one: the

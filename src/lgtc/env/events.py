@@ -117,29 +117,14 @@ def draw_events(env: ResourceEnv, idx: torch.Tensor) -> None:
         env.remaining[b, m] = 0.0
 
 
-def hidden_consumer_assignment(env: ResourceEnv, idx: torch.Tensor) -> None:
-    """Re-solve Eq. QP without the consumer that has not appeared yet (a pending ``demand``
-    event) in the environments ``idx``: the problem's constraint of one agent at least per
-    consumer would otherwise park an agent at a consumer that does not exist yet. Called at
-    the end of ``ResourceEnv._reassign``; nothing to do in the other environments."""
-    if not env.cfg.event_kinds or idx.numel() == 0:
-        return
+def hidden_consumers(env: ResourceEnv, idx: torch.Tensor) -> torch.Tensor:
+    """``[len(idx)]`` the consumer of a pending ``demand`` event in environments ``idx`` (not
+    appeared yet), -1 where none: ``ResourceEnv._reassign`` solves Eq. QP without it."""
+    none = torch.full((len(idx),), -1, dtype=torch.long, device=env.device)
+    if not env.cfg.event_kinds:
+        return none
     pending = (env.event_consumer[idx] >= 0) & ~env.event_done[idx]
-    b = idx[pending]
-    if not b.numel():
-        return
-    from lgtc.assign import solve_assignment
-
-    M = env.cfg.n_consumers
-    keep = torch.arange(M, device=env.device).unsqueeze(0) != env.event_consumer[b].unsqueeze(-1)
-    cols = keep.nonzero()[:, 1].view(len(b), M - 1)  # [b, M - 1] the consumers present
-    req = env.requirement()[b].clamp_min(env.cfg.assign_demand_floor)
-    req = req.gather(1, cols.unsqueeze(-1).expand(-1, -1, env.cfg.n_kinds))
-    dist = env._dist(b).gather(2, cols.unsqueeze(1).expand(-1, env.cfg.n_agents, -1))
-    res = solve_assignment(env.supply[b], req, dist, env.active[b], method=env.cfg.assign_solver)
-    a = res.assignment.to(env.device)
-    env.assignment[b] = torch.where(a >= 0, cols.gather(1, a.clamp_min(0)), a)
-    env.assign_optimal[b] = res.optimal.to(env.device)
+    return torch.where(pending, env.event_consumer[idx], none)
 
 
 def _pick(env: ResourceEnv, b: torch.Tensor, eligible: torch.Tensor, count: int) -> torch.Tensor:
