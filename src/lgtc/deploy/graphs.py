@@ -131,8 +131,7 @@ class AgentStep(nn.Module):
         logits = attention_logits(
             torch.tanh(z[..., :G] + (delta + cell.b_x)), keys.transpose(-1, -2), enc.bias
         )
-        sel = logits.argmax(dim=-1)  # [1, 1]
-        f = torch.gather(cell.gate_of(phi), 1, sel.unsqueeze(-1).expand(-1, -1, cell.F))
+        f, _, _ = cell.select(logits, cell.gate_of(phi))  # [1, 1, F]
         x_next = cell.advance(z, f, prm)  # [1, 1, F]
         xi = torch.softmax(logits, dim=-1)
         out = net.readout(enc, [x_next, *net._state_attended(enc, xi)])

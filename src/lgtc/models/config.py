@@ -21,6 +21,7 @@ ENCODERS = ("paper", "relative")
 ACTIVATIONS = ("tanh", "relu", "elu", "silu")
 LOG_STD_MODES = ("param", "state")
 CONSUMER_POOLS = ("sum", "mean")
+GATES = ("argmax", "soft")
 
 
 _require = requirer("ModelConfig")
@@ -67,6 +68,12 @@ class ModelConfig:
     contraction rate c > 0, invariance of [-1, 1]) hold for every parameter value. If False,
     the paper's literal tau = softplus(raw) >= 0: then c > 0 and the bound on x hold only
     while the regularizer keeps the coupling dominated (see ``regularizer``)."""
+    gate: str = "argmax"
+    """'lgtc': how the attention picks the gate f of Eq. 6. 'argmax' (the paper): the gate row
+    of the consumer with the largest attention; an input then moves the state only when that
+    selection flips, and no gradient reaches the attention through f (docs/design.md, "Does
+    the cluster consensus carry information?"). 'soft': ``f = sum_m Xi_im relu(W Phi_m + b)``,
+    the same non-negative gate (Theorem 1's conditions unchanged), continuous in the input."""
     hidden: tuple[int, ...] = (128, 128)
     """Widths of the final MLP applied to the output y (paper: [256, 256])."""
     activation: str = "tanh"
@@ -114,6 +121,7 @@ class ModelConfig:
             _require(_is_int(v) and v >= 1, name, "an integer >= 1", v)
         _require(self.variant in VARIANTS, "variant", f"one of {VARIANTS}", self.variant)
         _require(self.encoder in ENCODERS, "encoder", f"one of {ENCODERS}", self.encoder)
+        _require(self.gate in GATES, "gate", f"one of {GATES}", self.gate)
         _require(
             isinstance(self.coverage_features, bool)
             and not (self.coverage_features and self.encoder != "relative"),

@@ -5,6 +5,7 @@ input ``Delta [B, N, G]``, support ``S [B, N, N]``:
 
     Xi = softmax( tanh(Delta + x A_0 + S x A_1 + b_x) Phi^T )          [B, N, M]
     f  = relu( W Phi_{argmax_m Xi_i} + b )                              [B, N, F]
+       (or, with ``gate="soft"``, f = sum_m Xi_im relu(W Phi_m + b): differentiable in Xi)
     x' = -(tau + f) o x - S x Abar + f o B_f,    Abar = A^T A (PSD)
 
 with ``tau >= 0`` and ``B_f = tanh(raw) in (-1, 1)`` by construction (Assumption 1), and
@@ -49,6 +50,9 @@ from typing import NamedTuple
 import torch
 import torch.nn.functional as F_
 from torch import nn
+
+#: ``LGTCCell.gate`` modes: the paper's hard selection, or the attention-weighted mix.
+GATES = ("argmax", "soft")
 
 
 def attention_logits(
@@ -98,6 +102,8 @@ class LGTCCell(nn.Module):
         ode_step: h > 0, ODE time per unfold.
         unfolds: U >= 1, unfolds per ``forward`` call (one environment step).
         leak_dominates_coupling: see ``ModelConfig``.
+        gate: ``'argmax'`` (the paper: the row of the selected consumer) or ``'soft'`` (the
+            attention-weighted mix of the rows; see ``ModelConfig.gate``).
     """
 
     def __init__(
@@ -107,10 +113,14 @@ class LGTCCell(nn.Module):
         ode_step: float,
         unfolds: int,
         leak_dominates_coupling: bool = True,
+        gate: str = "argmax",
     ) -> None:
         super().__init__()
         if not ode_step > 0 or unfolds < 1:
             raise ValueError(f"need ode_step > 0 and unfolds >= 1, got {ode_step}, {unfolds}")
+        if gate not in GATES:
+            raise ValueError(f"gate={gate!r} is invalid: accepted values are {GATES}")
+        self.gate_mode = gate
         G, F = feat_dim, state_dim
         self.G, self.F = G, F
         self.h = float(ode_step)
@@ -146,6 +156,23 @@ class LGTCCell(nn.Module):
     def gate_of(self, phi: torch.Tensor) -> torch.Tensor:
         """``f_m = relu(W Phi_m + b)``: ``[..., G] -> [..., F]`` (the gate for a selection)."""
         return torch.relu(F_.linear(phi, self.gate.weight, self.gate.bias))
+
+    def select(
+        self, logits: torch.Tensor, gate_table: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """The gate ``f [B, N, F]`` from the attention logits ``[B, N, M]`` and the table
+        ``[B, M, F]``, the selection ``[B, N]`` (argmax) and, for ``'soft'``, Xi ``[B, N, M]``.
+
+        ``'argmax'``: ``f_i = table[argmax_m logits_im]`` (no gradient to the logits; an input
+        reaches the state only when the selection flips). ``'soft'``: ``f_i = sum_m Xi_im
+        table_m``, a convex mix of non-negative rows, so ``f >= 0`` and every property of the
+        module docstring holds unchanged."""
+        sel = logits.argmax(dim=-1)
+        if self.gate_mode == "soft":
+            xi = torch.softmax(logits, dim=-1)
+            return torch.bmm(xi, gate_table), sel, xi
+        f = torch.gather(gate_table, 1, sel.unsqueeze(-1).expand(-1, -1, self.F))
+        return f, sel, None
 
     # ----- the solver ------------------------------------------------------------------------
     def compute_derived(self) -> CellParams:
@@ -216,11 +243,11 @@ class LGTCCell(nn.Module):
         """
         z = self.exchange(x, S, p)
         logits = attention_logits(torch.tanh(z[..., : self.G] + delta_bx), phi_t, logit_bias)
-        sel = logits.argmax(dim=-1)
-        f = torch.gather(gate_table, 1, sel.unsqueeze(-1).expand(-1, -1, self.F))
+        f, sel, xi = self.select(logits, gate_table)
         x_next = self.advance(z, f, p)
-        xi = torch.softmax(logits, dim=-1) if want_xi else None
-        return CellOutput(x_next, xi, f, sel)
+        if want_xi and xi is None:
+            xi = torch.softmax(logits, dim=-1)
+        return CellOutput(x_next, xi if want_xi else None, f, sel)
 
     def forward(
         self,

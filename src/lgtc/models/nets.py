@@ -210,7 +210,12 @@ class LGTCNet(nn.Module):
             self.nbr_enc = NeighborEncoder(cfg.dim, scales) if scales else None
         if cfg.has_state:
             self.cell: LGTCCell | None = LGTCCell(
-                G, cfg.state_dim, cfg.ode_step, cfg.unfolds, cfg.leak_dominates_coupling
+                G,
+                cfg.state_dim,
+                cfg.ode_step,
+                cfg.unfolds,
+                cfg.leak_dominates_coupling,
+                cfg.gate,
             )
         else:
             self.cell = None
