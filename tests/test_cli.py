@@ -162,6 +162,34 @@ def test_eval_warns_when_the_task_is_not_the_trained_one_and_render_shows_progre
     assert (tmp_path / "ep.gif").stat().st_size > 0
 
 
+def test_eval_without_the_training_tasks_events(tmp_path, capsys, tiny):
+    run = tmp_path / "run"
+    events = ["--env.event-kinds", "loss2", "--env.event-prob", "1.0"]
+    main(
+        [
+            "train",
+            "--algo",
+            "ippo",
+            "--run.total-steps",
+            "32",
+            "--run-dir",
+            str(run),
+            *tiny,
+            *events,
+        ]
+    )
+    capsys.readouterr()
+    common = ["eval", str(run), "--episodes", "4", "--batch-size", "2", "--no-baselines"]
+    main([*common, "--output", str(tmp_path / "a.json")])
+    assert capsys.readouterr().err == ""
+    main([*common, "--no-events", "--output", str(tmp_path / "b.json")])
+    err = capsys.readouterr().err
+    assert "event_kinds: ('loss2',) -> ()" in err
+    a = json.loads((tmp_path / "a.json").read_text())["ippo"]
+    b = json.loads((tmp_path / "b.json").read_text())["ippo"]
+    assert a != b  # two of three agents lost mid-episode changes what is served
+
+
 def test_a_checkpoint_that_disagrees_with_its_meta_is_one_line(tmp_path, capsys, tiny):
     run = tmp_path / "run"
     main(["train", "--algo", "ippo", "--run.total-steps", "32", "--run-dir", str(run), *tiny])

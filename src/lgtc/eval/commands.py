@@ -89,6 +89,7 @@ def eval_command(
     output: str | None = None,
     device: str = "cpu",
     assign_solver: str | None = None,
+    events: bool = True,
 ) -> dict[str, dict]:
     """Evaluate a checkpoint (deterministic policy) against the expert and the heuristic on
     the same seeded episodes: mean return per agent, demand satisfied, collisions.
@@ -107,6 +108,8 @@ def eval_command(
         assign_solver: Eq. QP's solver for the evaluation ('exact', 'scip', 'bounded',
             'auto'); default: the training task's ('auto' for large teams: 'exact' grows
             exponentially with N).
+        events: False: evaluate on the training task without its mid-episode events
+            (``EnvConfig.event_kinds = ()``: the default task of a run trained with events).
     """
     dev = resolve_device(device)
     policy, cfg = policy_from_checkpoint(checkpoint)
@@ -114,6 +117,8 @@ def eval_command(
     env_cfg = _task(cfg.env, n_agents, n_consumers)
     if assign_solver is not None:
         env_cfg = replace(env_cfg, assign_solver=assign_solver)  # validated by EnvConfig
+    if not events:
+        env_cfg = replace(env_cfg, event_kinds=())
     warn_if_other_task(cfg.env, env_cfg, "evaluating")
     policies = {cfg.algo: policy}
     if baselines:
