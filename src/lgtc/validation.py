@@ -53,6 +53,16 @@ def require_extra(module: str, extra: str, what: str) -> None:
 
 
 DEVICES = ("cpu", "cuda", "auto")
+#: How errors name the accepted device values.
+DEVICE_VALUES = "'cpu', 'cuda', 'cuda:k' (k an integer >= 0) or 'auto'"
+
+
+def is_device_name(device: object) -> bool:
+    """``'cpu'``, ``'cuda'``, ``'cuda:k'`` (``k`` an integer >= 0) or ``'auto'``; whether this
+    machine has that device is ``resolve_device``'s check."""
+    if not isinstance(device, str):
+        return False
+    return device in DEVICES or (device.startswith("cuda:") and device[5:].isdigit())
 
 
 def resolve_device(device: str | torch.device) -> torch.device:
@@ -63,12 +73,17 @@ def resolve_device(device: str | torch.device) -> torch.device:
 
     if isinstance(device, torch.device):
         name = device.type
-    elif isinstance(device, str) and (device in DEVICES or device.startswith("cuda:")):
+    elif is_device_name(device):
         name = device
     else:
-        raise ValueError(f"device={device!r} is invalid: accepted values are {DEVICES} or 'cuda:k'")
+        raise ValueError(f"device={device!r} is invalid: accepted values are {DEVICE_VALUES}")
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"device={device!r}: CUDA is not available on this machine (use 'auto')")
-    return torch.device(device)
+    dev = torch.device(device)
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise ValueError(
+            f"device={device!r}: this machine has {torch.cuda.device_count()} CUDA device(s)"
+        )
+    return dev

@@ -45,10 +45,15 @@ class Team:
     stats: EpisodeStats
 
     @classmethod
-    def new(cls, env_cfg: EnvConfig, B: int, seed: int, policy: LGTCNet, value: LGTCNet) -> Team:
-        env, N = ResourceEnv(env_cfg, batch_size=B, seed=seed), env_cfg.n_agents
+    def new(
+        cls, env_cfg: EnvConfig, B: int, seed: int, policy: LGTCNet, value: LGTCNet,
+        device: torch.device,
+    ) -> Team:  # fmt: skip
+        """A fresh batch on ``device`` (the networks' too)."""
+        env, N = ResourceEnv(env_cfg, batch_size=B, seed=seed, device=device), env_cfg.n_agents
         return cls(env, env.observe(), policy.initial_state(B, N), value.initial_state(B, N),
-                   torch.ones(B, dtype=torch.bool), EpisodeStats(B))  # fmt: skip
+                   torch.ones(B, dtype=torch.bool, device=device),
+                   EpisodeStats(B, device))  # fmt: skip
 
     def state_dict(self, env_key: str, key: str) -> dict[str, torch.Tensor]:
         """The team's state, the environments' under ``env_key.``, the rest under ``key.``."""
@@ -58,8 +63,9 @@ class Team:
 
     def load_state_dict(self, tensors: dict[str, torch.Tensor], env_key: str, key: str) -> None:
         self.env.load_state_dict(unprefixed(env_key, tensors))
-        self.x_pi, self.x_v = tensors[f"{key}.x_pi"], tensors[f"{key}.x_v"]
-        self.first = tensors[f"{key}.first"]
+        dev = self.env.device  # a checkpoint holds CPU tensors
+        self.x_pi, self.x_v = tensors[f"{key}.x_pi"].to(dev), tensors[f"{key}.x_v"].to(dev)
+        self.first = tensors[f"{key}.first"].to(dev)
         self.stats.load_state_tensors(unprefixed(key, tensors))
         self.obs = self.env.observe()
 
@@ -73,7 +79,8 @@ class PPOTrainer:
     """The ``Trainer`` of the 'ppo' methods (``lgtc.algos.registry``): owns the teams of
     environments, the two networks, the optimizer, the teacher and every RNG of a run.
     ``collect`` is one rollout of ``run.iteration_steps`` transitions of one team,
-    ``update`` one PPO update on it."""
+    ``update`` one PPO update on it. Every tensor lives on ``run.device``; the generator
+    (action noise, minibatch order) is a CPU one, its draws moved there."""
 
     log_fields = (
         "policy_loss", "value_loss", "regularizer", "entropy", "approx_kl", "clip_frac",
@@ -85,9 +92,10 @@ class PPOTrainer:
         if cfg.spec.trainer != "ppo":
             raise ValueError(f"PPOTrainer trains the 'ppo' methods, got algo={cfg.algo!r}")
         self.cfg, self.spec = cfg, cfg.spec
-        torch.manual_seed(cfg.seed)
-        self.policy = LGTCNet(cfg.model_config, "policy")
-        self.value = LGTCNet(cfg.model_config, self.spec.value_head)
+        self.device = cfg.run.torch_device()
+        torch.manual_seed(cfg.seed)  # parameters drawn on the CPU, then moved: any device
+        self.policy = LGTCNet(cfg.model_config, "policy").to(self.device)
+        self.value = LGTCNet(cfg.model_config, self.spec.value_head).to(self.device)
         self.opt = torch.optim.Adam(
             [{"params": self.policy.parameters()}, {"params": self.value.parameters()}],
             lr=cfg.ppo.lr,
@@ -97,7 +105,7 @@ class PPOTrainer:
         # is the task's, seeded as a single-size run is
         B = cfg.run.num_envs
         self.teams = [
-            Team.new(e, B, cfg.seed + 104_729 * k, self.policy, self.value)
+            Team.new(e, B, cfg.seed + 104_729 * k, self.policy, self.value, self.device)
             for k, e in enumerate(cfg.team_envs)
         ]
         self.team = self.teams[0]  # the last rollout's (its episode figures: ``stats``)
@@ -169,7 +177,7 @@ class PPOTrainer:
         env, obs = team.env, team.obs
         pout, x_pi, _ = self.policy(obs, team.x_pi)
         v, x_v = self._value(obs, team.x_v)
-        z = pout.sample(torch.randn(pout.mean.shape, generator=self.gen))
+        z = pout.sample(self._noise(pout.mean))
         nxt, r, term, trunc, info = env.step(clip_velocity(z, self.cfg.env.v_max))
         team.stats.add(r, info)
         done = term | trunc
@@ -187,6 +195,10 @@ class PPOTrainer:
         )  # fmt: skip
         team.obs, team.x_pi, team.x_v, team.first = nxt, x_pi, x_v, done
         return step
+
+    def _noise(self, like: torch.Tensor) -> torch.Tensor:
+        """Standard normal draws of ``like``'s shape from the CPU generator, on its device."""
+        return torch.randn(like.shape, generator=self.gen).to(like.device)
 
     def _scalar_value(self, out: torch.Tensor, aux) -> torch.Tensor:
         """``[.., N]`` per-agent value. MOMAPPO: the vector critic ``[.., N, M]`` (one value per
@@ -224,7 +236,7 @@ class PPOTrainer:
         seqs = replace(ro, advantages=adv, returns=ret).chunks(p.chunk_len)
         logs: dict[str, list[float]] = {}
         for _ in range(p.epochs):
-            perm = torch.randperm(seqs.n_seqs, generator=self.gen)
+            perm = torch.randperm(seqs.n_seqs, generator=self.gen).to(self.device)
             for start in range(0, seqs.n_seqs, p.batch_size):
                 d = self._minibatch(seqs.select(perm[start : start + p.batch_size]))
                 for k, v in d.items():
@@ -249,7 +261,7 @@ class PPOTrainer:
         )
         vl, dv = value_loss(v, mb.returns, valid)
         ent = (pout.entropy() * valid).sum() / valid.sum().clamp_min(1)
-        reg = torch.zeros(())
+        reg = torch.zeros((), device=self.device)
         if self.spec.regularizer:
             reg = self.policy.regularizer(aux_pi) + self.value.regularizer(aux_v)
         loss = pg + vl + p.reg_alpha * reg - p.ent_coef * ent

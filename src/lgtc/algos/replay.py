@@ -12,8 +12,9 @@ team reward, and the mean keeps the scale of the per-agent return that every met
 A truncation (``max_steps`` reached) bootstraps from the stored next observation; only a
 termination cuts the bootstrap (``lgtc.algos.sac.td_target`` uses ``terminated`` alone).
 
-The buffer is a ring of preallocated tensors (``capacity`` rows); ``sample`` draws indices
-uniformly with replacement from a ``torch.Generator`` and returns exactly the stored rows.
+The buffer is a ring of preallocated tensors (``capacity`` rows) on one device (the trainer's
+``RunConfig.device``); ``sample`` draws indices uniformly with replacement from a (CPU)
+``torch.Generator``, moves them to that device and returns exactly the stored rows.
 ``state_tensors`` / ``load_state_tensors`` save the filled rows and the write position, so a
 resumed run samples exactly what an uninterrupted one would.
 """
@@ -53,25 +54,33 @@ class ReplayBuffer:
         capacity: number of transitions kept (Table I: 20000); the oldest are overwritten.
         example: an ``Obs`` (any batch size) giving the shapes and dtypes of the fields.
         action_dim: n.
+        device: where the rows are stored (default: ``example``'s device).
     """
 
-    def __init__(self, capacity: int, example: Obs, action_dim: int) -> None:
+    def __init__(
+        self,
+        capacity: int,
+        example: Obs,
+        action_dim: int,
+        device: torch.device | str | None = None,
+    ) -> None:
         if not isinstance(capacity, int) or capacity < 1:
             raise ValueError(f"capacity={capacity!r} is invalid: accepted values are integers >= 1")
         self.capacity = capacity
-        self.kind_mode = example.kind_mode.clone()
+        dev = self.device = example.agent_pos.device if device is None else torch.device(device)
+        self.kind_mode = example.kind_mode.to(dev, copy=True)
         N = example.n_agents
         dtype = example.agent_pos.dtype
         self.store: dict[str, torch.Tensor] = {}
         for name in _OBS:
             ref = getattr(example, name)
             shape = (capacity, *ref.shape[1:])
-            self.store[f"obs.{name}"] = torch.zeros(shape, dtype=ref.dtype)
-            self.store[f"next_obs.{name}"] = torch.zeros(shape, dtype=ref.dtype)
-        self.store["actions"] = torch.zeros(capacity, N, action_dim, dtype=dtype)
-        self.store["reward"] = torch.zeros(capacity, dtype=dtype)
-        self.store["terminated"] = torch.zeros(capacity, dtype=torch.bool)
-        self.store["truncated"] = torch.zeros(capacity, dtype=torch.bool)
+            self.store[f"obs.{name}"] = torch.zeros(shape, dtype=ref.dtype, device=dev)
+            self.store[f"next_obs.{name}"] = torch.zeros(shape, dtype=ref.dtype, device=dev)
+        self.store["actions"] = torch.zeros(capacity, N, action_dim, dtype=dtype, device=dev)
+        self.store["reward"] = torch.zeros(capacity, dtype=dtype, device=dev)
+        self.store["terminated"] = torch.zeros(capacity, dtype=torch.bool, device=dev)
+        self.store["truncated"] = torch.zeros(capacity, dtype=torch.bool, device=dev)
         self.ptr = 0
         self.size = 0
 
@@ -102,9 +111,9 @@ class ReplayBuffer:
             raise ValueError(f"cannot add {B} transitions to a buffer of capacity {self.capacity}")
         if reward.shape != (B,):
             raise ValueError(f"reward must be the [B] team reward, got {tuple(reward.shape)}")
-        if not torch.equal(obs.kind_mode, self.kind_mode):
+        if not torch.equal(obs.kind_mode.to(self.device), self.kind_mode):
             raise ValueError("the kinds' depletion modes changed: one buffer holds one task")
-        rows = (self.ptr + torch.arange(B)) % self.capacity
+        rows = (self.ptr + torch.arange(B, device=self.device)) % self.capacity
         vals = {f"obs.{n}": getattr(obs, n) for n in _OBS}
         vals.update({f"next_obs.{n}": getattr(next_obs, n) for n in _OBS})
         vals.update(actions=actions, reward=reward, terminated=terminated, truncated=truncated)
@@ -112,7 +121,7 @@ class ReplayBuffer:
             dst = self.store[k]
             if tuple(v.shape[1:]) != tuple(dst.shape[1:]) or v.shape[0] != B:
                 raise ValueError(f"{k} has shape {tuple(v.shape)}, expected {(B, *dst.shape[1:])}")
-            dst[rows] = v.detach().to(dst.dtype)
+            dst[rows] = v.detach().to(device=dst.device, dtype=dst.dtype)
         self.ptr = (self.ptr + B) % self.capacity
         self.size = min(self.size + B, self.capacity)
 
@@ -136,7 +145,7 @@ class ReplayBuffer:
         if self.size == 0:
             raise RuntimeError("cannot sample from an empty replay buffer")
         idx = torch.randint(self.size, (batch_size,), generator=generator)
-        return self.get(idx)
+        return self.get(idx.to(self.device))
 
     # ------------------------------------------------------------------ state
     def state_tensors(self) -> dict[str, torch.Tensor]:
@@ -162,6 +171,6 @@ class ReplayBuffer:
                     f"replay state {k} has shape {tuple(src.shape)}, expected {(size, *dst.shape[1:])}"
                 )
             dst.zero_()
-            dst[:size] = src.to(dst.dtype)
+            dst[:size] = src.to(device=dst.device, dtype=dst.dtype)
         self.ptr, self.size = ptr, size
-        self.kind_mode = tensors["kind_mode"].clone()
+        self.kind_mode = tensors["kind_mode"].to(self.device, copy=True)

@@ -245,6 +245,7 @@ def train(
         assert cfg is not None
         if cfg.env.assign_solver == "scip":  # before the run directory is made
             require_extra("pyscipopt", "scip", "EnvConfig.assign_solver='scip'")
+        cfg.run.torch_device()  # CUDA asked and not there: refused before the run dir
         run = Path(cfg.run_dir)
         prepare_run_dir(run, overwrite)
         tr, wall0, cpu0, at = make_trainer(cfg), 0.0, 0.0, None

@@ -129,7 +129,8 @@ class SACTrainer:
 
     Owns the environments, the actor (``policy``), the twin critics and the mixer (``value``,
     a ``ModuleDict`` q1/q2/mixer), their targets (``target``), the optimizers, the replay
-    buffer and every RNG of the run.
+    buffer and every RNG of the run. Every tensor lives on ``run.device``; the generator
+    (action and target noise, replay indices) is a CPU one, its draws moved there.
     """
 
     log_fields = (
@@ -143,20 +144,21 @@ class SACTrainer:
             raise ValueError(f"SACTrainer trains the 'sac' methods, got algo={cfg.algo!r}")
         self.cfg = cfg
         s = cfg.sac
-        torch.manual_seed(cfg.seed)
+        dev = self.device = cfg.run.torch_device()
+        torch.manual_seed(cfg.seed)  # parameters drawn on the CPU, then moved: any device
         mcfg = cfg.model_config
-        self.policy = LGTCNet(mcfg, "policy")
+        self.policy = LGTCNet(mcfg, "policy").to(dev)
         self.value = nn.ModuleDict(
             {
                 "q1": SoftQNet(mcfg),
                 "q2": SoftQNet(mcfg),
                 "mixer": make_mixer(spec.mixer, cfg.env, s.mix_hidden, s.mix_hyper_hidden),
             }
-        )
+        ).to(dev)
         self.target = copy.deepcopy(self.value).requires_grad_(False)
         self.actor_opt = torch.optim.Adam(self.policy.parameters(), lr=s.lr)
         self.critic_opt = torch.optim.Adam(self.value.parameters(), lr=s.lr)
-        self.log_alpha = torch.tensor(math.log(s.alpha) if s.alpha > 0 else -math.inf)
+        self.log_alpha = torch.tensor(math.log(s.alpha) if s.alpha > 0 else -math.inf, device=dev)
         self.alpha_opt = None
         if s.auto_alpha:
             self.log_alpha.requires_grad_(True)
@@ -164,14 +166,14 @@ class SACTrainer:
         self.target_entropy = (
             -float(cfg.env.dim) if s.target_entropy is None else float(s.target_entropy)
         )
-        self.env = ResourceEnv(cfg.env, batch_size=cfg.run.num_envs, seed=cfg.seed)
+        self.env = ResourceEnv(cfg.env, batch_size=cfg.run.num_envs, seed=cfg.seed, device=dev)
         self.gen = torch.Generator().manual_seed(cfg.seed + 7919)
         self.obs = self.env.observe()
-        self.replay = ReplayBuffer(s.buffer_size, self.obs, cfg.env.dim)
+        self.replay = ReplayBuffer(s.buffer_size, self.obs, cfg.env.dim, device=dev)
         self.iteration = 0
         self.env_steps = 0
         self.grad_steps = 0
-        self.stats = EpisodeStats(cfg.run.num_envs)
+        self.stats = EpisodeStats(cfg.run.num_envs, dev)
 
     @property
     def alpha(self) -> torch.Tensor:
@@ -223,7 +225,7 @@ class SACTrainer:
 
     # ------------------------------------------------------------------ acting
     def _noise(self, like: torch.Tensor) -> torch.Tensor:
-        return torch.randn(like.shape, generator=self.gen, dtype=like.dtype)
+        return torch.randn(like.shape, generator=self.gen, dtype=like.dtype).to(like.device)
 
     def status(self) -> dict[str, float]:
         return {"grad_steps": float(self.grad_steps), "buffer_size": float(len(self.replay))}

@@ -9,14 +9,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Annotated, Literal, Union
+from typing import TYPE_CHECKING, Annotated, Literal, Union
 
 import tyro
 
 from lgtc.algos.registry import ALGOS
+from lgtc.validation import DEVICE_VALUES, is_device_name, requirer, resolve_device
 from lgtc.validation import is_int as _is_int
 from lgtc.validation import is_number as _real
-from lgtc.validation import requirer
+
+if TYPE_CHECKING:
+    import torch
 
 _require_run = requirer("RunConfig")
 _require = requirer("PPOConfig")
@@ -43,17 +46,35 @@ class RunConfig:
     """Transitions per iteration, over all environments: one logged row, the unit of
     checkpoints and of ``train``'s ``on_iteration`` hook. For PPO it is the rollout of one
     update (Table I: 6144)."""
+    device: str = "cpu"
+    """Where the trainer's tensors live: the environments, the networks, the rollout buffer
+    or the replay buffer, the losses and the teacher's labels. 'cpu', 'cuda', 'cuda:k' or
+    'auto' (cuda when ``torch.cuda.is_available()``, else cpu; resolved when the trainer is
+    built, so a config says 'auto' on any machine). The Eq. QP solver (numba) and the
+    expert's QPs run on the CPU whatever the device, and the random draws (action noise,
+    minibatch order, replay indices) come from CPU generators, so 'auto' on a machine
+    without CUDA trains bit for bit as 'cpu'. Checkpoints hold CPU tensors. Configs written
+    before this field load as 'cpu'."""
 
     def __post_init__(self) -> None:
         for name in ("total_steps", "num_envs", "iteration_steps"):
             v = getattr(self, name)
             _require_run(_is_int(v) and v >= 1, name, "an integer >= 1", v)
+        _require_run(is_device_name(self.device), "device", DEVICE_VALUES, self.device)
         _require_run(
             self.iteration_steps % self.num_envs == 0,
             "iteration_steps",
             f"a multiple of num_envs={self.num_envs}",
             self.iteration_steps,
         )
+
+    def torch_device(self) -> torch.device:
+        """``device`` on this machine (``lgtc.validation.resolve_device``: 'auto' resolved);
+        a ``ValueError`` naming the field where it is not there (CUDA asked, none present)."""
+        try:
+            return resolve_device(self.device)
+        except ValueError as e:
+            raise ValueError(f"RunConfig.{e}") from None
 
     @property
     def steps_per_env(self) -> int:

@@ -5,7 +5,8 @@ environment steps), the student also imitates, in the states it visits itself, t
 choice of consumer (the env's optimal Eq. QP assignment, on the policy's attention ``Xi``)
 and its velocity (on the policy's mean action); ``PPOConfig.imitation_target`` picks which.
 The student never observes the labels (docs/design.md, teacher-student training). Once the
-weight is 0 the loss is the paper's.
+weight is 0 the loss is the paper's. The labels are made on the environments' device
+(``RunConfig.device``; the expert's QPs and the assignment run on the CPU and are moved there).
 """
 
 from __future__ import annotations
@@ -62,7 +63,9 @@ class Teacher:
         """The imitation loss of minibatch ``mb`` (the policy's output ``pout`` and ``aux`` on
         it): cross-entropy of the attention on the expert's consumer plus the squared error of
         the mean velocity to the expert's (``lgtc.algos.losses``); and their figures."""
-        il, al, agree = torch.zeros(()), torch.zeros(()), torch.full((), float("nan"))
+        dev = pout.mean.device  # the trainer's (``RunConfig.device``), as the labels
+        il, al = torch.zeros((), device=dev), torch.zeros((), device=dev)
+        agree = torch.full((), float("nan"), device=dev)
         if mb.teacher is not None:
             il, d = attention_imitation(aux.xi, mb.teacher, mb.valid)
             agree = d["agreement"]

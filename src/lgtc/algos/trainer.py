@@ -71,9 +71,11 @@ class EpisodeStats:
     """Running per-env episode sums (return and each reward term, mean over agents), the mean
     step reward, and the figures of the episodes finished since the last ``pop``."""
 
-    def __init__(self, B: int) -> None:
-        self.ret = torch.zeros(B)  # [B] running return, mean over agents
-        self.terms = torch.zeros(len(TERMS), B)  # [terms, B] running sums per reward term
+    def __init__(self, B: int, device: torch.device | str = "cpu") -> None:
+        self.device = torch.device(device)  # the environments' (``RunConfig.device``)
+        self.ret = torch.zeros(B, device=self.device)  # [B] running return, mean over agents
+        # [terms, B] running sums per reward term
+        self.terms = torch.zeros(len(TERMS), B, device=self.device)
         self.finished: list[dict[str, float]] = []
         self._reward_sum, self._reward_n = 0.0, 0
 
@@ -112,5 +114,5 @@ class EpisodeStats:
         return {"ep_ret": self.ret, "ep_terms": self.terms}
 
     def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
-        self.ret = tensors["ep_ret"].clone()
-        self.terms = tensors["ep_terms"].clone()
+        self.ret = tensors["ep_ret"].to(self.device, copy=True)
+        self.terms = tensors["ep_terms"].to(self.device, copy=True)

@@ -148,7 +148,7 @@ class ResourceEnv:
         idx = (
             torch.arange(self.B, device=self.device)
             if env_index is None
-            else torch.tensor([env_index])
+            else torch.tensor([env_index], device=self.device)
         )
         c = self.cfg
         want = {
