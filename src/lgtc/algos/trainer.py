@@ -35,6 +35,8 @@ class Trainer(Protocol):
     log_fields: ClassVar[tuple[str, ...]]
     """Method-specific columns of the logged rows (after ``COMMON_FIELDS``)."""
     cfg: TrainConfig
+    device: torch.device
+    """Where its tensors live (``RunConfig.device``, resolved)."""
     policy: LGTCNet
     """The acting network (``lgtc.eval.policy.NetPolicy`` runs it)."""
     env: ResourceEnv

@@ -170,13 +170,13 @@ def policy_from_checkpoint(path: str | Path) -> tuple[NetPolicy, TrainConfig]:
 def evaluator(episodes: int, seed: int, batch_size: int = 10):
     """``evaluate(trainer) -> metrics`` for ``lgtc.algos.runner.train``: the trainer's
     deterministic policy on ``episodes`` fixed-seed episodes of its task (the same every
-    time), the means and standard deviations of ``run_episodes``' metrics."""
+    time), the means and standard deviations of ``run_episodes``' metrics; the environments on
+    the trainer's device (``RunConfig.device``), where its policy is."""
     from lgtc.eval.rollout import run_episodes
 
     def evaluate(tr) -> dict[str, float]:
-        r = run_episodes(
-            tr.cfg.env, NetPolicy.of(tr.policy, tr.cfg), episodes, seed, min(batch_size, episodes)
-        )
+        pol, b = NetPolicy.of(tr.policy, tr.cfg), min(batch_size, episodes)
+        r = run_episodes(tr.cfg.env, pol, episodes, seed, b, device=tr.device)
         keys = ("return_per_agent", "demand_satisfied", "collisions")
         return {k: float(r[k]) for m in keys for k in (m, f"{m}_std")}
 

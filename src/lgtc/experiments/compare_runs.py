@@ -32,8 +32,9 @@ _LIFECYCLE = ("logger", "keep_checkpoints", "run_dir")
 
 def evaluate(tr: Trainer, episodes: int, seed: int, batch_size: int) -> dict[str, float]:
     """Mean and std over ``episodes`` fixed-seed episodes of the trainer's deterministic
-    policy on its task."""
-    r = run_episodes(tr.cfg.env, NetPolicy.of(tr.policy, tr.cfg), episodes, seed, batch_size)
+    policy on its task (on the trainer's device)."""
+    pol = NetPolicy.of(tr.policy, tr.cfg)
+    r = run_episodes(tr.cfg.env, pol, episodes, seed, batch_size, device=tr.device)
     out = {k: r[k] for m in METRICS for k in (m, f"{m}_std")}
     out["eval_s"] = r["wall_s"]
     return out
