@@ -99,6 +99,48 @@ def test_scaling_end_to_end_and_replot(ckpt, tmp_path):
     assert again["sweeps"]["agents"]["methods"]["expert"][0]["per_episode"] == first  # seeded
 
 
+def test_scaling_large_team_options(ckpt, tmp_path):
+    """The swarm sweep's options at small sizes: M = N / 4, 'auto' and 'bounded' Eq. QP with
+    the gaps recorded, the expert left out above a size, the heuristic everywhere, short
+    episodes; the figures and the report's table from the JSON."""
+    args = ScalingArgs(agents=(5, 12), consumers=(2,), trials=2, batch_size=2, steps=4,
+                       consumers_per_agent=0.25, assign_solver="auto", expert_max_agents=5,
+                       heuristic=True)  # fmt: skip
+    d = read_json(scaling_command(str(ckpt), args, out=str(tmp_path)), "scaling")
+    s = d["sweeps"]["agents"]
+    assert s["fixed"] == {"consumers_per_agent": 0.25} and s["skipped"] == {"expert": [12]}
+    sizes = {name: [(r["n_agents"], r["n_consumers"]) for r in rows] for name, rows in s["methods"].items()}  # fmt: skip
+    assert sizes == {"lgtc-ippo": [(5, 1), (12, 3)], "expert": [(5, 1)], "heuristic": [(5, 1), (12, 3)]}  # fmt: skip
+    assert set(d["sweeps"]["consumers"]["methods"]) == {"lgtc-ippo", "expert", "heuristic"}
+    rows = [r for sw in d["sweeps"].values() for rs in sw["methods"].values() for r in rs]
+    assert all(r["steps"] == 4 and len(r["per_episode"]["demand_satisfied"]) == 2 for r in rows)
+    # 'auto' is the exact solver at these sizes: proven optimal, no gap
+    assert d["assign_solver"] == "auto" and d["assign_optimal_fraction_min"] == 1.0
+    assert d["assign_gap_reset_max"] == 0.0
+    assert all(r["assign_gap_abs_max"] == r["assign_gap_reset_mean"] == 0.0 for r in rows)
+    assert (d["consumers_per_agent"], d["expert_max_agents"], d["episode_steps"]) == (0.25, 5, 4)
+    from lgtc.experiments.report import render_report
+
+    text = render_report({"scaling": d}, tmp_path)
+    assert "Sweep over N (M = N / 4)" in text and "| 12 | " in text and "| - | - |" in text
+    # the bounded solver at N = 12: its gaps, honestly (the optimum is not always proven)
+    args = ScalingArgs(agents=(12,), consumers=(3,), trials=2, batch_size=2, steps=3,
+                       assign_solver="bounded", expert=False, heuristic=True)  # fmt: skip
+    b = read_json(scaling_command(str(ckpt), args, out=str(tmp_path / "b")), "scaling")
+    rows = [r for sw in b["sweeps"].values() for rs in sw["methods"].values() for r in rs]
+    assert all(0 <= r["assign_optimal_fraction"] <= 1 for r in rows)
+    for k in ("assign_gap_reset", "assign_gap_abs"):
+        assert all(0 <= r[f"{k}_mean"] <= r[f"{k}_max"] for r in rows)
+    assert 0 <= b["assign_gap_reset_max"] == max(r["assign_gap_reset_max"] for r in rows) < 1
+    assert set(b["sweeps"]["agents"]["methods"]) == {"lgtc-ippo", "heuristic"}
+    for bad, field in (({"consumers_per_agent": 1.5}, "consumers_per_agent"),
+                       ({"assign_solver": "milp"}, "assign_solver"),
+                       ({"expert_max_agents": 0}, "expert_max_agents"), ({"steps": 0}, "steps"),
+                       ({"device": "gpu"}, "device")):  # fmt: skip
+        with pytest.raises(ValueError, match=f"ScalingArgs.{field}="):
+            ScalingArgs(**bad)
+
+
 def test_scaling_rejects_bad_sizes(ckpt, tmp_path):
     with pytest.raises(ValueError, match="agents"):
         ScalingArgs(agents=(), trials=1)

@@ -36,6 +36,21 @@ def _pm(r: dict, key: str) -> str:
     return f"{_f(r.get(key))} ± {_f(r.get(key + '_std'))}"
 
 
+def fixed_label(fixed: dict) -> str:
+    """What a sweep holds fixed, in words: 'M = 4', 'N = 10', 'M = N / 4' (``consumers_per_agent``
+    0.25) or 'M = 0.3 N'."""
+    parts = []
+    for k, v in fixed.items():
+        if k == "consumers_per_agent":
+            inv = 1 / v
+            parts.append(
+                f"M = N / {round(inv)}" if abs(inv - round(inv)) < 1e-9 else f"M = {v:g} N"
+            )
+        else:
+            parts.append(f"{'M' if k == 'n_consumers' else 'N'} = {v}")
+    return ", ".join(parts)
+
+
 def _img(root: Path, path: Path, alt: str) -> str:
     if not path.is_file():
         return f"*(figure {path.name} missing)*"
@@ -54,18 +69,22 @@ def _scaling(d: dict, root: Path) -> list[str]:
     method = d["method"]
     for s in d["sweeps"].values():
         x = "N" if s["x"] == "n_agents" else "M"
-        fixed = ", ".join(f"{'M' if k == 'n_consumers' else 'N'} = {v}" for k, v in s["fixed"].items())  # fmt: skip
+        fixed = fixed_label(s["fixed"])
         out += ["", f"**Sweep over {x} ({fixed}), {d['trials']} trials per size**", ""]
-        rows = s["methods"]
+        # a method's row of each size it ran at (the expert skips sizes above
+        # ``expert_max_agents``: '-')
+        rows = {n: {r[s["x"]]: r for r in rs} for n, rs in s["methods"].items()}
         names = list(rows)
         head = f"| {x} | " + " | ".join(f"{n} return/agent | {n} demand sat." for n in names)
         out += [head + " | expert exact (fraction) |", "|" + "---|" * (2 * len(names) + 2)]
-        for j, v in enumerate(s["values"]):
+        for v in s["values"]:
             cells = []
             for n in names:
-                r = rows[n][j]
-                cells += [_pm(r, "return_per_agent"), _pm(r, "demand_satisfied")]
-            ex = rows.get("expert", rows[method])[j]
+                r = rows[n].get(v)
+                cells += (
+                    [_pm(r, "return_per_agent"), _pm(r, "demand_satisfied")] if r else ["-"] * 2
+                )
+            ex = rows.get("expert", {}).get(v) or rows[method][v]
             out.append(
                 f"| {v} | " + " | ".join(cells) + f" | {_f(ex['assign_optimal_fraction'])} |"
             )

@@ -3,28 +3,51 @@
 The policy trained at ``N = 10, M = 4`` runs deterministically (Gaussian mean) with the same
 weights as ``N`` varies at fixed ``M`` and as ``M`` varies at fixed ``N``; the expert
 (``lgtc.control.expert.Expert``) runs on the same seeded episodes. Each task is the training
-task's ``EnvConfig`` with only ``n_agents`` / ``n_consumers`` replaced. The expert must stay
-exact: the env's 'exact' Eq. QP solver is used and the fraction of (episode, step) pairs whose
-assignment was proven optimal is recorded (``assign_optimal_fraction``; 1.0 expected).
+task's ``EnvConfig`` with only ``n_agents`` / ``n_consumers`` replaced. By default the expert
+stays exact: the env's 'exact' Eq. QP solver is used and the fraction of (episode, step) pairs
+whose assignment was proven optimal is recorded (``assign_optimal_fraction``; 1.0 expected).
+
+Large teams (issue 22.5; the defaults above are unchanged): ``consumers_per_agent`` makes the
+N sweep's M grow with N (0.25: M = N / 4), ``assign_solver='auto'`` keeps the exact solver up
+to ``EnvConfig.assign_exact_max_agents`` agents and the bounded one above it, and every row
+then says how far from proven optimal its assignments were (``assign_optimal_fraction``,
+``assign_gap_mean``, ``assign_gap_max``: the solver's proven relative gap, 0 where exact);
+``expert_max_agents`` leaves the expert out above a size (its joint CBF-QP costs about 0.2 s
+a tick at N = 100 and 30 s at N = 300, one core), ``heuristic`` adds the greedy baseline
+(``lgtc.control.heuristic``) at every size, ``steps`` shortens the episodes and ``device``
+puts the environments and the network on a GPU.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Annotated
 
 import numpy as np
+import torch
 import tyro
 from tyro.conf import Positional
 
 from lgtc.control.expert import Expert
+from lgtc.control.heuristic import NearestDemandHeuristic
 from lgtc.env import EnvConfig, Policy, ResourceEnv
-from lgtc.eval.policy import load_networks
-from lgtc.eval.rollout import Step, run_episodes
+from lgtc.env.config import ASSIGN_SOLVERS
+from lgtc.env.graph import pairwise_dist
+from lgtc.eval.policy import Networks, load_networks
+from lgtc.eval.rollout import run_episodes
 from lgtc.experiments.common import read_json, write_json
-from lgtc.validation import is_int, requirer
+from lgtc.experiments.report import fixed_label
+from lgtc.validation import (
+    DEVICE_VALUES,
+    is_device_name,
+    is_int,
+    is_number,
+    requirer,
+    resolve_device,
+)
 
 EXPERIMENT = "scaling"
 METRICS = ("return_per_agent", "demand_satisfied", "collisions")
@@ -50,7 +73,28 @@ class ScalingArgs:
     fixed_consumers: int | None = None
     """M of the N sweep (default: the training task's, 4 in the paper)."""
     expert: bool = True
-    """Also run the centralized expert at every size."""
+    """Also run the centralized expert (at every size up to ``expert_max_agents``)."""
+    consumers_per_agent: float | None = None
+    """M of the N sweep as a share of N: ``M = max(1, floor(N * consumers_per_agent))`` (0.25:
+    M = N / 4, a swarm's sweep); None: M fixed at ``fixed_consumers`` (paper)."""
+    assign_solver: str | None = None
+    """Eq. QP's solver at every size: 'exact', 'scip', 'bounded' or 'auto' ('exact' up to
+    ``EnvConfig.assign_exact_max_agents`` active agents, 'bounded' with its proven gap above:
+    large teams); None: the training task's ('exact' in the paper; it grows exponentially
+    with N). Each row records the fraction of proven-optimal assignments and the gaps."""
+    expert_max_agents: int | None = None
+    """Run the expert only at N up to this (its joint CBF-QP grows fast with N: about 0.2 s a
+    tick at N = 100, 30 s at N = 300); the sizes it skips are listed in the sweep's
+    ``skipped``. None: at every size."""
+    heuristic: bool = False
+    """Also run the greedy nearest-demand heuristic (``lgtc.control.heuristic``) at every
+    size."""
+    steps: int | None = None
+    """Steps of each episode (its first ``steps``; at most the task's ``max_steps``); None: the
+    whole episode."""
+    device: str = "cpu"
+    """Where the environments and the network run: 'cpu', 'cuda', 'cuda:k' or 'auto' (cuda
+    when available); the Eq. QP solver and the expert's QPs run on the CPU."""
 
     def __post_init__(self) -> None:
         for name in ("agents", "consumers"):
@@ -64,88 +108,182 @@ class ScalingArgs:
         for name in ("trials", "batch_size"):
             v = getattr(self, name)
             _require(is_int(v) and v >= 1, name, "integers >= 1", v)
+        c = self.consumers_per_agent
+        _require(
+            c is None or (is_number(c) and 0 < c <= 1),
+            "consumers_per_agent",
+            "None or a number in (0, 1] (0.25: M = N / 4)",
+            c,
+        )
+        _require(
+            self.assign_solver is None or self.assign_solver in ASSIGN_SOLVERS,
+            "assign_solver",
+            f"None or one of {ASSIGN_SOLVERS}",
+            self.assign_solver,
+        )
+        for name in ("expert_max_agents", "steps"):
+            v = getattr(self, name)
+            _require(v is None or (is_int(v) and v >= 1), name, "None or an integer >= 1", v)
+        _require(is_device_name(self.device), "device", DEVICE_VALUES, self.device)
+
+    def n_consumers(self, n_agents: int, fixed: int) -> int:
+        """M of the N sweep at ``n_agents`` (``fixed``: the fixed M of the paper's sweep)."""
+        c = self.consumers_per_agent
+        return fixed if c is None else max(1, math.floor(n_agents * c + 1e-9))
 
 
-def evaluate(env_cfg: EnvConfig, policy: Policy, trials: int, seed: int, batch_size: int) -> dict:
+def evaluate(
+    env_cfg: EnvConfig,
+    policy: Policy,
+    trials: int,
+    seed: int,
+    batch_size: int,
+    *,
+    steps: int | None = None,
+    device: str = "cpu",
+) -> dict:
     """``trials`` episodes of ``policy`` (``run_episodes``: batch ``k`` seeded ``seed + k``, so
-    every method sees the same scenes): its metrics, and ``assign_optimal_fraction``, the
-    fraction of (episode, reset or step) pairs whose Eq. QP assignment was proven optimal."""
-    count = {"optimal": 0, "checks": 0}
+    every method sees the same scenes; ``steps``: their first steps): its metrics, and how
+    far from proven optimal the env's Eq. QP assignments were:
+
+    - ``assign_optimal_fraction``: the fraction of (episode, reset or step) pairs whose
+      assignment was proven optimal;
+    - ``assign_gap_reset_mean`` / ``_max``: at the episodes' starts, the solver's proven
+      relative gap ``(objective - lower bound) / max(1, |objective|)`` (0 where proven
+      optimal; the 'bounded' solver's bound has ``assign_time_limit`` there);
+    - ``assign_gap_abs_mean`` / ``_max``: over every reset and step, the absolute gap
+      ``ResourceEnv.assign_gap`` (Eq. QP's units; a mid-episode reassignment's bound has only
+      ``assign_event_time_limit``, so these are larger than the reset's).
+    """
+    from lgtc.assign.problem import batch_objective
+
+    n = {"optimal": 0, "checks": 0, "abs": 0.0, "abs_max": 0.0, "resets": 0, "rel": 0.0,
+         "rel_max": 0.0}  # fmt: skip
+
+    def see(env: ResourceEnv, optimal: torch.Tensor) -> None:
+        n["optimal"] += int(optimal.sum())
+        n["checks"] += env.B
+        n["abs"] += float(env.assign_gap.sum())
+        n["abs_max"] = max(n["abs_max"], float(env.assign_gap.max()))
 
     def on_reset(env: ResourceEnv) -> None:
-        count["optimal"] += int(env.assign_optimal.sum())
-        count["checks"] += env.B
-
-    def on_step(s: Step) -> None:
-        count["optimal"] += int(s.info["assign_optimal"].sum())
-        count["checks"] += s.env.B
+        see(env, env.assign_optimal)
+        req = env.requirement().clamp_min(env.cfg.assign_demand_floor)  # what Eq. QP solved
+        obj = batch_objective(*(t.detach().cpu().double().numpy() for t in (
+            env.supply, req, pairwise_dist(env.pos, env.consumer_pos))),
+            env.assignment.cpu().numpy())  # fmt: skip
+        rel = env.assign_gap.cpu().numpy() / np.maximum(1.0, np.abs(obj))
+        n["resets"] += env.B
+        n["rel"] += float(rel.sum())
+        n["rel_max"] = max(n["rel_max"], float(rel.max()))
 
     out = run_episodes(
-        env_cfg, policy, trials, seed, batch_size, on_reset=on_reset, on_step=on_step
-    )
-    out["assign_optimal_fraction"] = count["optimal"] / max(count["checks"], 1)
+        env_cfg, policy, trials, seed, batch_size, steps=steps, device=device,
+        on_reset=on_reset, on_step=lambda s: see(s.env, s.info["assign_optimal"]),
+    )  # fmt: skip
+    out["assign_optimal_fraction"] = n["optimal"] / max(n["checks"], 1)
+    out["assign_gap_reset_mean"] = n["rel"] / max(n["resets"], 1)
+    out["assign_gap_reset_max"] = n["rel_max"]
+    out["assign_gap_abs_mean"] = n["abs"] / max(n["checks"], 1)
+    out["assign_gap_abs_max"] = n["abs_max"]
     return out
+
+
+def _methods(nets: Networks, env_cfg: EnvConfig, args: ScalingArgs, dev) -> dict[str, Policy]:
+    """The methods run at one size: the policy (on ``dev``), the expert where it is asked and
+    ``expert_max_agents`` allows it, the heuristic where asked."""
+    methods: dict[str, Policy] = {nets.label: nets.net_policy()}
+    cap = args.expert_max_agents
+    if args.expert and (cap is None or env_cfg.n_agents <= cap):
+        methods["expert"] = Expert(env_cfg)
+    if args.heuristic:
+        methods["heuristic"] = NearestDemandHeuristic(env_cfg)
+    return methods
+
+
+def _say(sweep: str, n: int, m: int, name: str, r: dict) -> None:
+    print(
+        f"[scaling] {sweep:>9} N={n:<3} M={m:<3} {name:<10} return/agent "
+        f"{r['return_per_agent']:7.3f} ± {r['return_per_agent_std']:.3f}  "
+        f"demand {r['demand_satisfied']:.3f}  optimal {r['assign_optimal_fraction']:.3f}  "
+        f"gap at reset {100 * r['assign_gap_reset_mean']:.2f} %  ({r['wall_s']:.1f} s)",
+        flush=True,
+    )
 
 
 def run_scaling(checkpoint: str, args: ScalingArgs = ScalingArgs(), verbose: bool = True) -> dict:
     """Run the two sweeps and return the results dict (see ``scaling_command``)."""
+    dev = resolve_device(args.device)
     nets = load_networks(checkpoint)
+    nets.policy.to(dev)
     base = nets.cfg.env
+    if args.assign_solver is not None:
+        base = replace(base, assign_solver=args.assign_solver)
     fixed_agents = base.n_agents if args.fixed_agents is None else args.fixed_agents
     fixed_consumers = base.n_consumers if args.fixed_consumers is None else args.fixed_consumers
     sweeps = {
-        "agents": [(n, fixed_consumers) for n in args.agents],
+        "agents": [(n, args.n_consumers(n, fixed_consumers)) for n in args.agents],
         "consumers": [(fixed_agents, m) for m in args.consumers],
+    }
+    fixed = {
+        "agents": {"n_consumers": fixed_consumers}
+        if args.consumers_per_agent is None
+        else {"consumers_per_agent": args.consumers_per_agent},
+        "consumers": {"n_agents": fixed_agents},
     }
     t0 = time.perf_counter()
     results: dict = {}
     for sweep, sizes in sweeps.items():
         rows: dict[str, list[dict]] = {nets.label: [], **({"expert": []} if args.expert else {})}
+        skipped: dict[str, list[int]] = {}
         for n, m in sizes:
             try:
                 env_cfg = replace(base, n_agents=n, n_consumers=m)
             except ValueError as e:
                 raise ValueError(f"{sweep} sweep at n_agents={n}, n_consumers={m}: {e}") from e
-            methods: dict[str, Policy] = {nets.label: nets.net_policy()}
-            if args.expert:
-                methods["expert"] = Expert(env_cfg)
+            methods = _methods(nets, env_cfg, args, dev)
+            if args.expert and "expert" not in methods:
+                skipped.setdefault("expert", []).append(n if sweep == "agents" else m)
             for name, pol in methods.items():
-                r = evaluate(env_cfg, pol, args.trials, args.seed, args.batch_size)
-                rows[name].append({"n_agents": n, "n_consumers": m, **r})
+                r = evaluate(env_cfg, pol, args.trials, args.seed, args.batch_size,
+                             steps=args.steps, device=dev)  # fmt: skip
+                rows.setdefault(name, []).append({"n_agents": n, "n_consumers": m, **r})
                 if verbose:
-                    print(
-                        f"[scaling] {sweep:>9} N={n:<3} M={m:<3} {name:<10} return/agent "
-                        f"{r['return_per_agent']:7.3f} ± {r['return_per_agent_std']:.3f}  "
-                        f"demand {r['demand_satisfied']:.3f}  optimal "
-                        f"{r['assign_optimal_fraction']:.3f}  ({r['wall_s']:.1f} s)",
-                        flush=True,
-                    )
+                    _say(sweep, n, m, name, r)
         results[sweep] = {
             "x": "n_agents" if sweep == "agents" else "n_consumers",
             "values": list(args.agents if sweep == "agents" else args.consumers),
-            "fixed": {"n_consumers": fixed_consumers}
-            if sweep == "agents"
-            else {"n_agents": fixed_agents},
+            "fixed": fixed[sweep],
             "methods": rows,
+            **({"skipped": skipped} if skipped else {}),
         }
-    exact = [
-        r["assign_optimal_fraction"]
-        for s in results.values()
-        for rows in s["methods"].values()
-        for r in rows
-    ]
+    return _summary(nets, base, args, results, time.perf_counter() - t0)
+
+
+def _summary(
+    nets: Networks, base: EnvConfig, args: ScalingArgs, results: dict, wall: float
+) -> dict:
+    """The results dict: the run's settings, the sweeps, the worst assignment figures."""
+    every = [r for s in results.values() for rows in s["methods"].values() for r in rows]
+    train = nets.cfg.env
     return {
         "experiment": EXPERIMENT,
         "checkpoint": nets.path,
         "method": nets.label,
-        "train_task": {"n_agents": base.n_agents, "n_consumers": base.n_consumers},
+        "train_task": {"n_agents": train.n_agents, "n_consumers": train.n_consumers},
         "max_steps": base.max_steps,
         "assign_solver": base.assign_solver,
         "seed": args.seed,
         "trials": args.trials,
+        "consumers_per_agent": args.consumers_per_agent,
+        "expert_max_agents": args.expert_max_agents,
+        "heuristic": args.heuristic,
+        "episode_steps": base.max_steps if args.steps is None else args.steps,
+        "device": args.device,
         "sweeps": results,
-        "assign_optimal_fraction_min": min(exact) if exact else None,
-        "wall_s": time.perf_counter() - t0,
+        "assign_optimal_fraction_min": min(r["assign_optimal_fraction"] for r in every),
+        "assign_gap_reset_max": max(r["assign_gap_reset_max"] for r in every),
+        "wall_s": wall,
     }
 
 
@@ -158,9 +296,14 @@ def scaling_command(
     N varies (M fixed, 4) and as M varies (N fixed, 10), ``trials`` episodes each on the same
     seeds. The fixed sizes default to the training task's (N = 10, M = 4 in the paper).
 
+    Large teams (up to N = 1,000): ``--consumers-per-agent 0.25`` (M = N / 4),
+    ``--assign-solver auto`` (bounded Eq. QP above the exact solver's limit, its gap recorded),
+    ``--expert-max-agents 100``, ``--heuristic``, ``--steps``, ``--device auto``.
+
     Writes ``out/results.json`` (mean and std of return per agent, demand satisfied and
-    collisions per size and method; the fraction of proven-optimal assignments) and the
-    figures ``out/scaling_return.png``, ``out/scaling_demand.png``. Returns the JSON path.
+    collisions per size and method; the fraction of proven-optimal assignments and the
+    solver's gaps) and the figures ``out/scaling_return.png``, ``out/scaling_demand.png``.
+    Returns the JSON path.
 
     Args:
         checkpoint: a run directory (its latest checkpoint) or a checkpoint directory.
@@ -200,11 +343,17 @@ def plot_scaling(results: str | Path, out: str | Path | None = None) -> list[Pat
                 col = "black" if name == "expert" else plt.cm.tab10.colors[k % 10]
                 ax.plot(x, y, "o-", color=col, label=name, lw=2)
                 ax.fill_between(x, y - e, y + e, color=col, alpha=0.2)
-            fixed = ", ".join(f"{'M' if k == 'n_consumers' else 'N'} = {v}" for k, v in s["fixed"].items())  # fmt: skip
+            fixed = fixed_label(s["fixed"])
             xl = "number of agents N" if sweep == "agents" else "number of consumers M"
             ax.set(xlabel=xl, ylabel=ylabel, title=f"{ylabel} vs {xl.split()[-1]} ({fixed})")
+            if max(s["values"]) > 20 * min(s["values"]):  # a swarm's sweep: 10 .. 1000
+                ax.set_xscale("log")
             ax.grid(alpha=0.3)
             ax.legend(fontsize=8)
-        fig.suptitle(f"{data['method']} vs expert, {data['trials']} trials per size", fontsize=10)
+        others = sorted(
+            {n for s in data["sweeps"].values() for n in s["methods"]} - {data["method"]}
+        )
+        vs = f" vs {', '.join(others)}" if others else ""
+        fig.suptitle(f"{data['method']}{vs}, {data['trials']} trials per size", fontsize=10)
         files.append(save_figure(fig, folder / fname))
     return files
