@@ -89,3 +89,38 @@ def test_bad_switch_values_name_the_field() -> None:
         RewardConfig(assign_target="miqp")
     with pytest.raises(ValueError, match="global_share"):
         RewardConfig(global_share="mine")
+
+
+def test_squared_shape_pays_the_first_units_more_and_telescopes() -> None:
+    """'squared' rw_g: an arrival bringing 0.3 to a persistent demand of 0.5 pays
+    (0.5^2 - 0.2^2) / 0.5 = 0.42 (linear: 0.3), leaving costs it back; serving the whole
+    demand pays de0 = 0.5 in total, the linear total."""
+    cfg = _with(
+        EnvConfig(n_agents=2, n_consumers=1, n_kinds=2, modes=(0, 1), kinds_per_agent=1),
+        global_shape="squared",
+    )
+    sc = scene(
+        [[0.17, 0.0], [0.9, 0.9]], [[0.0, 0.3], [0.4, 0.0]], [[0.0, 0.0]], [[0.6, 0.5]], [0.15]
+    )
+    env = make_env(cfg, sc)
+    _, _, _, _, info = env.step(act([-1.0, 0.0], [0.0, 0.0]))  # 0.17 -> 0.12: inside
+    assert info["terms"]["rw_g"][0].tolist() == pytest.approx([0.42, 0.42])
+    _, _, _, _, info = env.step(act([1.0, 0.0], [0.0, 0.0]))  # 0.12 -> 0.17: leaves
+    assert info["terms"]["rw_g"][0].tolist() == pytest.approx([-0.42, -0.42])
+    lin = _with(cfg, global_shape="linear")
+    full = scene(
+        [[0.17, 0.0], [0.9, 0.9]], [[0.0, 0.5], [0.4, 0.0]], [[0.0, 0.0]], [[0.6, 0.5]], [0.15]
+    )
+    paid = []
+    for c in (cfg, lin):
+        env = make_env(c, full)
+        _, _, _, _, info = env.step(act([-1.0, 0.0], [0.0, 0.0]))
+        paid.append(info["terms"]["rw_g"][0, 0].item())
+    assert paid == pytest.approx([0.5, 0.5])
+
+
+def test_squared_shape_is_validated() -> None:
+    with pytest.raises(ValueError, match="global_shape"):
+        RewardConfig(global_shape="cubic")
+    with pytest.raises(ValueError, match="global_share='team'"):
+        RewardConfig(global_shape="squared", global_share="own")

@@ -18,6 +18,7 @@ ASSIGN_TARGETS = ("assignment", "nearest")
 #: Accepted ``EnvConfig.assign_solver`` values (as ``lgtc.assign.METHODS``).
 ASSIGN_SOLVERS = ("exact", "scip", "bounded", "auto")
 GLOBAL_SHARES = ("team", "own")
+GLOBAL_SHAPES = ("linear", "squared")
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,12 @@ class RewardConfig:
     gets the part of the reduction it made: its instantaneous release plus the change of its
     persistent delivery; the shares sum to the team's reduction, except that an agent disabled
     on a step, which gets no reward, is not paid its share)."""
+    global_shape: str = "linear"
+    """rw_g's measure of demand: 'linear' (the paper: sum_{m,l} de_ml(t-1) - de_ml(t)) or
+    'squared' (sum_{m,l} (de_ml(t-1)^2 - de_ml(t)^2) / de0_ml: the same total once a demand is
+    met, front-loaded on the first units a consumer receives, so serving an unserved consumer
+    pays more than topping up a partly served one, as Eq. QP's squared relative shortfall
+    does; docs/design.md, adaptation). 'squared' needs ``global_share='team'``."""
 
     def __post_init__(self) -> None:
         _require(
@@ -66,8 +73,15 @@ class RewardConfig:
             f"one of {GLOBAL_SHARES}",
             self.global_share,
         )
+        _require(
+            self.global_shape in GLOBAL_SHAPES
+            and not (self.global_shape == "squared" and self.global_share != "team"),
+            "RewardConfig.global_shape",
+            f"one of {GLOBAL_SHAPES} ('squared' only with global_share='team')",
+            self.global_shape,
+        )
         for name in self.__dataclass_fields__:
-            if name in ("assign_target", "global_share"):
+            if name in ("assign_target", "global_share", "global_shape"):
                 continue
             v = getattr(self, name)
             _require(

@@ -429,6 +429,7 @@ class ResourceEnv:
             overshoot=overshoot,
             outstanding_prev=outstanding_prev,
             outstanding=self.outstanding,
+            demand0=self.demand0,
             required=required,
             released_inst=q,
             delivered_pers=deliv,

@@ -28,6 +28,7 @@ class Transition:
     overshoot: torch.Tensor  # [B, N] distance the command pushed past the boundary
     outstanding_prev: torch.Tensor  # [B, M, K] outstanding demand de(t-1)
     outstanding: torch.Tensor  # [B, M, K] outstanding demand de(t)
+    demand0: torch.Tensor  # [B, M, K] initial demand de0 (the 'squared' rw_g's scale)
     required: torch.Tensor  # [B, M] bool, consumer had outstanding demand to serve this step
     released_inst: torch.Tensor  # [B, N, M, K] instantaneous quantities released
     delivered_pers: torch.Tensor  # [B, N, M, K] persistent quantities being delivered
@@ -47,7 +48,14 @@ def reward_terms(tr: Transition, g: RewardConfig, eps: float) -> dict[str, torch
     N = tr.pos.shape[1]
 
     # rw_g: team-wide demand reduction sum_{l,m} (de_ml(t-1) - de_ml(t)).
-    if g.global_share == "team":
+    if g.global_share == "team" and g.global_shape == "squared":
+        # (de(t-1)^2 - de(t)^2) / de0: telescopes to de0 once met; the max guards a demand
+        # held at 0 before it appears (lgtc.env.events) and a zero de0.
+        scale = torch.maximum(tr.demand0, torch.maximum(tr.outstanding_prev, tr.outstanding))
+        diff = tr.outstanding_prev.square() - tr.outstanding.square()  # [B, M, K]
+        reduction = torch.where(scale > 0, diff / scale.clamp_min(1e-12), 0.0).sum((1, 2))
+        rw_g = g.g_global * reduction.unsqueeze(1) * act
+    elif g.global_share == "team":
         reduction = (tr.outstanding_prev - tr.outstanding).sum(dim=(1, 2))  # [B]
         rw_g = g.g_global * reduction.unsqueeze(1) * act
     else:  # agent i's part: its release plus the change of its persistent delivery
