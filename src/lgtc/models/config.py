@@ -106,6 +106,12 @@ class ModelConfig:
     i's persistent supply delivers at m beyond the others there (``relative.PairEncoder``;
     issue 21). False: the encoder of the default recipe."""
 
+    rank_features: bool = False
+    """'relative' encoder: also read, per consumer, how many of the agent's neighbours carry a
+    kind it still wants and are closer to it (``relative.carrier_rank``: whether the agent is
+    the nearest such carrier it knows of, a one-round auction over the neighbours' messages;
+    issue 21). False: the encoder of the default recipe."""
+
     def __post_init__(self) -> None:
         pos_ints = (
             "dim",
@@ -128,6 +134,13 @@ class ModelConfig:
             "coverage_features",
             "True or False (True only with encoder='relative')",
             self.coverage_features,
+        )
+        _require(
+            isinstance(self.rank_features, bool)
+            and not (self.rank_features and self.encoder != "relative"),
+            "rank_features",
+            "True or False (True only with encoder='relative')",
+            self.rank_features,
         )
         _require(
             isinstance(self.neighbor_scales, tuple)

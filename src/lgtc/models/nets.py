@@ -45,9 +45,11 @@ from lgtc.models.regularizer import contraction_penalty, contraction_rate
 from lgtc.models.relative import (
     COVERAGE_CUES,
     PRIOR_CUES,
+    RANK_CUES,
     FlatAgentEncoder,
     NeighborEncoder,
     PairEncoder,
+    carrier_rank,
 )
 
 HEADS = ("policy", "value", "vector_value", "soft_q")
@@ -201,8 +203,11 @@ class LGTCNet(nn.Module):
         )
         self.psi_filter = GraphFilter(G, G)  # sum_k S^k Psi B_k + b_u
         if cfg.relative:
-            self.pair_enc = PairEncoder(cfg.dim, cfg.n_kinds, H, G, cfg.coverage_features)
+            self.pair_enc = PairEncoder(
+                cfg.dim, cfg.n_kinds, H, G, cfg.coverage_features, cfg.rank_features
+            )
             cues = PRIOR_CUES + (COVERAGE_CUES if cfg.coverage_features else 0)
+            cues += RANK_CUES if cfg.rank_features else 0
             self.prior = nn.Linear(cues, 1, bias=False) if cfg.attention_prior else None
             if self.prior is not None:
                 nn.init.zeros_(self.prior.weight)  # learned from zero: no rule hand-coded
@@ -324,9 +329,14 @@ class LGTCNet(nn.Module):
         cov = None
         if obs.consumer_demand0 is not None and obs.consumer_supply is not None:
             cov = (obs.consumer_demand0, obs.consumer_supply, active)
+        rank = None
+        if self.cfg.rank_features:
+            rank = carrier_rank(
+                obs.agent_pos, obs.agent_supply, obs.consumer_pos, obs.consumer_demand, S
+            )
         pair, rel, cues = self.pair_enc(
             obs.agent_pos, obs.agent_supply, obs.consumer_pos, obs.consumer_radius,
-            obs.consumer_demand, mode, cov,
+            obs.consumer_demand, mode, cov, rank,
         )  # fmt: skip
         bias = None if self.prior is None else self.prior(cues).squeeze(-1)  # [B, N, M]
         nbr = None if self.nbr_enc is None else self.nbr_enc(obs.agent_pos, graph)

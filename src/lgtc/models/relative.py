@@ -32,6 +32,32 @@ from lgtc.models.graph import Neighbors, gather_rows
 PRIOR_CUES = 4
 #: Cues added with ``ModelConfig.coverage_features`` (spare match, spare deliverable).
 COVERAGE_CUES = 2
+#: Cues added with ``ModelConfig.rank_features`` (``carrier_rank``: first, log1p(closer)).
+RANK_CUES = 2
+
+
+def carrier_rank(
+    agent_pos: torch.Tensor,
+    agent_supply: torch.Tensor,
+    consumer_pos: torch.Tensor,
+    consumer_demand: torch.Tensor,
+    S: torch.Tensor,
+) -> torch.Tensor:
+    """Where agent i stands among its neighbours as a carrier for consumer m, ``[B, N, M, 2]``:
+    ``closer_im`` = the number of i's neighbours ``j`` (``S_ij > 0``: one message each, their
+    position and supply) that carry a kind m still wants and are closer to m than i, as
+    ``[first_im, log1p(closer_im)]`` with ``first_im = 1`` where i itself carries a wanted
+    kind and no neighbour is closer (a one-round auction: the nearest carrier goes).
+
+    ``agent_pos [B,N,n], agent_supply [B,N,K], consumer_pos [B,M,n], consumer_demand [B,M,K]``
+    (outstanding), ``S [B, N, N]`` (masked support). O(B N^2 M): for the paper's sizes."""
+    dist = torch.cdist(agent_pos, consumer_pos)  # [B, N, M]
+    wants = (torch.minimum(agent_supply.unsqueeze(2), consumer_demand.unsqueeze(1)) > 0).any(-1)
+    closer = dist.unsqueeze(1) < dist.unsqueeze(2)  # [B, i, j, M]: d_jm < d_im
+    count = (closer & wants.unsqueeze(1) & (S != 0).unsqueeze(-1)).sum(2)  # [B, N, M]
+    count = count.to(agent_pos.dtype)
+    first = (wants & (count == 0)).to(agent_pos.dtype)
+    return torch.stack([first, torch.log1p(count)], dim=-1)
 
 
 class PairEncoder(nn.Module):
@@ -59,12 +85,19 @@ class PairEncoder(nn.Module):
     """
 
     def __init__(
-        self, dim: int, n_kinds: int, hidden: int, out_dim: int, coverage: bool = False
+        self,
+        dim: int,
+        n_kinds: int,
+        hidden: int,
+        out_dim: int,
+        coverage: bool = False,
+        rank: bool = False,
     ) -> None:
         super().__init__()
         K, c = n_kinds, int(coverage)
-        self.coverage = coverage
-        self.pair_in = nn.Linear(dim + 3 + K * (1 + c), hidden)  # [ctx, min(so, de), spare]
+        self.coverage, self.rank = coverage, rank
+        extra = RANK_CUES if rank else 0
+        self.pair_in = nn.Linear(dim + 3 + K * (1 + c) + extra, hidden)  # [ctx, q, spare, rank]
         self.agent_in = nn.Linear(K, hidden, bias=False)  # so_i
         self.consumer_in = nn.Linear(2 * K * (1 + c), hidden, bias=False)  # [de, mode, de0, sp]
         self.out = nn.Linear(hidden, out_dim)
@@ -78,9 +111,11 @@ class PairEncoder(nn.Module):
         consumer_demand: torch.Tensor,
         kind_mode: torch.Tensor,
         coverage: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
+        rank: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``[B,N,n], [B,N,K], [B,M,n], [B,M], [B,M,K], [K]`` and, with ``coverage``,
-        ``(de0 [B,M,K], sp [B,M,K], active [B,N])`` -> ``(P [B, N, M, G],
+        ``(de0 [B,M,K], sp [B,M,K], active [B,N])``, with ``rank`` its ``carrier_rank``
+        ``[B, N, M, 2]`` -> ``(P [B, N, M, G],
         rel [B, N, M, n] = d_m - p_i, cues [B, N, M, PRIOR_CUES (+ COVERAGE_CUES)])``."""
         rel = consumer_pos.unsqueeze(1) - agent_pos.unsqueeze(2)  # [B, N, M, n]
         dist = torch.linalg.vector_norm(rel, dim=-1, keepdim=True)  # [B, N, M, 1]
@@ -98,6 +133,13 @@ class PairEncoder(nn.Module):
             spare = spare_delivery(agent_supply, dist.squeeze(-1), consumer_radius, active,
                                    demand0, present, mode[:, :1])  # fmt: skip
             pair, cons = [*pair, spare], [*cons, demand0, present]
+        if self.rank:
+            if rank is None:
+                raise ValueError(
+                    "rank_features=True needs the neighbours' carrier rank (carrier_rank); "
+                    "the per-agent deploy runtime does not compute it"
+                )
+            pair = [*pair, rank]
         h = self.pair_in(torch.cat(pair, dim=-1))  # [B, N, M, H]
         h = h + self.agent_in(agent_supply).unsqueeze(2)
         h = h + self.consumer_in(torch.cat(cons, -1)).unsqueeze(1)
@@ -106,6 +148,8 @@ class PairEncoder(nn.Module):
         cues = [match, q.sum(-1, keepdim=True), dist, (dist <= R).to(P.dtype)]
         if self.coverage:
             cues += [(spare > 0).any(-1, keepdim=True).to(P.dtype), spare.sum(-1, keepdim=True)]
+        if self.rank:
+            cues.append(rank)
         return P, rel, torch.cat(cues, -1)
 
 
