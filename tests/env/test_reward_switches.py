@@ -124,3 +124,23 @@ def test_squared_shape_is_validated() -> None:
         RewardConfig(global_shape="cubic")
     with pytest.raises(ValueError, match="global_share='team'"):
         RewardConfig(global_shape="squared", global_share="own")
+
+
+def test_share_present_pays_for_an_agent_parked_at_a_consumer_that_needs_one() -> None:
+    """'share_present' rw_s: an empty agent inside a consumer with persistent demand makes it
+    fine (Eq. QP's coverage), the paper's rule does not (nobody releases there)."""
+    base = EnvConfig(n_agents=2, n_consumers=2, n_kinds=2, modes=(0, 1), kinds_per_agent=1)
+    sc = scene(
+        [[0.0, 0.0], [0.9, 0.9]],
+        [[0.0, 0.0], [0.0, 0.3]],
+        [[0.0, 0.0], [-0.8, -0.8]],
+        [[0.0, 0.5], [0.0, 0.4]],
+        [0.15, 0.15],
+    )
+    for rule, expect in (("share_present", 0.5), ("all_releasing", 0.0)):
+        env = make_env(_with(base, sync_rule=rule, g_sync=1.0), sc)
+        _, _, _, _, info = env.step(act([0.0, 0.0], [0.0, 0.0]))
+        # agent 0 (empty) sits at consumer 0; consumer 1 (wants kind 1) has nobody
+        assert info["terms"]["rw_s"][0].tolist() == pytest.approx([expect, expect])
+    with pytest.raises(ValueError, match="sync_rule"):
+        RewardConfig(sync_rule="any")

@@ -19,6 +19,7 @@ ASSIGN_TARGETS = ("assignment", "nearest")
 ASSIGN_SOLVERS = ("exact", "scip", "bounded", "auto")
 GLOBAL_SHARES = ("team", "own")
 GLOBAL_SHAPES = ("linear", "squared")
+SYNC_RULES = ("all_releasing", "share_present")
 
 
 @dataclass(frozen=True)
@@ -60,7 +61,19 @@ class RewardConfig:
     pays more than topping up a partly served one, as Eq. QP's squared relative shortfall
     does; docs/design.md, adaptation). 'squared' needs ``global_share='team'``."""
 
+    sync_rule: str = "all_releasing"
+    """rw_s: 'all_releasing' (the paper: g_sync to every agent on a step when every consumer with
+    outstanding demand has an agent releasing at it) or 'share_present' (g_sync times the share
+    of consumers that need nothing or have an active agent inside their area: Eq. QP's
+    one-agent-per-consumer coverage, the adaptation suite's rule, paid per consumer)."""
+
     def __post_init__(self) -> None:
+        _require(
+            self.sync_rule in SYNC_RULES,
+            "RewardConfig.sync_rule",
+            f"one of {SYNC_RULES}",
+            self.sync_rule,
+        )
         _require(
             self.assign_target in ASSIGN_TARGETS,
             "RewardConfig.assign_target",
@@ -81,7 +94,7 @@ class RewardConfig:
             self.global_shape,
         )
         for name in self.__dataclass_fields__:
-            if name in ("assign_target", "global_share", "global_shape"):
+            if name in ("assign_target", "global_share", "global_shape", "sync_rule"):
                 continue
             v = getattr(self, name)
             _require(

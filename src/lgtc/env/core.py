@@ -431,6 +431,7 @@ class ResourceEnv:
             outstanding=self.outstanding,
             demand0=self.demand0,
             required=required,
+            at=at,
             released_inst=q,
             delivered_pers=deliv,
             delivered_pers_prev=self.pers_delivered,

@@ -30,6 +30,7 @@ class Transition:
     outstanding: torch.Tensor  # [B, M, K] outstanding demand de(t)
     demand0: torch.Tensor  # [B, M, K] initial demand de0 (the 'squared' rw_g's scale)
     required: torch.Tensor  # [B, M] bool, consumer had outstanding demand to serve this step
+    at: torch.Tensor  # [B, N, M] bool, active agent inside the consumer's area (after motion)
     released_inst: torch.Tensor  # [B, N, M, K] instantaneous quantities released
     delivered_pers: torch.Tensor  # [B, N, M, K] persistent quantities being delivered
     delivered_pers_prev: torch.Tensor  # [B, N] persistent quantity each agent delivered at t-1
@@ -63,10 +64,14 @@ def reward_terms(tr: Transition, g: RewardConfig, eps: float) -> dict[str, torch
         rw_g = g.g_global * own * act
 
     # rw_s: every consumer with outstanding demand has at least one agent releasing at it.
-    releasing = (tr.released_inst + tr.delivered_pers).sum(-1) > 0  # [B, N, M]
-    covered = releasing.any(dim=1)  # [B, M]
-    all_cov = (covered | ~tr.required).all(-1) & tr.required.any(-1)  # [B]
-    rw_s = g.g_sync * all_cov.to(act.dtype).unsqueeze(1) * act
+    if g.sync_rule == "share_present":  # the share of consumers fine: need nothing, or an agent
+        fine = tr.at.any(dim=1) | ~tr.required  # [B, M]
+        rw_s = g.g_sync * fine.to(act.dtype).mean(-1, keepdim=True) * act
+    else:
+        releasing = (tr.released_inst + tr.delivered_pers).sum(-1) > 0  # [B, N, M]
+        covered = releasing.any(dim=1)  # [B, M]
+        all_cov = (covered | ~tr.required).all(-1) & tr.required.any(-1)  # [B]
+        rw_s = g.g_sync * all_cov.to(act.dtype).unsqueeze(1) * act
 
     # rw_ij: -g (eps^2 - |p_i - p_j|^2) for each other active agent closer than eps.
     both = tr.active.unsqueeze(2) & tr.active.unsqueeze(1)
