@@ -12,7 +12,8 @@ from lgtc.algos.runner import train
 from lgtc.control.expert import Expert
 from lgtc.env import EnvConfig, ResourceEnv
 from lgtc.experiments.adapt import AdaptArgs, collect, recover_time, summarize
-from lgtc.experiments.adapt_report import SUMMARY_KEYS, adapt_summary, adapt_table
+from lgtc.experiments.adapt_report import SERVED_KEYS, SUMMARY_KEYS, adapt_summary, adapt_table
+from lgtc.experiments.common import coverage, served
 
 
 def _line(*cols: str) -> np.ndarray:
@@ -95,7 +96,25 @@ def test_a_policy_that_re_covers_scores_1_and_one_that_never_does_scores_0():
     for m in s.values():
         m.update(wall_s=1.0, cpu_s=1.0)
     summary = adapt_summary(res)["scenarios"]["loss"]["frozen"]
-    assert set(summary) == set(SUMMARY_KEYS) and summary["recover_rate"] == 0.0
+    assert set(summary) == set(SUMMARY_KEYS + SERVED_KEYS) and summary["recover_rate"] == 0.0
+    # every agent carries the one kind: served coverage is coverage here
+    assert s["expert"]["recover_served_rate"] == 1.0 and s["frozen"]["recover_served_rate"] == 0.0
+    assert "| 0.00 (never) |" in table
+
+
+def test_served_coverage_needs_an_agent_with_a_kind_the_consumer_requires():
+    cfg = EnvConfig(n_agents=2, n_consumers=2, n_kinds=2, modes=(1, 1), kinds_per_consumer=1)
+    env = ResourceEnv(cfg, batch_size=1, seed=0)
+    env.reset(seed=0)
+    with torch.no_grad():
+        env.consumer_pos[0] = torch.tensor([[0.0, 0.0], [0.8, 0.8]])
+        env.demand0[0] = torch.tensor([[0.5, 0.0], [0.0, 0.5]])
+        env.pos[0] = torch.tensor([[0.0, 0.0], [0.8, 0.8]])  # one agent at each consumer
+        env.supply[0] = torch.tensor([[0.0, 0.0], [0.0, 0.3]])  # agent 0 carries nothing
+    needs, covered = coverage(env)
+    assert covered[0].tolist() == [True, True]
+    assert served(env)[0].tolist() == [False, True]
+    assert needs[0].tolist() == [True, True]
 
 
 def test_bad_suite_settings_are_refused():

@@ -29,6 +29,11 @@ method's run (``env.event_done``):
   is its mean over the expert's.
 - ``collisions``, ``collisions_after``: colliding pair-steps per episode (all steps / from the
   event on).
+- ``recover_served_rate``, ``recover_served_median_s``: the same re-cover test with a consumer
+  fine only when the agent inside carries a kind it still requires (``common.served``), against
+  the expert's served timeline: the expert meets Eq. QP's one-agent-per-consumer constraint
+  mostly with agents that have nothing the consumer wants (docs/design.md), which the
+  literal ``recover_rate`` counts as a re-cover.
 """
 
 from __future__ import annotations
@@ -52,7 +57,7 @@ from lgtc.env.scenario import Scene, battery_kind_of, discharge_scene, discharge
 from lgtc.eval.metrics import reallocation_time
 from lgtc.eval.policy import load_networks
 from lgtc.eval.rollout import Step, run_episodes
-from lgtc.experiments.common import coverage, write_json
+from lgtc.experiments.common import coverage, served, write_json
 from lgtc.validation import is_int, is_number, requirer
 
 EXPERIMENT = "adapt"
@@ -153,19 +158,21 @@ def collect(
     def reset(env: ResourceEnv) -> None:
         if on_reset is not None:
             on_reset(env)
-        batches.append({"env": env, "fine": [], "rel": [], "pers": [], "rem": [], "coll": []})
+        batches.append({"env": env, "fine": [], "served": [], "rel": [], "pers": [], "rem": [],
+                        "coll": []})  # fmt: skip
 
     def on_step(s: Step) -> None:
         rows, env = batches[-1], s.env
         needs, cov = coverage(env)
         rows["fine"].append((cov | ~needs).cpu().numpy())
+        rows["served"].append((served(env) | ~needs).cpu().numpy())
         rows["rel"].append(s.info["released_at"][..., inst].sum((1, 2)).double().cpu().numpy())
         rows["pers"].append(s.info["delivered_at"][..., ~inst].sum((1, 2)).double().cpu().numpy())
         rows["rem"].append((env.remaining[..., inst]).sum((1, 2)).double().cpu().numpy())
         rows["coll"].append(s.info["collisions"].cpu().numpy())
 
     run_episodes(cfg, policy, episodes, seed, batch_size, on_reset=reset, on_step=on_step)
-    out: dict[str, list] = {k: [] for k in ("fine", "event_step", "event_done", "demand_after", "collisions", "collisions_after")}  # fmt: skip
+    out: dict[str, list] = {k: [] for k in ("fine", "served", "event_step", "event_done", "demand_after", "collisions", "collisions_after")}  # fmt: skip
     for rows in batches:
         env = rows.pop("env")
         r = {k: np.stack(v, axis=1) for k, v in rows.items()}  # [B, T, ...]
@@ -179,6 +186,7 @@ def collect(
         with np.errstate(invalid="ignore", divide="ignore"):
             out["demand_after"].append(met / (open_inst + pers_total))
         out["fine"].append(r["fine"])
+        out["served"].append(r["served"])
         out["event_step"].append(s)
         out["event_done"].append(env.event_done.cpu().numpy())
         out["collisions"].append(r["coll"].sum(1))
@@ -244,6 +252,12 @@ def summarize(runs: dict[str, dict], dt: float, hold: int) -> dict[str, dict]:
             "collisions_after": float(r["collisions_after"][idx].mean()) if len(idx) else None,
             "recover_times_s": times,
         }
+        if "served" in r and "served" in ex:  # the same metrics with served coverage
+            st = [recover_time(r["served"][e], ex["served"][e], int(ex["event_step"][e]), dt,
+                               hold)[0] for e in idx]  # fmt: skip
+            sa = np.array([np.inf if t is None else t for t in st], dtype=np.float64)
+            out[name]["recover_served_rate"] = float(np.isfinite(sa).mean()) if len(idx) else None
+            out[name]["recover_served_median_s"] = _quantile(sa, 0.5)
     return out
 
 

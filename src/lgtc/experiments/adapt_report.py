@@ -16,6 +16,8 @@ SUMMARY_KEYS = (
     "recover_median_s_of_recovered", "uncovered_by_event", "covered_before", "demand_after",
     "demand_after_over_expert", "collisions", "collisions_after", "wall_s", "cpu_s",
 )  # fmt: skip
+#: Keys added after the first results were written (absent from older results.json).
+SERVED_KEYS = ("recover_served_rate", "recover_served_median_s")
 
 
 def _s(t: float | None) -> str:
@@ -31,8 +33,9 @@ def adapt_table(res: dict) -> str:
     """A Markdown table: one row per scenario and method."""
     lines = [
         "| scenario | method | events | re-cover rate | median (s) | p90 (s) | median of re-covered (s) "
-        "| covered before | uncovered by the event | demand after / expert | collisions (after) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| covered before | uncovered by the event | demand after / expert | collisions (after) "
+        "| served re-cover rate (median s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, sc in res["scenarios"].items():
         for label, m in sc["methods"].items():
@@ -42,7 +45,9 @@ def adapt_table(res: dict) -> str:
                 f"{_s(m['recover_median_s_of_recovered'])} | {fmt(m['covered_before'], '.2f')} | "
                 f"{fmt(m['uncovered_by_event'], '.2f')} | "
                 f"{fmt(m['demand_after_over_expert'], '.3f')} | {fmt(m['collisions'], '.1f')} "
-                f"({fmt(m['collisions_after'], '.1f')}) |"
+                f"({fmt(m['collisions_after'], '.1f')}) | "
+                f"{fmt(m.get('recover_served_rate'), '.2f')} "
+                f"({_s(m['recover_served_median_s']) if 'recover_served_rate' in m else '-'}) |"
             )
     return "\n".join(lines) + "\n"
 
@@ -54,7 +59,10 @@ def adapt_summary(res: dict) -> dict:
         "checkpoints": res["checkpoints"],
         "args": res["args"],
         "scenarios": {
-            name: {label: {k: m[k] for k in SUMMARY_KEYS} for label, m in sc["methods"].items()}
+            name: {
+                label: {k: m[k] for k in SUMMARY_KEYS + SERVED_KEYS if k in m}
+                for label, m in sc["methods"].items()
+            }
             for name, sc in res["scenarios"].items()
         },
     }

@@ -74,6 +74,18 @@ def coverage(env: ResourceEnv) -> tuple[torch.Tensor, torch.Tensor]:
     return needs, covered
 
 
+def served(env: ResourceEnv) -> torch.Tensor:
+    """``[B, M]``: an active agent is at the consumer (``coverage``'s rule) *and carries a kind
+    it still requires* (supply left of a kind of ``env.requirement()``): covered by an agent that
+    serves it, not by one parked there with nothing it wants."""
+    dist = pairwise_dist(env.pos, env.consumer_pos)
+    at = at_consumer(dist, env.radius, env.active)  # [B, N, M]
+    carries = env.supply > SATISFIED_TOL  # [B, N, K]
+    wants = env.requirement() > SATISFIED_TOL  # [B, M, K]
+    useful = (carries.unsqueeze(2) & wants.unsqueeze(1)).any(-1)  # [B, N, M]
+    return (at & useful).any(1)
+
+
 @dataclass
 class Trace:
     """What :func:`record` saw in its one environment, one row per step ``k`` (after it)."""
