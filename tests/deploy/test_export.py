@@ -30,6 +30,8 @@ CONFIGS = {
     "lgtc-paper": ModelConfig(encoder="paper"),
     "ippo-paper": ModelConfig(encoder="paper", variant="ippo"),
     "lgtc-relative-U3": ModelConfig(unfolds=3),
+    "lgtc-relative-top2": ModelConfig(consumer_topk=2),  # each agent sees 2 of the 3
+    "ippo-relative-top2": ModelConfig(variant="ippo", consumer_topk=2, gate="soft"),
 }
 
 
@@ -77,7 +79,9 @@ def _scene_obs(pos: torch.Tensor, active: torch.Tensor, radius: float = 1.0) -> 
                o.kind_mode, normalized_adjacency(pos, radius, active), active)  # fmt: skip
 
 
-@pytest.mark.parametrize("name", ["lgtc-relative", "ippo-paper", "lgtc-relative-U3"])
+@pytest.mark.parametrize(
+    "name", ["lgtc-relative", "ippo-paper", "lgtc-relative-U3", "lgtc-relative-top2"]
+)
 def test_disabled_and_isolated_agents(exported, name):
     """A disabled agent sends nothing and outputs 0; an isolated one (J = 0 messages) acts on
     its own data; both as in the team tick."""

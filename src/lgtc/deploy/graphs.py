@@ -36,8 +36,10 @@ import torch
 from torch import nn
 
 from lgtc.env.obs import Obs
+from lgtc.models.graph import gather_rows
 from lgtc.models.lgtc_cell import attention_logits
 from lgtc.models.nets import Encoded, LGTCNet
+from lgtc.models.relative import nearest_consumers
 
 
 def message_dim(net: LGTCNet) -> int:
@@ -116,10 +118,13 @@ class AgentStep(nn.Module):
         act = torch.ones_like(pos[:1]).view(1, 1, 1)
         enc = Encoded(phi, delta, S_loc[:, :1], act, act[..., 0] > 0, p1)
         if cfg.relative:
-            pair, rel, cues = net.pair_enc(p1, supply.view(1, 1, -1), cpos, crad, cdem, mode)
+            k = cfg.consumer_topk  # the agent's consumer view (None: every consumer)
+            view = None if k is None else nearest_consumers(p1, cpos, k)  # [1, 1, k]
+            so = supply.view(1, 1, -1)
+            pair, rel, cues = net.pair_enc(p1, so, cpos, crad, cdem, mode, None, view)
             bias = None if net.prior is None else net.prior(cues).squeeze(-1)
             nbr = None if net.nbr_enc is None else net.nbr_enc(pos_loc, S_loc)[:, :1]
-            enc = enc._replace(pair=pair, rel=rel, bias=bias, nbr=nbr)
+            enc = enc._replace(pair=pair, rel=rel, bias=bias, nbr=nbr, view=view)
         if net.cell is None:
             _, _, y_att = net._ippo_attention(enc)
             return _action(net, net.readout(enc, y_att), self.squash)[0, 0]
@@ -131,7 +136,8 @@ class AgentStep(nn.Module):
         logits = attention_logits(
             torch.tanh(z[..., :G] + (delta + cell.b_x)), keys.transpose(-1, -2), enc.bias
         )
-        f, _, _ = cell.select(logits, cell.gate_of(phi))  # [1, 1, F]
+        table = cell.gate_of(phi)  # [1, M, F], on the view [1, 1, k, F] if any
+        f, _, _ = cell.select(logits, table if enc.view is None else gather_rows(table, enc.view))
         x_next = cell.advance(z, f, prm)  # [1, 1, F]
         xi = torch.softmax(logits, dim=-1)
         out = net.readout(enc, [x_next, *net._state_attended(enc, xi)])

@@ -14,9 +14,10 @@ def at_consumer(dist: torch.Tensor, radius: torch.Tensor, active: torch.Tensor) 
     """One-hot ``[B, N, M]`` (bool): the consumer an agent is *at*.
 
     An agent is at ``m`` when ``|p_i - d_m| <= R_m``; where areas overlap, at the nearest one.
-    Disabled agents are at no consumer.
+    Disabled agents are at no consumer. ``radius`` is ``[B, M]``, or ``[B, N, M]`` when each
+    agent's row lists its own consumers (``dist`` then holds those pairs only).
     """
-    inside = dist <= radius.unsqueeze(1)  # [B, N, M]
+    inside = dist <= (radius if radius.dim() == dist.dim() else radius.unsqueeze(1))
     masked = dist.masked_fill(~inside, float("inf"))
     nearest = masked.argmin(dim=-1, keepdim=True)  # [B, N, 1]
     onehot = torch.zeros_like(inside).scatter_(-1, nearest, True)

@@ -105,6 +105,15 @@ class ModelConfig:
     present at it (the env's ``observe_coverage``), and the pair cue ``spare_im``: what agent
     i's persistent supply delivers at m beyond the others there (``relative.PairEncoder``;
     issue 21). False: the encoder of the default recipe."""
+    consumer_topk: int | None = None
+    """'relative' encoder: each agent's consumer view holds at most k consumers, its k nearest
+    (``relative.nearest_consumers``: by ``|d_m - p_i|``, ``min(k, M)`` of them). Its pair
+    features, attention prior, attention Xi, gate selection and attended readout are computed
+    over those k only, so its cost per agent is O(k) instead of O(M); the per-consumer work
+    (Phi, the pooled Delta, the gate table) stays O(M), and what the losses read in consumer
+    space (``Aux.xi``, ``Aux.selected``, the vector value) is scattered back to the global
+    consumer indices (zero outside the view). None: every agent attends to all M consumers,
+    the paper's network (issue 22)."""
 
     def __post_init__(self) -> None:
         pos_ints = (
@@ -128,6 +137,13 @@ class ModelConfig:
             "coverage_features",
             "True or False (True only with encoder='relative')",
             self.coverage_features,
+        )
+        _require(
+            self.consumer_topk is None
+            or (_is_int(self.consumer_topk) and self.consumer_topk >= 1 and self.relative),
+            "consumer_topk",
+            "None or an integer >= 1 (an integer only with encoder='relative')",
+            self.consumer_topk,
         )
         _require(
             isinstance(self.neighbor_scales, tuple)

@@ -51,6 +51,8 @@ import torch
 import torch.nn.functional as F_
 from torch import nn
 
+from lgtc.models.graph import gather_rows
+
 #: ``LGTCCell.gate`` modes: the paper's hard selection, or the attention-weighted mix.
 GATES = ("argmax", "soft")
 
@@ -85,12 +87,14 @@ class CellOutput(NamedTuple):
     x: torch.Tensor
     """[B, N, F] next state."""
     xi: torch.Tensor | None
-    """[B, N, M] attention of the last unfold (evaluated at the state before that unfold);
+    """[B, N, M] attention of the last unfold (evaluated at the state before that unfold),
+    ``[B, N, k]`` over each agent's consumer view when ``forward`` has ``consumer_view``;
     None from an intermediate ``unfold`` (``want_xi=False``)."""
     f: torch.Tensor
     """[B, N, F] gate of the last unfold."""
     selected: torch.Tensor
-    """[B, N] long, consumer selected by each agent in the last unfold."""
+    """[B, N] long, consumer selected by each agent in the last unfold (a global consumer
+    index after ``forward``, with or without a consumer view)."""
 
 
 class LGTCCell(nn.Module):
@@ -166,11 +170,19 @@ class LGTCCell(nn.Module):
         ``'argmax'``: ``f_i = table[argmax_m logits_im]`` (no gradient to the logits; an input
         reaches the state only when the selection flips). ``'soft'``: ``f_i = sum_m Xi_im
         table_m``, a convex mix of non-negative rows, so ``f >= 0`` and every property of the
-        module docstring holds unchanged."""
+        module docstring holds unchanged. A per-agent table ``[B, N, k, F]`` (the rows of each
+        agent's consumer view) goes with logits ``[B, N, k]``; the selection is then the
+        position in the view."""
         sel = logits.argmax(dim=-1)
+        per_agent = gate_table.dim() == 4
         if self.gate_mode == "soft":
             xi = torch.softmax(logits, dim=-1)
+            if per_agent:
+                return torch.matmul(xi.unsqueeze(-2), gate_table).squeeze(-2), sel, xi
             return torch.bmm(xi, gate_table), sel, xi
+        if per_agent:
+            idx = sel[..., None, None].expand(-1, -1, 1, self.F)
+            return torch.gather(gate_table, 2, idx).squeeze(2), sel, None
         f = torch.gather(gate_table, 1, sel.unsqueeze(-1).expand(-1, -1, self.F))
         return f, sel, None
 
@@ -232,7 +244,8 @@ class LGTCCell(nn.Module):
             delta_bx: ``[B, N, G]``, ``Delta + b_x``.
             phi_t: ``[B, G, M]``, ``Phi^T`` (the paper), or per-agent keys ``[B, N, G, M]``
                 (the agent-relative pair features ``P_i^T``, ``lgtc.models.relative``).
-            gate_table: ``[B, M, F]``, ``relu(W Phi_m + b)`` for every consumer.
+            gate_table: ``[B, M, F]``, ``relu(W Phi_m + b)`` for every consumer (or its rows
+                on each agent's consumer view, ``[B, N, k, F]``: see ``select``).
             p: ``derived()``.
             want_xi: compute the softmax (only the last unfold's is returned).
             logit_bias: ``[B, N, M]`` added to the attention logits (the relative encoder's
@@ -258,6 +271,7 @@ class LGTCCell(nn.Module):
         params: CellParams | None = None,
         keys: torch.Tensor | None = None,
         logit_bias: torch.Tensor | None = None,
+        consumer_view: torch.Tensor | None = None,
     ) -> CellOutput:
         """One environment step: U unfolds from ``x``.
 
@@ -269,20 +283,30 @@ class LGTCCell(nn.Module):
             params: ``derived()`` if the caller already has it (e.g. once per sequence).
             keys: ``[B, N, M, G]`` per-agent attention keys (None: ``phi``, the paper's).
             logit_bias: ``[B, N, M]`` added to the attention logits, or None.
+            consumer_view: ``[B, N, k]`` consumer indices (``ModelConfig.consumer_topk``):
+                ``keys`` and ``logit_bias`` are then ``[B, N, k, G]`` and ``[B, N, k]``, over
+                agent i's view; the gate table is computed per consumer and gathered on it.
 
         Returns:
-            ``CellOutput`` with the state after U unfolds and the last unfold's Xi, f, selection.
+            ``CellOutput`` with the state after U unfolds and the last unfold's Xi (over the
+            view if any), f, selection (global consumer indices).
         """
         p = self.derived() if params is None else params
         delta_bx = delta + self.b_x
         phi_t = (phi if keys is None else keys).transpose(-1, -2)
         gate_table = self.gate_of(phi)
+        if consumer_view is not None:
+            gate_table = gather_rows(gate_table, consumer_view)  # [B, N, k, F]
         out = None
         for u in range(self.unfolds):
             last = u == self.unfolds - 1
             out = self.unfold(x, S, delta_bx, phi_t, gate_table, p, last, logit_bias)
             x = out.x
         assert out is not None
+        if consumer_view is not None:  # the position in the view -> the consumer's index
+            out = out._replace(
+                selected=consumer_view.gather(-1, out.selected.unsqueeze(-1))[..., 0]
+            )
         return out
 
     # ----- the ODE with an exogenous gate (Theorems 1-2, tests) ------------------------------

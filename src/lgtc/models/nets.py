@@ -48,6 +48,9 @@ from lgtc.models.relative import (
     FlatAgentEncoder,
     NeighborEncoder,
     PairEncoder,
+    gather_consumers,
+    nearest_consumers,
+    scatter_consumers,
 )
 
 HEADS = ("policy", "value", "vector_value", "soft_q")
@@ -119,9 +122,10 @@ class Aux(NamedTuple):
     """Diagnostics of one step: what the agents attended to and the quantities of Pi."""
 
     xi: torch.Tensor
-    """[B, N, M] attention Xi (last unfold)."""
+    """[B, N, M] attention Xi (last unfold); with ``ModelConfig.consumer_topk`` a
+    distribution on agent i's k consumers, 0 on the others."""
     selected: torch.Tensor
-    """[B, N] long, argmax_m Xi_i (the consumer driving agent i's gate)."""
+    """[B, N] long, argmax_m Xi_i (the consumer driving agent i's gate; a global index)."""
     f: torch.Tensor | None
     """[B, N, F] gate of the last unfold ('lgtc'), None for 'ippo'."""
     S: torch.Tensor
@@ -146,6 +150,8 @@ class Encoded(NamedTuple):
     rel: torch.Tensor | None = None  # [B, N, M, n] d_m - p_i
     bias: torch.Tensor | None = None  # [B, N, M] attention prior
     nbr: torch.Tensor | None = None  # [B, N, Gn] neighbour features
+    view: torch.Tensor | None = None  # [B, N, k] consumer view (consumer_topk): pair, rel,
+    # bias then hold k in place of M
 
     def time_slice(self, T: int, B: int, t: int) -> Encoded:
         """Step ``t`` of a flattened ``[T*B, ...]`` encoding (the cell's per-step inputs)."""
@@ -324,13 +330,21 @@ class LGTCNet(nn.Module):
         cov = None
         if obs.consumer_demand0 is not None and obs.consumer_supply is not None:
             cov = (obs.consumer_demand0, obs.consumer_supply, active)
+        k = self.cfg.consumer_topk
+        view = None if k is None else nearest_consumers(obs.agent_pos, obs.consumer_pos, k)
         pair, rel, cues = self.pair_enc(
             obs.agent_pos, obs.agent_supply, obs.consumer_pos, obs.consumer_radius,
-            obs.consumer_demand, mode, cov,
+            obs.consumer_demand, mode, cov, view,
         )  # fmt: skip
         bias = None if self.prior is None else self.prior(cues).squeeze(-1)  # [B, N, M]
         nbr = None if self.nbr_enc is None else self.nbr_enc(obs.agent_pos, graph)
-        return enc._replace(pair=pair, rel=rel, bias=bias, nbr=nbr)
+        return enc._replace(pair=pair, rel=rel, bias=bias, nbr=nbr, view=view)
+
+    @staticmethod
+    def consumer_space(enc: Encoded, xi: torch.Tensor) -> torch.Tensor:
+        """Attention ``xi`` as ``[.., N, M]`` on the global consumer indices (it is already
+        unless ``enc`` has a consumer view ``[.., N, k]``: then scattered, 0 off the view)."""
+        return scatter_consumers(xi, enc.view, enc.phi.shape[1])
 
     def attended(self, enc: Encoded, xi: torch.Tensor) -> list[torch.Tensor]:
         """The relative encoder's attended features ``[Xi P, Xi (d - p), Nb]`` (``xi [B, N, M]``)."""
@@ -339,12 +353,18 @@ class LGTCNet(nn.Module):
         return out if enc.nbr is None else [*out, enc.nbr]
 
     def _ippo_attention(self, enc: Encoded) -> tuple[torch.Tensor, torch.Tensor, list]:
+        """``(Xi [B, N, M], selection [B, N], attended features)`` of the 'ippo' variant
+        (Xi and the selection on the global consumer indices)."""
         keys = enc.phi if enc.pair is None else enc.pair
         logits = attention_logits(
             torch.tanh(enc.delta + self.b_x), keys.transpose(-1, -2), enc.bias
         )
         xi = torch.softmax(logits, dim=-1)
         sel = logits.argmax(dim=-1)
+        if enc.view is not None:  # over the consumer view: back to the global indices
+            y_att = self.attended(enc, xi)
+            sel = enc.view.gather(-1, sel.unsqueeze(-1)).squeeze(-1)
+            return self.consumer_space(enc, xi), sel, y_att
         if enc.pair is not None:
             return xi, sel, self.attended(enc, xi)
         G = self.cfg.feat_dim
@@ -373,6 +393,12 @@ class LGTCNet(nn.Module):
             return self.value(h).squeeze(-1) * enc.act.squeeze(-1)
         if self.head == "soft_q":
             return self.out(h).squeeze(-1) * enc.act.squeeze(-1)
+        if enc.view is not None:  # the values on each agent's consumer view, 0 off it
+            z = self.pair_agent(h).unsqueeze(-2) + gather_consumers(
+                self.pair_consumer(enc.phi), enc.view
+            )  # [B, N, k, hv]
+            v = self.pair_out(torch.tanh(z)).squeeze(-1) * enc.act
+            return self.consumer_space(enc, v)
         z = self.pair_agent(h).unsqueeze(-2) + self.pair_consumer(enc.phi).unsqueeze(-3)
         return self.pair_out(torch.tanh(z)).squeeze(-1) * enc.act  # [B, N, M]
 
@@ -403,10 +429,10 @@ class LGTCNet(nn.Module):
             xi, sel, y_att = self._ippo_attention(enc)
             out = self.readout(enc, y_att)
             return out, x, Aux(xi, sel, None, enc.S, enc.active)
-        c = self.cell(x, enc.S, enc.delta, enc.phi, None, enc.pair, enc.bias)
+        c = self.cell(x, enc.S, enc.delta, enc.phi, None, enc.pair, enc.bias, enc.view)
         x_next = c.x * enc.act
         out = self.readout(enc, [x_next, *self._state_attended(enc, c.xi)])
-        return out, x_next, Aux(c.xi, c.selected, c.f, enc.S, enc.active)
+        return out, x_next, Aux(self.consumer_space(enc, c.xi), c.selected, c.f, enc.S, enc.active)
 
     def _state_attended(self, enc: Encoded, xi: torch.Tensor) -> list[torch.Tensor]:
         """What the 'lgtc' readout takes through the attention: ``Xi Phi`` (paper) or
@@ -443,7 +469,7 @@ class LGTCNet(nn.Module):
             if reset is not None:
                 x = x.masked_fill(reset[t].view(B, 1, 1), 0.0)
             e = enc.time_slice(T, B, t)
-            c = self.cell(x, e.S, e.delta, e.phi, params, e.pair, e.bias)
+            c = self.cell(x, e.S, e.delta, e.phi, params, e.pair, e.bias, e.view)
             x = c.x * e.act
             xs.append(x)
             xis.append(c.xi)
@@ -451,6 +477,7 @@ class LGTCNet(nn.Module):
             sels.append(c.selected)
         x_all, xi_all = torch.cat(xs), torch.cat(xis)
         out = self.readout(enc, [x_all, *self._state_attended(enc, xi_all)])
+        xi_all = self.consumer_space(enc, xi_all)
         aux = Aux(xi_all, torch.cat(sels), torch.cat(fs), enc.S, enc.active)
         return _unflat(out, T, B), x, _unflat(aux, T, B)
 

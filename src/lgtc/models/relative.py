@@ -22,6 +22,9 @@ consumers, so the features are equivariant to permutations of agents and of cons
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from functools import partial
+
 import torch
 from torch import nn
 
@@ -78,14 +81,20 @@ class PairEncoder(nn.Module):
         consumer_demand: torch.Tensor,
         kind_mode: torch.Tensor,
         coverage: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
+        view: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``[B,N,n], [B,N,K], [B,M,n], [B,M], [B,M,K], [K]`` and, with ``coverage``,
         ``(de0 [B,M,K], sp [B,M,K], active [B,N])`` -> ``(P [B, N, M, G],
-        rel [B, N, M, n] = d_m - p_i, cues [B, N, M, PRIOR_CUES (+ COVERAGE_CUES)])``."""
-        rel = consumer_pos.unsqueeze(1) - agent_pos.unsqueeze(2)  # [B, N, M, n]
+        rel [B, N, M, n] = d_m - p_i, cues [B, N, M, PRIOR_CUES (+ COVERAGE_CUES)])``.
+
+        ``view [B, N, k]`` (``ModelConfig.consumer_topk``): the pairs of agent i and the
+        consumers ``view[b, i]`` only, so every output has ``k`` in place of ``M`` (the
+        consumer part of the first layer is still evaluated once per consumer)."""
+        per = viewer(view)  # [B, M, ...] -> [B, 1, M, ...] or [B, N, k, ...]
+        rel = per(consumer_pos) - agent_pos.unsqueeze(2)  # [B, N, M, n]
         dist = torch.linalg.vector_norm(rel, dim=-1, keepdim=True)  # [B, N, M, 1]
-        R = consumer_radius.unsqueeze(1).unsqueeze(-1).expand_as(dist)  # [B, N, M, 1]
-        q = torch.minimum(agent_supply.unsqueeze(2), consumer_demand.unsqueeze(1))  # [B,N,M,K]
+        R = per(consumer_radius).unsqueeze(-1).expand_as(dist)  # [B, N, M, 1]
+        q = torch.minimum(agent_supply.unsqueeze(2), per(consumer_demand))  # [B,N,M,K]
         mode = kind_mode.to(consumer_demand.dtype).expand_as(consumer_demand)  # [B, M, K]
         pair, cons = [rel, dist, dist - R, R, q], [consumer_demand, mode]
         if self.coverage:
@@ -96,17 +105,53 @@ class PairEncoder(nn.Module):
                 )
             demand0, present, active = coverage
             spare = spare_delivery(agent_supply, dist.squeeze(-1), consumer_radius, active,
-                                   demand0, present, mode[:, :1])  # fmt: skip
+                                   demand0, present, mode[:, :1], view)  # fmt: skip
             pair, cons = [*pair, spare], [*cons, demand0, present]
         h = self.pair_in(torch.cat(pair, dim=-1))  # [B, N, M, H]
         h = h + self.agent_in(agent_supply).unsqueeze(2)
-        h = h + self.consumer_in(torch.cat(cons, -1)).unsqueeze(1)
+        h = h + per(self.consumer_in(torch.cat(cons, -1)))
         P = self.out(torch.relu(h))  # [B, N, M, G]
         match = (q > 0).any(-1, keepdim=True).to(P.dtype)  # i carries a kind m still wants
         cues = [match, q.sum(-1, keepdim=True), dist, (dist <= R).to(P.dtype)]
         if self.coverage:
             cues += [(spare > 0).any(-1, keepdim=True).to(P.dtype), spare.sum(-1, keepdim=True)]
         return P, rel, torch.cat(cues, -1)
+
+
+def _broadcast(t: torch.Tensor) -> torch.Tensor:
+    """A consumer tensor ``[B, M, ...]`` as seen by every agent: ``[B, 1, M, ...]``."""
+    return t.unsqueeze(1)
+
+
+def viewer(view: torch.Tensor | None) -> Callable[[torch.Tensor], torch.Tensor]:
+    """How the agents see a consumer tensor ``[B, M, ...]``: all of it (``view`` None,
+    ``[B, 1, M, ...]``) or on their views ``[B, N, k]`` (``[B, N, k, ...]``)."""
+    return _broadcast if view is None else partial(gather_consumers, view=view)
+
+
+def gather_consumers(t: torch.Tensor, view: torch.Tensor) -> torch.Tensor:
+    """A consumer tensor ``t [B, M, ...]`` on each agent's view ``view [B, N, k]`` (consumer
+    indices) -> ``[B, N, k, ...]``: entry ``(b, i, c)`` is ``t[b, view[b, i, c]]``."""
+    B, M = t.shape[:2]
+    flat = gather_rows(t.reshape(B, M, -1), view)  # [B, N, k, prod(...)]
+    return flat.reshape(*view.shape, *t.shape[2:])
+
+
+def nearest_consumers(agent_pos: torch.Tensor, consumer_pos: torch.Tensor, k: int) -> torch.Tensor:
+    """Each agent's consumer view: the indices ``[B, N, min(k, M)]`` of its ``k`` nearest
+    consumers by ``|d_m - p_i|``, nearest first (``ModelConfig.consumer_topk``). What agent i
+    computes it from is its own position and the consumers' (which it observes)."""
+    d2 = (consumer_pos.unsqueeze(1) - agent_pos.unsqueeze(2)).square().sum(-1)  # [B, N, M]
+    return d2.topk(min(k, d2.shape[-1]), dim=-1, largest=False, sorted=True).indices
+
+
+def scatter_consumers(x: torch.Tensor, view: torch.Tensor | None, M: int) -> torch.Tensor:
+    """Values on each agent's view ``x [..., N, k]`` back to the global consumer indices,
+    ``[..., N, M]`` (0 outside the view); ``x`` itself where ``view`` is None (the full
+    network). Differentiable in ``x``."""
+    if view is None:
+        return x
+    return x.new_zeros(*x.shape[:-1], M).scatter(-1, view, x)
 
 
 def spare_delivery(
@@ -117,16 +162,20 @@ def spare_delivery(
     demand0: torch.Tensor,
     present: torch.Tensor,
     pers: torch.Tensor,
+    view: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """``spare_im = min(so_i, (de0_m - (sp_m - at_im so_i))^+)`` on persistent kinds (0 on the
     others), ``[B, N, M, K]``, from ``so [B,N,K]``, ``|p_i - d_m| [B,N,M]``, ``R [B,M]``,
     ``active [B,N]``, ``de0, sp [B,M,K]`` and ``pers [B|1, 1, K]`` (1 on persistent kinds).
     ``at_im`` is the env's rule (``lgtc.env.delivery.at_consumer``), which agent i evaluates
-    from its own position and the consumers' areas."""
-    at = at_consumer(dist, radius, active).unsqueeze(-1).to(supply.dtype)  # [B, N, M, 1]
+    from its own position and the consumers' areas. With ``view [B, N, k]`` (the agents'
+    consumer views) ``dist`` is ``[B, N, k]`` and so is the result's third dim."""
+    per = viewer(view)
+    R = radius if view is None else per(radius)  # at_consumer broadcasts [B, M] itself
+    at = at_consumer(dist, R, active).unsqueeze(-1).to(supply.dtype)  # [B, N, M, 1]
     so = (supply * pers).unsqueeze(2)  # [B, N, 1, K]
-    others = present.unsqueeze(1) - at * so  # [B, N, M, K] supply at m without i's
-    need = ((demand0 * pers).unsqueeze(1) - others).clamp_min(0.0)
+    others = per(present) - at * so  # [B, N, M, K] supply at m without i's
+    need = (per(demand0 * pers) - others).clamp_min(0.0)
     return torch.minimum(so, need)
 
 
