@@ -25,7 +25,13 @@ env's agent-steps per second at N = 10, B = 1024 with random actions (as
 ``docs/results/scale.png``; the last line printed is the JSON's ``targets``.
 
     python benchmarks/scale.py [--sizes 10 40 100 300 1000 3000] [--reps 10] [--device auto]
-        [--max-neighbors K] [--out docs/results/scale.json]
+        [--max-neighbors K] [--consumer-topk K] [--delivery auto|dense|sparse]
+        [--out docs/results/scale.json]
+
+``--consumer-topk K`` runs the checkpoint's parameters with ``ModelConfig.consumer_topk = K``
+(each agent attends to its K nearest consumers; the same parameters, another network: its
+actions differ from the checkpoint's own); ``--delivery`` sets ``ResourceEnv.delivery`` (the
+step's dense or per-agent delivery and collision penalty; 'auto' by default, as everywhere).
 """
 
 from __future__ import annotations
@@ -43,7 +49,8 @@ import torch
 
 from lgtc.control.expert import Expert
 from lgtc.env import EnvConfig, ResourceEnv
-from lgtc.eval.policy import policy_from_checkpoint
+from lgtc.eval.policy import NetPolicy, policy_from_checkpoint
+from lgtc.models import LGTCNet
 from lgtc.models.graph import Neighbors, graph_view, mask_support
 
 CKPT = "docs/results/checkpoints/lgtc-ippo-guided-s2"
@@ -113,6 +120,7 @@ def one_size(N: int, base: EnvConfig, policy, args, device: torch.device) -> dic
     """The figures of one team size (see the module doc)."""
     cfg = replace(base, n_agents=N, n_consumers=max(1, N // 4))
     env = ResourceEnv(cfg, batch_size=1, seed=0, device=device)
+    env.delivery = args.delivery
     t, c = time.perf_counter(), time.process_time()
     env.reset(seed=1)
     row = {"N": N, "M": cfg.n_consumers, "reset_s": time.perf_counter() - t}
@@ -121,6 +129,7 @@ def one_size(N: int, base: EnvConfig, policy, args, device: torch.device) -> dic
     obs = env.observe()
     graph = graph_view(mask_support(obs.S, obs.active), policy.net.graph_mode)
     row["graph"] = "sparse" if isinstance(graph, Neighbors) else "dense"
+    row["delivery"] = "sparse" if env._sparse() else "dense"
     row["mean_degree"] = float((obs.S > 0).sum(-1).float().mean())
     state = {"obs": obs}
     with torch.inference_mode():
@@ -220,6 +229,9 @@ def main() -> None:
     ap.add_argument("--expert-max", type=int, default=1000, help="largest N for the expert")
     ap.add_argument("--expert-budget", type=float, default=20.0, help="seconds per expert tick")
     ap.add_argument("--max-neighbors", type=int, default=None, help="EnvConfig.comm_max_neighbors")
+    ap.add_argument("--consumer-topk", type=int, default=None, help="ModelConfig.consumer_topk")
+    ap.add_argument("--delivery", choices=("auto", "dense", "sparse"), default="auto",
+                    help="ResourceEnv.delivery")  # fmt: skip
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu")
     ap.add_argument("--rate-seconds", type=float, default=3.0)
@@ -229,6 +241,10 @@ def main() -> None:
     auto = "cuda" if torch.cuda.is_available() else "cpu"
     device = torch.device(auto if args.device == "auto" else args.device)
     policy, cfg = policy_from_checkpoint(CKPT)
+    if args.consumer_topk is not None:  # the same parameters on each agent's k nearest
+        net = LGTCNet(replace(policy.net.cfg, consumer_topk=args.consumer_topk), "policy")
+        net.load_state_dict(policy.net.state_dict())
+        policy = NetPolicy(net, squash=policy.squash)
     policy.net.to(device)
     base = replace(cfg.env, assign_solver="auto", comm_max_neighbors=args.max_neighbors)
     ResourceEnv(replace(base, n_agents=60, n_consumers=15), device=device)  # load kernels
@@ -239,7 +255,9 @@ def main() -> None:
     rate = env_rate(1024, args.rate_seconds, device)
     out = {
         "device": str(device), "torch_threads": args.threads, "checkpoint": CKPT,
-        "comm_max_neighbors": args.max_neighbors, "rows": rows, "targets": targets(rows, rate),
+        "comm_max_neighbors": args.max_neighbors, "consumer_topk": args.consumer_topk,
+        "delivery": args.delivery, "loadavg_at_end": os.getloadavg(),
+        "rows": rows, "targets": targets(rows, rate),
     }  # fmt: skip
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -34,11 +35,13 @@ def configs(draw):
     )
 
 
+@pytest.mark.parametrize("delivery", ["dense", "sparse"])  # ResourceEnv.delivery (issue 22)
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(cfg=configs(), seed=st.integers(0, 2**31 - 1))
-def test_conservation_and_invariants(cfg: EnvConfig, seed: int):
+def test_conservation_and_invariants(cfg: EnvConfig, seed: int, delivery: str):
     B = 4
     env = ResourceEnv(cfg, batch_size=B, dtype=torch.float64, seed=seed)
+    env.delivery = delivery
     inst = torch.tensor([m == 0 for m in cfg.kind_modes])
     pers = ~inst
     gen = torch.Generator().manual_seed(seed)

@@ -21,7 +21,13 @@ from typing import Any
 import torch
 
 from lgtc.env.config import PERSISTENT, EnvConfig
-from lgtc.env.delivery import at_consumer, ordered_release
+from lgtc.env.delivery import (
+    at_consumer,
+    consumer_index,
+    ordered_release,
+    ordered_release_at,
+    per_consumer,
+)
 from lgtc.env.events import (
     EVENT_STATE,
     alloc_events,
@@ -31,10 +37,16 @@ from lgtc.env.events import (
 )
 from lgtc.env.graph import pairwise_dist, support_matrix
 from lgtc.env.obs import Obs
-from lgtc.env.rewards import SATISFIED_TOL, TERMS, Transition, reward_terms
+from lgtc.env.rewards import SATISFIED_TOL, TERMS, ClosePairs, Transition, reward_terms
 from lgtc.env.scenario import Scene, sample_scene
 from lgtc.env.targets import nearest_wanting
 from lgtc.validation import resolve_device
+
+#: ``ResourceEnv.delivery`` modes: how a step evaluates the delivery and the collisions.
+DELIVERY_MODES = ("auto", "dense", "sparse")
+#: 'auto' takes the per-agent ('sparse') form from this many agents (``benchmarks/scale.py``:
+#: the dense form is faster below, where its [B, N, M, K] tensors are small).
+SPARSE_DELIVERY_MIN_AGENTS = 256
 
 #: A policy: ``(env, obs) -> actions [B, N, n]`` (the trained network, the expert, the
 #: heuristic, a safety-filtered policy). The environment is passed for policies that use
@@ -93,6 +105,13 @@ class ResourceEnv:
         self._inst = 1.0 - self._pers
         N = self.cfg.n_agents
         self._upper = torch.ones(N, N, dtype=torch.bool, device=self.device).triu(1)  # i < j
+        #: how ``step`` evaluates the delivery and the collision penalty: 'dense' ([B, N, M, K]
+        #: offers, [B, N, N] penalties), 'sparse' (each agent's consumer index and [B, N, K]
+        #: quantities, the pairs closer than ``collision_eps``) or 'auto' (sparse from
+        #: ``SPARSE_DELIVERY_MIN_AGENTS``). The same values (bit for bit where a quantity has at
+        #: most two terms, else to rounding; tests/env/test_sparse_step.py), a choice of speed
+        #: that is not in the config.
+        self.delivery = "auto"
         self._alloc()
         self.reset(seed=seed)
 
@@ -251,20 +270,65 @@ class ResourceEnv:
         self, at: torch.Tensor, supply: torch.Tensor, idx: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Outstanding demand ``[b, M, K]`` and persistent delivery ``[b, N, M, K]`` for all
-        environments, or for ``idx`` (``at`` and ``supply`` then hold those rows only)."""
+        environments, or for ``idx`` (``at`` and ``supply`` then hold those rows only); with
+        ``at`` a consumer index ``[b, N]`` (the 'sparse' form) the delivery is ``[b, N, K]``."""
         de0 = self.demand0 if idx is None else self.demand0[idx]
         rem = self.remaining if idx is None else self.remaining[idx]
-        offer = at.unsqueeze(-1).to(self.dtype) * (supply * self._pers).unsqueeze(2)
-        deliv = ordered_release(offer, de0 * self._pers)  # [b, N, M, K]
-        out = rem * self._inst + (de0 * self._pers - deliv.sum(1)).clamp_min(0.0)
+        deliv = self._release(at, supply * self._pers, de0 * self._pers)
+        got = self._per_consumer(at, deliv)
+        out = rem * self._inst + (de0 * self._pers - got).clamp_min(0.0)
         return out, deliv
+
+    # ----- the delivery in either form (``delivery``): ``at`` is at_consumer's one-hot
+    # [b, N, M] (dense) or consumer_index's [b, N] (sparse), and quantities [b, N, M, K] or
+    # [b, N, K] accordingly
+    def _sparse(self) -> bool:
+        """Whether ``step`` takes the per-agent form (``delivery``)."""
+        if self.delivery not in DELIVERY_MODES:
+            raise ValueError(
+                f"delivery={self.delivery!r} is invalid: accepted values are {DELIVERY_MODES}"
+            )
+        if self.delivery == "auto":
+            return self.cfg.n_agents >= SPARSE_DELIVERY_MIN_AGENTS
+        return self.delivery == "sparse"
+
+    def _at(self, dist: torch.Tensor) -> torch.Tensor:
+        if self._sparse():
+            return consumer_index(dist, self.radius, self.active)
+        return at_consumer(dist, self.radius, self.active)
+
+    def _release(self, at: torch.Tensor, supply: torch.Tensor, need: torch.Tensor) -> torch.Tensor:
+        """``ordered_release`` of the agents' ``supply [b, N, K]`` at their consumers."""
+        if at.dim() == 2:
+            return ordered_release_at(at, supply, need)
+        return ordered_release(at.unsqueeze(-1).to(self.dtype) * supply.unsqueeze(2), need)
+
+    def _per_consumer(self, at: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """What the consumers receive, ``[b, M, K]``."""
+        return per_consumer(at, x, self.cfg.n_consumers) if at.dim() == 2 else x.sum(1)
+
+    @staticmethod
+    def _per_agent(at: torch.Tensor, x: torch.Tensor, kinds: bool = True) -> torch.Tensor:
+        """What each agent gives, ``[b, N, K]`` (``[b, N]`` summed over kinds if not ``kinds``)."""
+        if at.dim() == 2:
+            return x if kinds else x.sum(-1)
+        return x.sum(2) if kinds else x.sum((2, 3))
+
+    def _contribute(self, at: torch.Tensor, q: torch.Tensor) -> None:
+        """``contributed [B, N, M, K] |= q > 0`` (only the agents' own consumers in 'sparse')."""
+        if at.dim() == 3:
+            self.contributed = self.contributed | (q > 0)
+            return
+        b, i = (at >= 0).nonzero(as_tuple=True)
+        m = at[b, i]
+        self.contributed[b, i, m] = self.contributed[b, i, m] | (q[b, i] > 0)
 
     def requirement(self) -> torch.Tensor:
         """Demand that Eq. QP allocates ``[B, M, K]``: open instantaneous demand, and the full
         persistent demand (an agent must stay to serve it)."""
         return self.remaining * self._inst + self.demand0 * self._pers
 
-    def _reassign(self, idx: torch.Tensor) -> None:
+    def _reassign(self, idx: torch.Tensor, dist: torch.Tensor | None = None) -> None:
         """Recompute the optimal assignment (Eq. QP) for environments ``idx``; where a
         consumer has yet to appear (a pending ``demand`` event, ``lgtc.env.events``) Eq. QP is
         solved without it, since its one-agent-per-consumer constraint would park an agent there."""
@@ -273,15 +337,19 @@ class ResourceEnv:
         hidden = hidden_consumers(self, idx)  # [n] the consumer yet to appear, -1: none
         for sel in (hidden < 0, hidden >= 0):
             if bool(sel.any()):
-                self._solve_assignment(idx[sel], hidden[sel])
+                self._solve_assignment(
+                    idx[sel], hidden[sel], None if dist is None else dist[idx[sel]]
+                )
 
-    def _solve_assignment(self, idx: torch.Tensor, hidden: torch.Tensor) -> None:
+    def _solve_assignment(
+        self, idx: torch.Tensor, hidden: torch.Tensor, dist: torch.Tensor | None = None
+    ) -> None:
         """Eq. QP for environments ``idx``, all without consumer ``hidden [n]`` or all with
-        every consumer (``hidden`` -1)."""
+        every consumer (``hidden`` -1); ``dist`` their current ``_dist(idx)`` if known."""
         from lgtc.assign import solve_assignment
 
         req = self.requirement()[idx].clamp_min(self.cfg.assign_demand_floor)  # see the field
-        dist = self._dist(idx)  # [n, N, M]
+        dist = self._dist(idx) if dist is None else dist  # [n, N, M]
         # mid-episode ("bounded" only): improve the current assignment, in the event time limit
         start = torch.where(self.steps[idx, None] > 0, self.assignment[idx], -1).cpu()
         cols = None
@@ -399,17 +467,16 @@ class ResourceEnv:
         self.pos = pos
 
         dist = self._dist()  # [B, N, M]
-        at = at_consumer(dist, self.radius, self.active)  # [B, N, M]
+        at = self._at(dist)  # [B, N, M] one-hot, or [B, N] consumer index ('sparse')
         outstanding_prev = self.outstanding
         required = (self.requirement() > SATISFIED_TOL).any(-1)  # [B, M]
 
         # Instantaneous kinds: delivered in full on arrival, in agent-index order.
-        offer = at.unsqueeze(-1).to(self.dtype) * (self.supply * self._inst).unsqueeze(2)
-        q = ordered_release(offer, self.remaining * self._inst)  # [B, N, M, K]
+        q = self._release(at, self.supply * self._inst, self.remaining * self._inst)
         rem_prev = self.remaining
-        self.remaining = (self.remaining - q.sum(1)).clamp_min(0.0)
-        self.supply = self.supply - q.sum(2)
-        self.contributed = self.contributed | (q > 0)
+        self.remaining = (self.remaining - self._per_consumer(at, q)).clamp_min(0.0)
+        self.supply = self.supply - self._per_agent(at, q)
+        self._contribute(at, q)
         completed = (
             (rem_prev > SATISFIED_TOL) & (self.remaining <= SATISFIED_TOL) & (self._inst > 0)
         )
@@ -418,11 +485,12 @@ class ResourceEnv:
         self.outstanding, deliv = self._outstanding(at, self.supply)
         # ...except in the discharging variant, where a delivering supply decays.
         if c.discharging and c.discharge_rate > 0:
-            decay = c.discharge_rate * c.dt * (deliv.sum(2) > 0).to(self.dtype)
+            decay = c.discharge_rate * c.dt * (self._per_agent(at, deliv) > 0).to(self.dtype)
             self.supply = (self.supply - decay * self._pers).clamp_min(0.0)
             newly_disabled = newly_disabled | self._disable_empty()  # landed at end of step
 
         pair = pairwise_dist(pos, pos)  # [B, N, N]
+        close = ClosePairs.of(pair, rewarded, c.collision_eps) if at.dim() == 2 else None
         tr = Transition(
             pos_prev=pos_prev,
             pos=pos,
@@ -439,32 +507,32 @@ class ResourceEnv:
             target_pos=self.consumer_pos.gather(1, target.unsqueeze(-1).expand(-1, -1, c.dim)),
             target_radius=self.radius.gather(1, target),
             has_target=has_target,
-            pair_dist=pair,
+            pair_dist=pair if close is None else close,
             active=rewarded,
+            consumer=at if at.dim() == 2 else None,
         )
         terms = reward_terms(tr, c.reward, c.collision_eps)
-        self.pers_delivered = deliv.sum((2, 3))
+        self.pers_delivered = self._per_agent(at, deliv, kinds=False)
         reward = torch.stack([terms[k] for k in TERMS]).sum(0)
 
-        both = self.active.unsqueeze(2) & self.active.unsqueeze(1)
-        n_coll = ((pair < c.collision_eps) & both & self._upper).sum((1, 2))  # [B] pairs i < j
+        n_coll = self._collisions(pair, close)
         self.collisions += n_coll
-        self.pers_met_sum += deliv.sum((1, 2, 3))
+        self.pers_met_sum += deliv.sum(tuple(range(1, deliv.dim())))
         self.steps += 1
         assign_used = self.assignment.clone()
 
         # Events that change supplies or demands trigger a new assignment (docs/semantics.md §3).
-        changed = (q.sum((1, 2, 3)) > 0) | newly_disabled.any(-1) | drained
-        self._reassign(changed.nonzero().squeeze(-1))
+        changed = (q.sum(tuple(range(1, q.dim()))) > 0) | newly_disabled.any(-1) | drained
+        self._reassign(changed.nonzero().squeeze(-1), dist if at.dim() == 2 else None)
 
         truncated = self.steps >= c.max_steps
         terminated = torch.zeros_like(truncated)
         info = {
             "terms": terms,
-            "released": q.sum(2),  # [B, N, K] instantaneous released per agent
-            "delivered_persistent": deliv.sum(2),  # [B, N, K]
-            "released_at": q.sum(1),  # [B, M, K] instantaneous received per consumer
-            "delivered_at": deliv.sum(1),  # [B, M, K] persistent received per consumer
+            "released": self._per_agent(at, q),  # [B, N, K] instantaneous released per agent
+            "delivered_persistent": self._per_agent(at, deliv),  # [B, N, K]
+            "released_at": self._per_consumer(at, q),  # [B, M, K] received per consumer
+            "delivered_at": self._per_consumer(at, deliv),  # [B, M, K] persistent received
             "assignment": assign_used,  # [B, N] used for rw_id on this step
             "assign_optimal": self.assign_optimal.clone(),
             "collisions": n_coll,
@@ -472,6 +540,16 @@ class ResourceEnv:
             "newly_disabled": newly_disabled,
         }
         return self.observe(pair), reward, terminated, truncated, info
+
+    def _collisions(self, pair: torch.Tensor, close: ClosePairs | None) -> torch.Tensor:
+        """``[B]`` the pairs ``i < j`` of active agents closer than ``collision_eps``."""
+        if close is not None:  # of the agents still active (a discharged one has landed)
+            keep = (
+                (close.i < close.j) & self.active[close.b, close.i] & self.active[close.b, close.j]
+            )
+            return torch.bincount(close.b[keep], minlength=self.B)
+        both = self.active.unsqueeze(2) & self.active.unsqueeze(1)
+        return ((pair < self.cfg.collision_eps) & both & self._upper).sum((1, 2))
 
     # ------------------------------------------------------------------ discharging
     def _apply_drains(self) -> torch.Tensor:

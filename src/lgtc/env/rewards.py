@@ -7,6 +7,7 @@ Disabled agents (and agents of no term) receive 0 for every term.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 
@@ -17,6 +18,25 @@ from lgtc.env.config import RewardConfig
 SATISFIED_TOL = 1e-6
 
 TERMS = ("rw_id", "rw_im", "rw_is", "rw_rc", "rw_ij", "rw_s", "rw_g", "rw_b")
+
+
+class ClosePairs(NamedTuple):
+    """The ordered pairs ``(i, j)``, ``i != j``, of active agents closer than ``eps`` (both
+    orders), as flat lists: ``b, i, j [P]`` long and the distance ``d [P]`` (the 'sparse'
+    form of ``Transition.pair_dist``: what the collision penalty reads of ``[B, N, N]``)."""
+
+    b: torch.Tensor
+    i: torch.Tensor
+    j: torch.Tensor
+    d: torch.Tensor
+
+    @staticmethod
+    def of(pair_dist: torch.Tensor, active: torch.Tensor, eps: float) -> ClosePairs:
+        """From the distances ``[B, N, N]`` and the ``active [B, N]`` agents."""
+        b, i, j = (pair_dist < eps).nonzero(as_tuple=True)
+        keep = (i != j) & active[b, i] & active[b, j]
+        b, i, j = b[keep], i[keep], j[keep]
+        return ClosePairs(b, i, j, pair_dist[b, i, j])
 
 
 @dataclass(frozen=True)
@@ -38,14 +58,39 @@ class Transition:
     target_pos: torch.Tensor  # [B, N, n] position of the assigned consumer d_{a_i}
     target_radius: torch.Tensor  # [B, N] radius R_{a_i}
     has_target: torch.Tensor  # [B, N] bool, the agent has an assignment
-    pair_dist: torch.Tensor  # [B, N, N] distances between agents after the step
+    pair_dist: torch.Tensor | ClosePairs  # [B, N, N] distances between agents after the step
     active: torch.Tensor  # [B, N] bool
+    consumer: torch.Tensor | None = None
+    """[B, N] long, the consumer each agent is at (-1: none), when ``released_inst`` and
+    ``delivered_pers`` hold each agent's quantities at it, ``[B, N, K]`` (the env's 'sparse'
+    delivery form); None: they are ``[B, N, M, K]``."""
+
+    def per_agent(self, x: torch.Tensor) -> torch.Tensor:
+        """``[B, N]``: an agent's quantity ``x`` summed over consumers and kinds."""
+        return x.sum((2, 3)) if self.consumer is None else x.sum(-1)
+
+    def covered(self) -> torch.Tensor:
+        """``[B, M]`` bool: some agent releases or delivers at consumer m on this step."""
+        releasing = (self.released_inst + self.delivered_pers).sum(-1) > 0  # [B, N(, M)]
+        if self.consumer is None:
+            return releasing.any(dim=1)
+        B, M = self.required.shape
+        out = torch.zeros(B, M, dtype=torch.bool, device=releasing.device)
+        b, i = (releasing & (self.consumer >= 0)).nonzero(as_tuple=True)
+        out[b, self.consumer[b, i]] = True
+        return out
+
+    def completions(self) -> torch.Tensor:
+        """``[B, N]`` long: the instantaneous demands completed on this step that each agent
+        contributed to."""
+        if self.consumer is not None and not bool(self.completed.any()):
+            return torch.zeros(self.active.shape, dtype=torch.long, device=self.active.device)
+        return (self.contributed & self.completed.unsqueeze(1)).sum(dim=(2, 3))
 
 
 def reward_terms(tr: Transition, g: RewardConfig, eps: float) -> dict[str, torch.Tensor]:
     """Each reward term ``[B, N]`` of docs/semantics.md §2 for one transition."""
     act = tr.active.to(tr.pos.dtype)  # [B, N]
-    N = tr.pos.shape[1]
 
     # rw_g: team-wide demand reduction sum_{l,m} (de_ml(t-1) - de_ml(t)).
     if g.global_share == "team" and g.global_shape == "squared":
@@ -59,31 +104,25 @@ def reward_terms(tr: Transition, g: RewardConfig, eps: float) -> dict[str, torch
         reduction = (tr.outstanding_prev - tr.outstanding).sum(dim=(1, 2))  # [B]
         rw_g = g.g_global * reduction.unsqueeze(1) * act
     else:  # agent i's part: its release plus the change of its persistent delivery
-        own = tr.released_inst.sum((2, 3)) + tr.delivered_pers.sum((2, 3)) - tr.delivered_pers_prev
-        rw_g = g.g_global * own * act
+        own = tr.per_agent(tr.released_inst) + tr.per_agent(tr.delivered_pers)
+        rw_g = g.g_global * (own - tr.delivered_pers_prev) * act
 
     # rw_s: every consumer with outstanding demand has at least one agent releasing at it.
-    releasing = (tr.released_inst + tr.delivered_pers).sum(-1) > 0  # [B, N, M]
-    covered = releasing.any(dim=1)  # [B, M]
+    covered = tr.covered()  # [B, M]
     all_cov = (covered | ~tr.required).all(-1) & tr.required.any(-1)  # [B]
     rw_s = g.g_sync * all_cov.to(act.dtype).unsqueeze(1) * act
 
     # rw_ij: -g (eps^2 - |p_i - p_j|^2) for each other active agent closer than eps.
-    both = tr.active.unsqueeze(2) & tr.active.unsqueeze(1)
-    eye = torch.eye(N, dtype=torch.bool, device=tr.pos.device)
-    close = (tr.pair_dist < eps) & both & ~eye
-    pen = (eps**2 - tr.pair_dist**2).clamp_min(0.0) * close
-    rw_ij = -g.g_collision * pen.sum(-1)
+    rw_ij = -g.g_collision * _collision_penalty(tr, eps)
 
     # rw_im: proportional to the instantaneous quantity released this step.
-    rw_im = g.g_release * tr.released_inst.sum(dim=(2, 3))
+    rw_im = g.g_release * tr.per_agent(tr.released_inst)
 
     # rw_rc: each contributor to an instantaneous demand completed on this step.
-    done = (tr.contributed & tr.completed.unsqueeze(1)).sum(dim=(2, 3))
-    rw_rc = g.g_complete * done.to(act.dtype) * act
+    rw_rc = g.g_complete * tr.completions().to(act.dtype) * act
 
     # rw_is: fixed bonus while satisfying a persistent demand.
-    rw_is = g.g_persist * (tr.delivered_pers.sum(dim=(2, 3)) > 0).to(act.dtype)
+    rw_is = g.g_persist * (tr.per_agent(tr.delivered_pers) > 0).to(act.dtype)
 
     # rw_id: progress towards the assigned consumer outside R_{a_i}; gamma_id inside.
     d_prev = (tr.pos_prev - tr.target_pos).pow(2).sum(-1)
@@ -107,3 +146,19 @@ def reward_terms(tr: Transition, g: RewardConfig, eps: float) -> dict[str, torch
         "rw_g": rw_g,
         "rw_b": rw_b,
     }
+
+
+def _collision_penalty(tr: Transition, eps: float) -> torch.Tensor:
+    """``[B, N]``: ``sum_j (eps^2 - |p_i - p_j|^2)`` over the other active agents closer than
+    ``eps``, from the ``[B, N, N]`` distances or their ``ClosePairs``."""
+    if isinstance(tr.pair_dist, ClosePairs):
+        c = tr.pair_dist
+        pen = (eps**2 - c.d**2).clamp_min(0.0)
+        out = torch.zeros(tr.active.shape, dtype=tr.pos.dtype, device=tr.pos.device)
+        return out.index_put_((c.b, c.i), pen, accumulate=True)
+    N = tr.pos.shape[1]
+    both = tr.active.unsqueeze(2) & tr.active.unsqueeze(1)
+    eye = torch.eye(N, dtype=torch.bool, device=tr.pos.device)
+    close = (tr.pair_dist < eps) & both & ~eye
+    pen = (eps**2 - tr.pair_dist**2).clamp_min(0.0) * close
+    return pen.sum(-1)

@@ -80,6 +80,11 @@ def sample_scene(cfg: EnvConfig, b: int, gen: torch.Generator) -> Scene:
     return Scene(agent_pos, supply, consumer_pos, demand, radius)
 
 
+#: ``_separated`` finds the close pairs with a k-d tree from this many points per environment
+#: (below, the dense ``[b, P, P]`` distances are faster; both give the same pairs).
+SEPARATION_TREE_MIN_POINTS = 256
+
+
 def _separated(
     gen: torch.Generator,
     shape: tuple[int, int, int],
@@ -90,19 +95,44 @@ def _separated(
 ) -> torch.Tensor:
     """Points uniform in ``[lo, hi]^n``, the later point of each pair closer than ``sep``
     resampled for a fixed number of rounds (best effort; the result is a function of the
-    seed). Agents start at least ``collision_eps`` apart, consumers ``min_consumer_separation``."""
+    seed). Agents start at least ``collision_eps`` apart, consumers ``min_consumer_separation``.
+
+    Each round draws a whole ``shape`` of new points and keeps those of the points to resample,
+    whichever way the close pairs are found (``_too_close``), so the random stream and the
+    result do not depend on it."""
     pos = _uniform(gen, shape, lo, hi)
     P = shape[1]
     if sep <= 0 or P < 2:
         return pos
-    lower = torch.ones(P, P, dtype=torch.bool).tril(-1)  # pairs j < i
     for _ in range(rounds):
-        d = (pos.unsqueeze(2) - pos.unsqueeze(1)).norm(dim=-1)
-        bad = ((d < sep) & lower).any(dim=-1)  # [b, P]
+        bad = _too_close(pos, sep)  # [b, P]
         if not bad.any():
             break
         pos = torch.where(bad.unsqueeze(-1), _uniform(gen, shape, lo, hi), pos)
     return pos
+
+
+def _too_close(pos: torch.Tensor, sep: float) -> torch.Tensor:
+    """``[b, P]`` bool: point i has a point ``j < i`` closer than ``sep``. From the dense
+    distances, or (``P >= SEPARATION_TREE_MIN_POINTS``) from the candidate pairs a k-d tree
+    finds within ``sep (1 + 1e-9)``, their distances computed as the dense ones (the same
+    float64 norm of ``p_i - p_j``, bit for bit), so both give the same answer: O(P) pairs per
+    round instead of O(P^2) when the points are spread out."""
+    b, P = pos.shape[:2]
+    if P < SEPARATION_TREE_MIN_POINTS:
+        lower = torch.ones(P, P, dtype=torch.bool).tril(-1)  # pairs j < i
+        d = (pos.unsqueeze(2) - pos.unsqueeze(1)).norm(dim=-1)
+        return ((d < sep) & lower).any(dim=-1)
+    from scipy.spatial import cKDTree
+
+    bad = torch.zeros(b, P, dtype=torch.bool)
+    for e in range(b):
+        pairs = cKDTree(pos[e].numpy()).query_pairs(sep * (1 + 1e-9), output_type="ndarray")
+        if len(pairs):
+            j, i = torch.from_numpy(pairs.astype(np.int64)).unbind(-1)  # j < i: i is the later
+            d = (pos[e, i] - pos[e, j]).norm(dim=-1)
+            bad[e, i[d < sep]] = True
+    return bad
 
 
 # ----- the discharge scene (paper Figs. 6-7, docs/semantics.md §7) -----------------------------

@@ -131,33 +131,7 @@ class ModelConfig:
         _require(self.variant in VARIANTS, "variant", f"one of {VARIANTS}", self.variant)
         _require(self.encoder in ENCODERS, "encoder", f"one of {ENCODERS}", self.encoder)
         _require(self.gate in GATES, "gate", f"one of {GATES}", self.gate)
-        _require(
-            isinstance(self.coverage_features, bool)
-            and not (self.coverage_features and self.encoder != "relative"),
-            "coverage_features",
-            "True or False (True only with encoder='relative')",
-            self.coverage_features,
-        )
-        _require(
-            self.consumer_topk is None
-            or (_is_int(self.consumer_topk) and self.consumer_topk >= 1 and self.relative),
-            "consumer_topk",
-            "None or an integer >= 1 (an integer only with encoder='relative')",
-            self.consumer_topk,
-        )
-        _require(
-            isinstance(self.neighbor_scales, tuple)
-            and all(_is_real(v) and v > 0 for v in self.neighbor_scales),
-            "neighbor_scales",
-            "a tuple of finite numbers > 0 (possibly empty)",
-            self.neighbor_scales,
-        )
-        _require(
-            isinstance(self.attention_prior, bool),
-            "attention_prior",
-            "True or False",
-            self.attention_prior,
-        )
+        self._check_relative_options()
         _require(
             _is_real(self.ode_step) and self.ode_step > 0,
             "ode_step",
@@ -220,6 +194,36 @@ class ModelConfig:
             "reg_sharpness",
             "a finite number > 0",
             self.reg_sharpness,
+        )
+
+    def _check_relative_options(self) -> None:
+        """The options of the 'relative' encoder (``__post_init__``)."""
+        _require(
+            isinstance(self.coverage_features, bool)
+            and not (self.coverage_features and self.encoder != "relative"),
+            "coverage_features",
+            "True or False (True only with encoder='relative')",
+            self.coverage_features,
+        )
+        _require(
+            self.consumer_topk is None
+            or (_is_int(self.consumer_topk) and self.consumer_topk >= 1 and self.relative),
+            "consumer_topk",
+            "None or an integer >= 1 (an integer only with encoder='relative')",
+            self.consumer_topk,
+        )
+        _require(
+            isinstance(self.neighbor_scales, tuple)
+            and all(_is_real(v) and v > 0 for v in self.neighbor_scales),
+            "neighbor_scales",
+            "a tuple of finite numbers > 0 (possibly empty)",
+            self.neighbor_scales,
+        )
+        _require(
+            isinstance(self.attention_prior, bool),
+            "attention_prior",
+            "True or False",
+            self.attention_prior,
         )
 
     @property
