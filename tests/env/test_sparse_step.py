@@ -127,3 +127,29 @@ def test_auto_mode_and_validation() -> None:
     env.delivery = "csr"
     with pytest.raises(ValueError, match=r"delivery='csr'.*auto.*dense.*sparse"):
         env.step(torch.zeros(1, 10, 2))
+
+
+def _capped_reference(pos, radius, active, k):
+    """``adjacency``'s k-nearest rule as first written (kthvalue, then ties by index)."""
+    N = pos.shape[1]
+    d = pairwise_dist(pos, pos)
+    adj = (
+        (d <= radius) & active.unsqueeze(2) & active.unsqueeze(1) & ~torch.eye(N, dtype=torch.bool)
+    )
+    far = d.masked_fill(~adj, float("inf"))
+    kth = far.kthvalue(k, dim=-1, keepdim=True).values
+    less, tie = far < kth, adj & (far == kth)
+    return adj & (less | (tie & (tie.cumsum(-1) <= k - less.sum(-1, keepdim=True))))
+
+
+@pytest.mark.parametrize("grid", [None, 0.25])  # a grid of positions: many equal distances
+def test_capped_adjacency_is_the_reference_rule(grid) -> None:
+    from lgtc.env.graph import adjacency
+
+    g = torch.Generator().manual_seed(2)
+    pos = torch.rand(3, 300, 2, generator=g) * 2 - 1
+    pos = pos if grid is None else (pos / grid).round() * grid
+    active = torch.rand(3, 300, generator=g) > 0.1
+    for k in (1, 4, 16):
+        got = adjacency(pos, 0.6, active, max_neighbors=k)
+        assert torch.equal(got.bool(), _capped_reference(pos, 0.6, active, k)), k

@@ -89,3 +89,27 @@ def test_policy_actions_agree(comm_radius: float) -> None:
         outs[mode] = (out.mean, x1, aux.xi, out2.mean, x2)
     for a, b in zip(outs["dense"], outs["sparse"], strict=True):
         torch.testing.assert_close(a, b, **TOL)
+
+
+@pytest.mark.parametrize("topk", [None, 3])
+def test_sequence_replay_agrees(topk: int | None) -> None:
+    """``forward_sequence`` (the cell's exchange on the lists of each step, issue 22) with and
+    without a consumer view."""
+    cfg = EnvConfig(n_agents=40, n_consumers=10, comm_radius=0.3)
+    env = ResourceEnv(cfg, batch_size=2, dtype=torch.float64, seed=6)
+    obs = [env.observe()]
+    for _ in range(2):
+        obs.append(env.step(0.5 * torch.randn(2, 40, 2, dtype=torch.float64).clamp(-0.7, 0.7))[0])
+    seq = obs[0].stack(obs)
+    torch.manual_seed(1)
+    net = LGTCNet(ModelConfig(consumer_topk=topk)).double().eval()
+    x0 = 0.3 * torch.rand(2, 40, net.cfg.state_dim, dtype=torch.float64)
+    reset = torch.tensor([[False, False], [False, True], [False, False]])
+    outs = {}
+    for mode in ("dense", "sparse"):
+        net.graph_mode = mode
+        with torch.no_grad():
+            out, x, aux = net.forward_sequence(seq, x0, reset)
+        outs[mode] = (out.mean, x, aux.xi)
+    for a, b in zip(outs["dense"], outs["sparse"], strict=True):
+        torch.testing.assert_close(a, b, **TOL)

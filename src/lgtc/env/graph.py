@@ -33,11 +33,16 @@ def adjacency(
     adj = (d <= radius) & both & ~eye
     if max_neighbors is not None and max_neighbors < N - 1:
         far = d.masked_fill(~adj, float("inf"))
-        kth = far.kthvalue(max_neighbors, dim=-1, keepdim=True).values  # k-th nearest distance
-        less = far < kth
-        tie = adj & (far == kth)  # at the k-th distance: the lowest indices fill what is left
-        room = max_neighbors - less.sum(-1, keepdim=True)
-        adj = adj & (less | (tie & (tie.cumsum(-1) <= room)))
+        # the k-th nearest distance (the largest of the k smallest: topk is faster than kthvalue)
+        kth = far.topk(max_neighbors, dim=-1, largest=False, sorted=False).values
+        kth = kth.amax(-1, keepdim=True)
+        near = adj & (far <= kth)
+        if bool((near.sum(-1) > max_neighbors).any()):  # ties at the k-th distance
+            less = far < kth
+            tie = adj & (far == kth)  # at the k-th distance: the lowest indices fill what is left
+            room = max_neighbors - less.sum(-1, keepdim=True)
+            near = adj & (less | (tie & (tie.cumsum(-1) <= room)))
+        adj = near
     return adj.to(pos.dtype)
 
 

@@ -37,11 +37,12 @@ class Neighbors(NamedTuple):
     """[B, N, k] bool, True on real neighbours."""
 
 
-def neighbors_of(S: torch.Tensor) -> Neighbors:
+def neighbors_of(S: torch.Tensor, nz: torch.Tensor | None = None) -> Neighbors:
     """``S [B, N, N] -> Neighbors`` with ``k = max(1, largest row count of non-zeros)``;
-    O(B N^2) once, then every product on the lists is O(B N k)."""
+    O(B N^2) once, then every product on the lists is O(B N k). ``nz``: ``S != 0`` if the
+    caller has it."""
     B, N, _ = S.shape
-    nz = S != 0
+    nz = S != 0 if nz is None else nz
     cnt = nz.sum(-1)  # [B, N]
     k = max(1, int(cnt.max()) if cnt.numel() else 1)
     b, i, j = nz.nonzero(as_tuple=True)  # row-major: rows in order, j increasing in a row
@@ -63,16 +64,20 @@ def graph_view(S: torch.Tensor, mode: str = "auto") -> torch.Tensor | Neighbors:
     N = S.shape[-1]
     if mode == "dense" or (mode == "auto" and N < SPARSE_MIN_AGENTS):
         return S
-    if mode == "auto" and int((S != 0).sum(-1).max()) * SPARSE_MAX_FILL > N:
+    nz = S != 0
+    if mode == "auto" and int(nz.sum(-1).max()) * SPARSE_MAX_FILL > N:
         return S
-    return neighbors_of(S)
+    return neighbors_of(S, nz)
 
 
 def gather_rows(X: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """``X [B, N, F]`` at ``idx [B, N, k]`` -> ``[B, N, k, F]`` (row ``j = idx_bik`` of ``X_b``)."""
+    """``X [B, R, F]`` at ``idx [B, N, k]`` -> ``[B, N, k, F]`` (row ``j = idx_bik`` of ``X_b``;
+    one ``index_select`` of whole rows on the flattened batch, several times faster than a
+    ``gather`` with an expanded index)."""
     B, N, k = idx.shape
-    flat = idx.reshape(B, N * k, 1).expand(-1, -1, X.shape[-1])
-    return torch.gather(X, 1, flat).reshape(B, N, k, X.shape[-1])
+    R, F = X.shape[1], X.shape[-1]
+    off = (torch.arange(B, device=idx.device) * R).view(B, 1, 1)
+    return X.reshape(B * R, F).index_select(0, (idx + off).reshape(-1)).reshape(B, N, k, F)
 
 
 def propagate(S: torch.Tensor | Neighbors, X: torch.Tensor) -> torch.Tensor:

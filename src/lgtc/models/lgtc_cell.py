@@ -51,7 +51,7 @@ import torch
 import torch.nn.functional as F_
 from torch import nn
 
-from lgtc.models.graph import gather_rows
+from lgtc.models.graph import Neighbors, gather_rows, propagate
 
 #: ``LGTCCell.gate`` modes: the paper's hard selection, or the attention-weighted mix.
 GATES = ("argmax", "soft")
@@ -210,13 +210,17 @@ class LGTCCell(nn.Module):
         finally:
             self._frozen = None
 
-    def exchange(self, x: torch.Tensor, S: torch.Tensor, p: CellParams) -> torch.Tensor:
+    def exchange(self, x: torch.Tensor, S: torch.Tensor | Neighbors, p: CellParams) -> torch.Tensor:
         """The unfold's one neighbour exchange (neighbours send ``x [A_1 | -h Abar]``).
 
-        ``x [B, N, F], S [B, N, N] -> z [B, N, G + F] = [x A_0 + S x A_1, x - h S x Abar]``.
+        ``x [B, N, F], S [B, N, N] -> z [B, N, G + F] = [x A_0 + S x A_1, x - h S x Abar]``;
+        ``S`` may be its neighbour lists (``models.graph.Neighbors``: the same product in
+        O(N k), the network's ``graph_mode``).
         """
         za = x @ p.w_state
         k = self.G + self.F
+        if isinstance(S, Neighbors):
+            return za[..., :k] + propagate(S, za[..., k:])
         return torch.baddbmm(za[..., :k], S, za[..., k:])
 
     def advance(self, z: torch.Tensor, f: torch.Tensor, p: CellParams) -> torch.Tensor:
@@ -240,7 +244,7 @@ class LGTCCell(nn.Module):
 
         Args:
             x: ``[B, N, F]`` state.
-            S: ``[B, N, N]`` support (disabled agents already masked).
+            S: ``[B, N, N]`` support (disabled agents already masked), or its ``Neighbors``.
             delta_bx: ``[B, N, G]``, ``Delta + b_x``.
             phi_t: ``[B, G, M]``, ``Phi^T`` (the paper), or per-agent keys ``[B, N, G, M]``
                 (the agent-relative pair features ``P_i^T``, ``lgtc.models.relative``).
@@ -277,7 +281,7 @@ class LGTCCell(nn.Module):
 
         Args:
             x: ``[B, N, F]`` state, entries in [-1, 1].
-            S: ``[B, N, N]`` support (disabled agents masked out).
+            S: ``[B, N, N]`` support (disabled agents masked out), or its ``Neighbors``.
             delta: ``[B, N, G]`` input Delta.
             phi: ``[B, M, G]`` consumer features (they drive the gate ``f``).
             params: ``derived()`` if the caller already has it (e.g. once per sequence).

@@ -39,7 +39,13 @@ from torch import nn
 from lgtc.env.obs import Obs
 from lgtc.models.config import ModelConfig
 from lgtc.models.encoders import AgentEncoder, ConsumerEncoder
-from lgtc.models.graph import GraphFilter, graph_view, mask_support, out_degree_weight
+from lgtc.models.graph import (
+    GraphFilter,
+    Neighbors,
+    graph_view,
+    mask_support,
+    out_degree_weight,
+)
 from lgtc.models.lgtc_cell import LGTCCell, attention_logits
 from lgtc.models.regularizer import contraction_penalty, contraction_rate
 from lgtc.models.relative import (
@@ -152,10 +158,18 @@ class Encoded(NamedTuple):
     nbr: torch.Tensor | None = None  # [B, N, Gn] neighbour features
     view: torch.Tensor | None = None  # [B, N, k] consumer view (consumer_topk): pair, rel,
     # bias then hold k in place of M
+    graph: torch.Tensor | Neighbors | None = None  # S or its neighbour lists (graph_view)
 
     def time_slice(self, T: int, B: int, t: int) -> Encoded:
         """Step ``t`` of a flattened ``[T*B, ...]`` encoding (the cell's per-step inputs)."""
-        return Encoded(*(None if v is None else v.view(T, B, *v.shape[1:])[t] for v in self))
+
+        def at(v: torch.Tensor) -> torch.Tensor:
+            return v.view(T, B, *v.shape[1:])[t]
+
+        return Encoded(*(
+            None if v is None else Neighbors(*map(at, v)) if isinstance(v, Neighbors) else at(v)
+            for v in self
+        ))  # fmt: skip
 
 
 def clip_velocity(z: torch.Tensor, v_max: float) -> torch.Tensor:
@@ -324,7 +338,7 @@ class LGTCNet(nn.Module):
         pooled = phi.sum(1, keepdim=True) if self.cfg.consumer_pool == "sum" else phi.mean(1, True)
         graph = graph_view(S, self.graph_mode)  # dense S or neighbour lists (models.graph)
         delta = self.psi_filter(graph, psi) + pooled
-        enc = Encoded(phi, delta, S, a.unsqueeze(-1), active, obs.agent_pos)
+        enc = Encoded(phi, delta, S, a.unsqueeze(-1), active, obs.agent_pos, graph=graph)
         if not self.cfg.relative:
             return enc
         cov = None
@@ -429,7 +443,7 @@ class LGTCNet(nn.Module):
             xi, sel, y_att = self._ippo_attention(enc)
             out = self.readout(enc, y_att)
             return out, x, Aux(xi, sel, None, enc.S, enc.active)
-        c = self.cell(x, enc.S, enc.delta, enc.phi, None, enc.pair, enc.bias, enc.view)
+        c = self.cell(x, enc.graph, enc.delta, enc.phi, None, enc.pair, enc.bias, enc.view)
         x_next = c.x * enc.act
         out = self.readout(enc, [x_next, *self._state_attended(enc, c.xi)])
         return out, x_next, Aux(self.consumer_space(enc, c.xi), c.selected, c.f, enc.S, enc.active)
@@ -469,7 +483,7 @@ class LGTCNet(nn.Module):
             if reset is not None:
                 x = x.masked_fill(reset[t].view(B, 1, 1), 0.0)
             e = enc.time_slice(T, B, t)
-            c = self.cell(x, e.S, e.delta, e.phi, params, e.pair, e.bias, e.view)
+            c = self.cell(x, e.graph, e.delta, e.phi, params, e.pair, e.bias, e.view)
             x = c.x * e.act
             xs.append(x)
             xis.append(c.xi)
