@@ -180,3 +180,10 @@ def test_export_command_with_check(tmp_path, tiny_config, capsys):
     assert p["max_abs_diff_agent"] <= 1e-5 and p["episodes"] == 2
     m = load_manifest(out)
     assert m["config"]["algo"] == "lgtc-ippo" and m["n_agents"] == 3
+
+
+def test_a_consumer_view_is_exported_with_enough_consumers(tmp_path):
+    """The traced top-k keeps min(k, M) consumers of the export's M: fewer than k is refused."""
+    net = random_net(ModelConfig(consumer_topk=4))
+    with pytest.raises(ValueError, match=r"consumer_topk=4: export it with n_consumers >= 4"):
+        export_policy(net, ENV, tmp_path)

@@ -290,7 +290,8 @@ def export_policy(
     Args:
         net: a 'policy' ``LGTCNet`` (any variant and encoder).
         env_cfg: the task (dt, v_max, C, N, M, K and the kind modes go into the manifest; the
-            graphs work for any N, M).
+            graphs work for any N, M; with ``ModelConfig.consumer_topk = k``, M >= k, and
+            ``env_cfg`` must have M >= k).
         squash: the SAC actors' ``v_max tanh`` squash (``AlgoSpec.squash``).
         config: the run's config as a dict (stored in the manifest), or None.
         source: the checkpoint exported (stored in the manifest), or None.
@@ -303,6 +304,13 @@ def export_policy(
         raise ValueError(
             f"env_cfg has K={env_cfg.n_kinds}, n={env_cfg.dim}; the network was built for "
             f"n_kinds={net.cfg.n_kinds}, dim={net.cfg.dim}"
+        )
+    k = net.cfg.consumer_topk
+    if k is not None and env_cfg.n_consumers < k:
+        raise ValueError(
+            f"the network has consumer_topk={k}: export it with n_consumers >= {k}, got "
+            f"{env_cfg.n_consumers} (the graphs' top-k is traced with k = min(k, M), so they "
+            f"would keep {env_cfg.n_consumers} consumers of any M; they run for M >= k)"
         )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
