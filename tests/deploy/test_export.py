@@ -30,6 +30,8 @@ CONFIGS = {
     "lgtc-paper": ModelConfig(encoder="paper"),
     "ippo-paper": ModelConfig(encoder="paper", variant="ippo"),
     "lgtc-relative-U3": ModelConfig(unfolds=3),
+    "lgtc-relative-top2": ModelConfig(consumer_topk=2),  # each agent sees 2 of the 3
+    "ippo-relative-top2": ModelConfig(variant="ippo", consumer_topk=2, gate="soft"),
 }
 
 
@@ -77,7 +79,9 @@ def _scene_obs(pos: torch.Tensor, active: torch.Tensor, radius: float = 1.0) -> 
                o.kind_mode, normalized_adjacency(pos, radius, active), active)  # fmt: skip
 
 
-@pytest.mark.parametrize("name", ["lgtc-relative", "ippo-paper", "lgtc-relative-U3"])
+@pytest.mark.parametrize(
+    "name", ["lgtc-relative", "ippo-paper", "lgtc-relative-U3", "lgtc-relative-top2"]
+)
 def test_disabled_and_isolated_agents(exported, name):
     """A disabled agent sends nothing and outputs 0; an isolated one (J = 0 messages) acts on
     its own data; both as in the team tick."""
@@ -176,3 +180,10 @@ def test_export_command_with_check(tmp_path, tiny_config, capsys):
     assert p["max_abs_diff_agent"] <= 1e-5 and p["episodes"] == 2
     m = load_manifest(out)
     assert m["config"]["algo"] == "lgtc-ippo" and m["n_agents"] == 3
+
+
+def test_a_consumer_view_is_exported_with_enough_consumers(tmp_path):
+    """The traced top-k keeps min(k, M) consumers of the export's M: fewer than k is refused."""
+    net = random_net(ModelConfig(consumer_topk=4))
+    with pytest.raises(ValueError, match=r"consumer_topk=4: export it with n_consumers >= 4"):
+        export_policy(net, ENV, tmp_path)

@@ -137,8 +137,11 @@ def test_share_present_pays_for_an_agent_parked_at_a_consumer_that_needs_one() -
         [[0.0, 0.5], [0.0, 0.4]],
         [0.15, 0.15],
     )
-    for rule, expect in (("share_present", 0.5), ("all_releasing", 0.0)):
+    cases = [(r, e, d) for r, e in (("share_present", 0.5), ("all_releasing", 0.0))
+             for d in ("dense", "sparse")]  # fmt: skip
+    for rule, expect, delivery in cases:
         env = make_env(_with(base, sync_rule=rule, g_sync=1.0), sc)
+        env.delivery = delivery
         _, _, _, _, info = env.step(act([0.0, 0.0], [0.0, 0.0]))
         # agent 0 (empty) sits at consumer 0; consumer 1 (wants kind 1) has nobody
         assert info["terms"]["rw_s"][0].tolist() == pytest.approx([expect, expect])

@@ -105,6 +105,15 @@ class ModelConfig:
     present at it (the env's ``observe_coverage``), and the pair cue ``spare_im``: what agent
     i's persistent supply delivers at m beyond the others there (``relative.PairEncoder``;
     issue 21). False: the encoder of the default recipe."""
+    consumer_topk: int | None = None
+    """'relative' encoder: each agent's consumer view holds at most k consumers, its k nearest
+    (``relative.nearest_consumers``: by ``|d_m - p_i|``, ``min(k, M)`` of them). Its pair
+    features, attention prior, attention Xi, gate selection and attended readout are computed
+    over those k only, so its cost per agent is O(k) instead of O(M); the per-consumer work
+    (Phi, the pooled Delta, the gate table) stays O(M), and what the losses read in consumer
+    space (``Aux.xi``, ``Aux.selected``, the vector value) is scattered back to the global
+    consumer indices (zero outside the view). None: every agent attends to all M consumers,
+    the paper's network (issue 22)."""
 
     rank_features: bool = False
     """'relative' encoder: also read, per consumer, how many of the agent's neighbours carry a
@@ -128,33 +137,7 @@ class ModelConfig:
         _require(self.variant in VARIANTS, "variant", f"one of {VARIANTS}", self.variant)
         _require(self.encoder in ENCODERS, "encoder", f"one of {ENCODERS}", self.encoder)
         _require(self.gate in GATES, "gate", f"one of {GATES}", self.gate)
-        _require(
-            isinstance(self.coverage_features, bool)
-            and not (self.coverage_features and self.encoder != "relative"),
-            "coverage_features",
-            "True or False (True only with encoder='relative')",
-            self.coverage_features,
-        )
-        _require(
-            isinstance(self.rank_features, bool)
-            and not (self.rank_features and self.encoder != "relative"),
-            "rank_features",
-            "True or False (True only with encoder='relative')",
-            self.rank_features,
-        )
-        _require(
-            isinstance(self.neighbor_scales, tuple)
-            and all(_is_real(v) and v > 0 for v in self.neighbor_scales),
-            "neighbor_scales",
-            "a tuple of finite numbers > 0 (possibly empty)",
-            self.neighbor_scales,
-        )
-        _require(
-            isinstance(self.attention_prior, bool),
-            "attention_prior",
-            "True or False",
-            self.attention_prior,
-        )
+        self._check_relative_options()
         _require(
             _is_real(self.ode_step) and self.ode_step > 0,
             "ode_step",
@@ -217,6 +200,43 @@ class ModelConfig:
             "reg_sharpness",
             "a finite number > 0",
             self.reg_sharpness,
+        )
+
+    def _check_relative_options(self) -> None:
+        """The options of the 'relative' encoder (``__post_init__``)."""
+        _require(
+            isinstance(self.rank_features, bool)
+            and not (self.rank_features and self.encoder != "relative"),
+            "rank_features",
+            "True or False (True only with encoder='relative')",
+            self.rank_features,
+        )
+        _require(
+            isinstance(self.coverage_features, bool)
+            and not (self.coverage_features and self.encoder != "relative"),
+            "coverage_features",
+            "True or False (True only with encoder='relative')",
+            self.coverage_features,
+        )
+        _require(
+            self.consumer_topk is None
+            or (_is_int(self.consumer_topk) and self.consumer_topk >= 1 and self.relative),
+            "consumer_topk",
+            "None or an integer >= 1 (an integer only with encoder='relative')",
+            self.consumer_topk,
+        )
+        _require(
+            isinstance(self.neighbor_scales, tuple)
+            and all(_is_real(v) and v > 0 for v in self.neighbor_scales),
+            "neighbor_scales",
+            "a tuple of finite numbers > 0 (possibly empty)",
+            self.neighbor_scales,
+        )
+        _require(
+            isinstance(self.attention_prior, bool),
+            "attention_prior",
+            "True or False",
+            self.attention_prior,
         )
 
     @property

@@ -51,6 +51,8 @@ import torch
 import torch.nn.functional as F_
 from torch import nn
 
+from lgtc.models.graph import Neighbors, gather_rows, propagate
+
 #: ``LGTCCell.gate`` modes: the paper's hard selection, or the attention-weighted mix.
 GATES = ("argmax", "soft")
 
@@ -85,12 +87,14 @@ class CellOutput(NamedTuple):
     x: torch.Tensor
     """[B, N, F] next state."""
     xi: torch.Tensor | None
-    """[B, N, M] attention of the last unfold (evaluated at the state before that unfold);
+    """[B, N, M] attention of the last unfold (evaluated at the state before that unfold),
+    ``[B, N, k]`` over each agent's consumer view when ``forward`` has ``consumer_view``;
     None from an intermediate ``unfold`` (``want_xi=False``)."""
     f: torch.Tensor
     """[B, N, F] gate of the last unfold."""
     selected: torch.Tensor
-    """[B, N] long, consumer selected by each agent in the last unfold."""
+    """[B, N] long, consumer selected by each agent in the last unfold (a global consumer
+    index after ``forward``, with or without a consumer view)."""
 
 
 class LGTCCell(nn.Module):
@@ -166,11 +170,19 @@ class LGTCCell(nn.Module):
         ``'argmax'``: ``f_i = table[argmax_m logits_im]`` (no gradient to the logits; an input
         reaches the state only when the selection flips). ``'soft'``: ``f_i = sum_m Xi_im
         table_m``, a convex mix of non-negative rows, so ``f >= 0`` and every property of the
-        module docstring holds unchanged."""
+        module docstring holds unchanged. A per-agent table ``[B, N, k, F]`` (the rows of each
+        agent's consumer view) goes with logits ``[B, N, k]``; the selection is then the
+        position in the view."""
         sel = logits.argmax(dim=-1)
+        per_agent = gate_table.dim() == 4
         if self.gate_mode == "soft":
             xi = torch.softmax(logits, dim=-1)
+            if per_agent:
+                return torch.matmul(xi.unsqueeze(-2), gate_table).squeeze(-2), sel, xi
             return torch.bmm(xi, gate_table), sel, xi
+        if per_agent:
+            idx = sel[..., None, None].expand(-1, -1, 1, self.F)
+            return torch.gather(gate_table, 2, idx).squeeze(2), sel, None
         f = torch.gather(gate_table, 1, sel.unsqueeze(-1).expand(-1, -1, self.F))
         return f, sel, None
 
@@ -198,13 +210,17 @@ class LGTCCell(nn.Module):
         finally:
             self._frozen = None
 
-    def exchange(self, x: torch.Tensor, S: torch.Tensor, p: CellParams) -> torch.Tensor:
+    def exchange(self, x: torch.Tensor, S: torch.Tensor | Neighbors, p: CellParams) -> torch.Tensor:
         """The unfold's one neighbour exchange (neighbours send ``x [A_1 | -h Abar]``).
 
-        ``x [B, N, F], S [B, N, N] -> z [B, N, G + F] = [x A_0 + S x A_1, x - h S x Abar]``.
+        ``x [B, N, F], S [B, N, N] -> z [B, N, G + F] = [x A_0 + S x A_1, x - h S x Abar]``;
+        ``S`` may be its neighbour lists (``models.graph.Neighbors``: the same product in
+        O(N k), the network's ``graph_mode``).
         """
         za = x @ p.w_state
         k = self.G + self.F
+        if isinstance(S, Neighbors):
+            return za[..., :k] + propagate(S, za[..., k:])
         return torch.baddbmm(za[..., :k], S, za[..., k:])
 
     def advance(self, z: torch.Tensor, f: torch.Tensor, p: CellParams) -> torch.Tensor:
@@ -228,11 +244,12 @@ class LGTCCell(nn.Module):
 
         Args:
             x: ``[B, N, F]`` state.
-            S: ``[B, N, N]`` support (disabled agents already masked).
+            S: ``[B, N, N]`` support (disabled agents already masked), or its ``Neighbors``.
             delta_bx: ``[B, N, G]``, ``Delta + b_x``.
             phi_t: ``[B, G, M]``, ``Phi^T`` (the paper), or per-agent keys ``[B, N, G, M]``
                 (the agent-relative pair features ``P_i^T``, ``lgtc.models.relative``).
-            gate_table: ``[B, M, F]``, ``relu(W Phi_m + b)`` for every consumer.
+            gate_table: ``[B, M, F]``, ``relu(W Phi_m + b)`` for every consumer (or its rows
+                on each agent's consumer view, ``[B, N, k, F]``: see ``select``).
             p: ``derived()``.
             want_xi: compute the softmax (only the last unfold's is returned).
             logit_bias: ``[B, N, M]`` added to the attention logits (the relative encoder's
@@ -258,31 +275,42 @@ class LGTCCell(nn.Module):
         params: CellParams | None = None,
         keys: torch.Tensor | None = None,
         logit_bias: torch.Tensor | None = None,
+        consumer_view: torch.Tensor | None = None,
     ) -> CellOutput:
         """One environment step: U unfolds from ``x``.
 
         Args:
             x: ``[B, N, F]`` state, entries in [-1, 1].
-            S: ``[B, N, N]`` support (disabled agents masked out).
+            S: ``[B, N, N]`` support (disabled agents masked out), or its ``Neighbors``.
             delta: ``[B, N, G]`` input Delta.
             phi: ``[B, M, G]`` consumer features (they drive the gate ``f``).
             params: ``derived()`` if the caller already has it (e.g. once per sequence).
             keys: ``[B, N, M, G]`` per-agent attention keys (None: ``phi``, the paper's).
             logit_bias: ``[B, N, M]`` added to the attention logits, or None.
+            consumer_view: ``[B, N, k]`` consumer indices (``ModelConfig.consumer_topk``):
+                ``keys`` and ``logit_bias`` are then ``[B, N, k, G]`` and ``[B, N, k]``, over
+                agent i's view; the gate table is computed per consumer and gathered on it.
 
         Returns:
-            ``CellOutput`` with the state after U unfolds and the last unfold's Xi, f, selection.
+            ``CellOutput`` with the state after U unfolds and the last unfold's Xi (over the
+            view if any), f, selection (global consumer indices).
         """
         p = self.derived() if params is None else params
         delta_bx = delta + self.b_x
         phi_t = (phi if keys is None else keys).transpose(-1, -2)
         gate_table = self.gate_of(phi)
+        if consumer_view is not None:
+            gate_table = gather_rows(gate_table, consumer_view)  # [B, N, k, F]
         out = None
         for u in range(self.unfolds):
             last = u == self.unfolds - 1
             out = self.unfold(x, S, delta_bx, phi_t, gate_table, p, last, logit_bias)
             x = out.x
         assert out is not None
+        if consumer_view is not None:  # the position in the view -> the consumer's index
+            out = out._replace(
+                selected=consumer_view.gather(-1, out.selected.unsqueeze(-1))[..., 0]
+            )
         return out
 
     # ----- the ODE with an exogenous gate (Theorems 1-2, tests) ------------------------------
