@@ -44,6 +44,18 @@ def test_guided_preset_is_the_default_recipe_with_the_expert_as_teacher():
     assert g.ppo.imitation_coef > 0 and g.ppo.imitation_steps == g.run.total_steps  # 0 at the end
 
 
+def test_guided_events_preset_is_guided_with_events_and_coverage():
+    g, e = preset("guided"), preset("guided-events")
+    assert e.env.event_kinds == ("drain", "loss", "loss2", "join", "demand")
+    assert e.env.event_prob == 0.5 and e.env.observe_coverage and e.model.coverage_features
+    back = replace(
+        e,
+        env=replace(e.env, event_kinds=(), event_prob=1.0, observe_coverage=False),
+        model=replace(e.model, coverage_features=False),
+    )
+    assert back == g
+
+
 def test_cli_preset_is_the_base_that_flags_override(monkeypatch):
     seen = []
     monkeypatch.setattr(runner, "train", lambda cfg, **kw: seen.append(cfg) or _Done())

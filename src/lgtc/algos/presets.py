@@ -10,11 +10,18 @@
   while the imitation weight decays linearly to 0 over the run, the student also imitates the
   expert's consumer and velocity in the states it visits (docs/design.md, teacher-student
   training); the final loss is the paper's. Its run is 921,600 steps (about 8 CPU-minutes).
+- ``"guided-events"``: ``"guided"`` trained on episodes of which half have one mid-episode
+  event (drain, loss, loss2, join, demand; ``lgtc.env.events``), with each consumer's initial
+  demand and present supply observed (``EnvConfig.observe_coverage``) and read by the encoder
+  (``ModelConfig.coverage_features``): the adaptation recipe of docs/design.md (issue 21).
+  About 15 CPU-minutes (the events' reassignments).
 
 ``lgtc train --preset paper`` starts from a preset; any other flag then overrides it.
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 from lgtc.algos.config import PPOConfig, RunConfig, TrainConfig
 from lgtc.models.config import ModelConfig
@@ -35,7 +42,24 @@ GUIDED = TrainConfig(
     ppo=PPOConfig(imitation_target="both", imitation_steps=921_600),
 )
 
-PRESETS: dict[str, TrainConfig] = {"default": TrainConfig(), "guided": GUIDED, "paper": PAPER}
+#: ``GUIDED`` with events in training and the consumers' coverage observed (issue 21).
+GUIDED_EVENTS = replace(
+    GUIDED,
+    env=replace(
+        GUIDED.env,
+        event_kinds=("drain", "loss", "loss2", "join", "demand"),
+        event_prob=0.5,
+        observe_coverage=True,
+    ),
+    model=replace(GUIDED.model, coverage_features=True),
+)
+
+PRESETS: dict[str, TrainConfig] = {
+    "default": TrainConfig(),
+    "guided": GUIDED,
+    "guided-events": GUIDED_EVENTS,
+    "paper": PAPER,
+}
 
 
 def preset(name: str) -> TrainConfig:
