@@ -1,0 +1,85 @@
+"""Issue 21's targets over seeds, from a summary of ``lgtc experiment adapt``.
+
+Groups the summary's methods by recipe (the label without its ``-s<seed>`` suffix), and per
+recipe and scenario prints the mean and the worst seed of the re-cover rate, the median
+re-cover time and the demand after the event over the expert's, and whether the targets hold
+(re-cover rate >= 0.95 and median <= 3 s in every scenario, demand after >= 0.9 of the
+expert's in every scenario; every seed counted). Writes the result under ``"seeds"`` into
+``--into`` (default: the summary itself), atomically.
+
+    python benchmarks/adapt_seeds.py docs/results/adapt_seeds.json --into docs/results/adapt.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import statistics
+from collections import defaultdict
+from pathlib import Path
+
+from lgtc.checkpoint import atomic_write_text
+
+TARGETS = {"recover_rate": 0.95, "recover_median_s": 3.0, "demand_after_over_expert": 0.9}
+
+
+def by_recipe(summary: dict) -> dict:
+    """``{recipe: {scenario: {key: {"mean", "worst", "seeds"}}}}`` and the target checks."""
+    out: dict = defaultdict(dict)
+    for scenario, methods in summary["scenarios"].items():
+        groups: dict[str, list[dict]] = defaultdict(list)
+        for label, m in methods.items():
+            groups[re.sub(r"-s\d+$", "", label)].append(m)
+        for recipe, ms in groups.items():
+            row = {"seeds": len(ms)}
+            for key in ("recover_rate", "recover_served_rate", "demand_after_over_expert"):
+                vals = [m[key] for m in ms if m.get(key) is not None]
+                if vals:
+                    row[key] = {"mean": statistics.fmean(vals), "worst": min(vals)}
+            med = [m["recover_median_s"] for m in ms]  # None: never (rate below 0.5)
+            row["recover_median_s"] = {
+                "worst": None if any(v is None for v in med) else max(med),
+                "never_seeds": sum(v is None for v in med),
+            }
+            out[recipe][scenario] = row
+    for scenarios in out.values():
+        rows = list(scenarios.values())
+        scenarios["targets"] = {
+            "recover_rate_ge_0.95": all(r["recover_rate"]["worst"] >= 0.95 for r in rows),
+            "median_le_3s": all(
+                r["recover_median_s"]["worst"] is not None and r["recover_median_s"]["worst"] <= 3.0
+                for r in rows
+            ),
+            "demand_after_ge_0.9": all(r["demand_after_over_expert"]["worst"] >= 0.9 for r in rows),
+        }
+    return dict(out)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("summary")
+    p.add_argument("--into", default=None)
+    a = p.parse_args()
+    res = by_recipe(json.loads(Path(a.summary).read_text()))
+    for recipe, scenarios in res.items():
+        for scenario, r in scenarios.items():
+            if scenario == "targets":
+                print(f"{recipe:<28} targets {r}")
+                continue
+            rr, da = r["recover_rate"], r["demand_after_over_expert"]
+            med = r["recover_median_s"]["worst"]
+            print(
+                f"{recipe:<28} {scenario:<9} seeds {r['seeds']}  re-cover mean {rr['mean']:.2f} "
+                f"worst {rr['worst']:.2f}  worst median {'never' if med is None else med}  "
+                f"demand after mean {da['mean']:.3f} worst {da['worst']:.3f}"
+            )
+    into = Path(a.into or a.summary)
+    doc = json.loads(into.read_text()) if into.exists() else {}
+    doc["seeds"] = {"source": a.summary, "targets": TARGETS, "recipes": res}
+    atomic_write_text(into, json.dumps(doc, indent=1) + "\n")
+    print(json.dumps({k: v["targets"] for k, v in res.items()}))
+
+
+if __name__ == "__main__":
+    main()
