@@ -528,7 +528,21 @@ class ResourceEnv:
 
         truncated = self.steps >= c.max_steps
         terminated = torch.zeros_like(truncated)
-        info = {
+        info = self._step_info(at, q, deliv, terms, assign_used, n_coll, newly_disabled)
+        return self.observe(pair), reward, terminated, truncated, info
+
+    def _step_info(
+        self,
+        at: torch.Tensor,
+        q: torch.Tensor,
+        deliv: torch.Tensor,
+        terms: dict[str, torch.Tensor],
+        assign_used: torch.Tensor,
+        n_coll: torch.Tensor,
+        newly_disabled: torch.Tensor,
+    ) -> dict:
+        """``step``'s ``info``: the reward terms and what was released and delivered."""
+        return {
             "terms": terms,
             "released": self._per_agent(at, q),  # [B, N, K] instantaneous released per agent
             "delivered_persistent": self._per_agent(at, deliv),  # [B, N, K]
@@ -540,7 +554,6 @@ class ResourceEnv:
             "demand_satisfied": self.demand_satisfied(),
             "newly_disabled": newly_disabled,
         }
-        return self.observe(pair), reward, terminated, truncated, info
 
     def _collisions(self, pair: torch.Tensor, close: ClosePairs | None) -> torch.Tensor:
         """``[B]`` the pairs ``i < j`` of active agents closer than ``collision_eps``."""
