@@ -510,7 +510,6 @@ class ResourceEnv:
             has_target=has_target,
             pair_dist=pair if close is None else close,
             active=rewarded,
-            consumer=at if at.dim() == 2 else None,
         )
         terms = reward_terms(tr, c.reward, c.collision_eps)
         self.pers_delivered = self._per_agent(at, deliv, kinds=False)

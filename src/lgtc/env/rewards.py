@@ -61,10 +61,21 @@ class Transition:
     has_target: torch.Tensor  # [B, N] bool, the agent has an assignment
     pair_dist: torch.Tensor | ClosePairs  # [B, N, N] distances between agents after the step
     active: torch.Tensor  # [B, N] bool
-    consumer: torch.Tensor | None = None
-    """[B, N] long, the consumer each agent is at (-1: none), when ``released_inst`` and
-    ``delivered_pers`` hold each agent's quantities at it, ``[B, N, K]`` (the env's 'sparse'
-    delivery form); None: they are ``[B, N, M, K]``."""
+
+    @property
+    def consumer(self) -> torch.Tensor | None:
+        """``[B, N]`` long, the consumer each agent is at (-1: none), when ``at`` has that form
+        and ``released_inst`` / ``delivered_pers`` hold each agent's quantities at it,
+        ``[B, N, K]`` (the env's 'sparse' delivery); None: they are ``[B, N, M, K]``."""
+        return self.at if self.at.dim() == 2 else None
+
+    def _at_consumers(self, agents: torch.Tensor) -> torch.Tensor:
+        """``[B, M]`` bool: some of the ``agents [B, N]`` (bool) is at consumer m ('sparse')."""
+        assert self.consumer is not None
+        out = torch.zeros(self.required.shape, dtype=torch.bool, device=agents.device)
+        b, i = (agents & (self.consumer >= 0)).nonzero(as_tuple=True)
+        out[b, self.consumer[b, i]] = True
+        return out
 
     def per_agent(self, x: torch.Tensor) -> torch.Tensor:
         """``[B, N]``: an agent's quantity ``x`` summed over consumers and kinds."""
@@ -73,23 +84,13 @@ class Transition:
     def covered(self) -> torch.Tensor:
         """``[B, M]`` bool: some agent releases or delivers at consumer m on this step."""
         releasing = (self.released_inst + self.delivered_pers).sum(-1) > 0  # [B, N(, M)]
-        if self.consumer is None:
-            return releasing.any(dim=1)
-        B, M = self.required.shape
-        out = torch.zeros(B, M, dtype=torch.bool, device=releasing.device)
-        b, i = (releasing & (self.consumer >= 0)).nonzero(as_tuple=True)
-        out[b, self.consumer[b, i]] = True
-        return out
+        return releasing.any(dim=1) if self.consumer is None else self._at_consumers(releasing)
 
     def present(self) -> torch.Tensor:
         """``[B, M]`` bool: some active agent is inside consumer m's area after the motion."""
-        if self.at.dim() == 3:
+        if self.consumer is None:
             return self.at.bool().any(dim=1)
-        B, M = self.required.shape
-        out = torch.zeros(B, M, dtype=torch.bool, device=self.at.device)
-        b, i = (self.at >= 0).nonzero(as_tuple=True)
-        out[b, self.at[b, i]] = True
-        return out
+        return self._at_consumers(torch.ones_like(self.consumer, dtype=torch.bool))
 
     def completions(self) -> torch.Tensor:
         """``[B, N]`` long: the instantaneous demands completed on this step that each agent

@@ -57,7 +57,7 @@ from lgtc.env.scenario import Scene, battery_kind_of, discharge_scene, discharge
 from lgtc.eval.metrics import reallocation_time
 from lgtc.eval.policy import load_networks
 from lgtc.eval.rollout import Step, run_episodes
-from lgtc.experiments.common import coverage, served, write_json
+from lgtc.experiments.common import agents_at, coverage, served, write_json
 from lgtc.validation import is_int, is_number, requirer
 
 EXPERIMENT = "adapt"
@@ -163,9 +163,10 @@ def collect(
 
     def on_step(s: Step) -> None:
         rows, env = batches[-1], s.env
-        needs, cov = coverage(env)
+        at = agents_at(env)  # [B, N, M], once for both rules
+        needs, cov = coverage(env, at)
         rows["fine"].append((cov | ~needs).cpu().numpy())
-        rows["served"].append((served(env) | ~needs).cpu().numpy())
+        rows["served"].append((served(env, at) | ~needs).cpu().numpy())
         rows["rel"].append(s.info["released_at"][..., inst].sum((1, 2)).double().cpu().numpy())
         rows["pers"].append(s.info["delivered_at"][..., ~inst].sum((1, 2)).double().cpu().numpy())
         rows["rem"].append((env.remaining[..., inst]).sum((1, 2)).double().cpu().numpy())

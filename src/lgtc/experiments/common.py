@@ -64,22 +64,26 @@ Tracker = StateTracker | PolicyStateView
 
 
 # ---------------------------------------------------------------------- recorded episodes
-def coverage(env: ResourceEnv) -> tuple[torch.Tensor, torch.Tensor]:
+def agents_at(env: ResourceEnv) -> torch.Tensor:
+    """``[B, N, M]`` bool: active agent i is at consumer m now (the env's ``at_consumer``)."""
+    return at_consumer(pairwise_dist(env.pos, env.consumer_pos), env.radius, env.active)
+
+
+def coverage(env: ResourceEnv, at: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """``(needs [B, M], covered [B, M])`` now: the consumer still has demand to allocate
     (``env.requirement()``: open instantaneous demand or any persistent demand), and an active
-    agent is at it (inside its area; the nearest area where areas overlap)."""
+    agent is at it (inside its area; the nearest area where areas overlap). ``at``:
+    ``agents_at(env)`` if the caller has it."""
     needs = (env.requirement() > SATISFIED_TOL).any(-1)
-    dist = pairwise_dist(env.pos, env.consumer_pos)
-    covered = at_consumer(dist, env.radius, env.active).any(1)
-    return needs, covered
+    at = agents_at(env) if at is None else at
+    return needs, at.any(1)
 
 
-def served(env: ResourceEnv) -> torch.Tensor:
+def served(env: ResourceEnv, at: torch.Tensor | None = None) -> torch.Tensor:
     """``[B, M]``: an active agent is at the consumer (``coverage``'s rule) *and carries a kind
     it still requires* (supply left of a kind of ``env.requirement()``): covered by an agent that
-    serves it, not by one parked there with nothing it wants."""
-    dist = pairwise_dist(env.pos, env.consumer_pos)
-    at = at_consumer(dist, env.radius, env.active)  # [B, N, M]
+    serves it, not by one parked there with nothing it wants. ``at``: as in ``coverage``."""
+    at = agents_at(env) if at is None else at  # [B, N, M]
     carries = env.supply > SATISFIED_TOL  # [B, N, K]
     wants = env.requirement() > SATISFIED_TOL  # [B, M, K]
     useful = (carries.unsqueeze(2) & wants.unsqueeze(1)).any(-1)  # [B, N, M]
