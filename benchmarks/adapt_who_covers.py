@@ -22,7 +22,7 @@ from lgtc.env import EnvConfig, ResourceEnv
 from lgtc.eval.policy import policy_from_checkpoint
 from lgtc.eval.rollout import Step, run_episodes
 from lgtc.experiments.adapt import SCENARIOS, AdaptArgs, scenario_env
-from lgtc.experiments.common import coverage, served
+from lgtc.experiments.common import agents_at, coverage, served
 
 
 def who_covers(scenario: str, checkpoint: str | None, episodes: int) -> dict[str, int]:
@@ -43,7 +43,8 @@ def who_covers(scenario: str, checkpoint: str | None, episodes: int) -> dict[str
 
     def on_step(s: Step) -> None:
         env = s.env
-        needs, cov = coverage(env)  # [B, M]
+        at = agents_at(env)  # [B, N, M]
+        needs, cov = coverage(env, at)  # [B, M]
         t, ev = st["t"], env.event_step  # the row of step t is the state after it
         st["t"] = t + 1
         if t == 0:
@@ -53,7 +54,7 @@ def who_covers(scenario: str, checkpoint: str | None, episodes: int) -> dict[str
         st["lost"] |= hit
         back = (ev < t).unsqueeze(-1) & st["lost"] & cov & ~st["done"].unsqueeze(-1)
         if back.any():
-            ok = served(env)
+            ok = served(env, at)
             for b in back.any(-1).nonzero().flatten().tolist():
                 m = int(back[b].nonzero()[0])
                 key = "recovered_by_serving" if bool(ok[b, m]) else "recovered_by_parked"
