@@ -11,6 +11,7 @@ from lgtc.eval.metrics import (
     adjusted_rand_index,
     cluster_1d_gaps,
     cluster_cosine,
+    co_cluster_jaccard,
     normalized_projection,
     ones_direction,
     principal_direction,
@@ -122,3 +123,17 @@ def test_pick_drained_agent_rule():
     assert agent == 0 and "smallest group" in rule
     far = np.full((4, 2), 0.5) + np.array([[0.0], [0.1], [0.2], [-0.05]])
     assert pick_drained_agent(far, on, cpos, rad) == (3, "nearest to a consumer (nobody inside an area)")  # fmt: skip
+
+
+def test_co_cluster_jaccard_counts_kept_mates():
+    # item 0 is grouped with {1, 2} and then with {2, 3}: one kept of three -> 1/3
+    assert co_cluster_jaccard([0, 0, 0, 1, 1], [5, 6, 5, 5, 6], 0) == pytest.approx(1 / 3)
+    # relabelling alone changes nothing; alone both times counts as kept
+    assert co_cluster_jaccard([0, 0, 1], [7, 7, 3], 1) == 1.0
+    assert co_cluster_jaccard([0, 1, 2], [2, 0, 1], 2) == 1.0
+    # moved from {1} to nobody: nothing kept
+    assert co_cluster_jaccard([0, 0, 1], [0, 1, 2], 0) == 0.0
+    with pytest.raises(ValueError, match="lengths"):
+        co_cluster_jaccard([0, 1], [0], 0)
+    with pytest.raises(ValueError, match="i=3"):
+        co_cluster_jaccard([0, 1], [0, 1], 3)

@@ -197,3 +197,23 @@ def reallocation_time(
         if starts[k]:
             return (k - drain_step) * float(dt)
     return None
+
+
+def co_cluster_jaccard(before: Sequence[Hashable], after: Sequence[Hashable], i: int) -> float:
+    """How much of item ``i``'s cluster it keeps between two labelings of the same items: the
+    Jaccard index ``|A & B| / |A | B|`` of the *other* items sharing ``i``'s label in
+    ``before`` (A) and in ``after`` (B); 1 when both sets are empty (``i`` alone both times).
+    Label values are arbitrary: only who is grouped with ``i`` matters.
+
+    Raises:
+        ValueError: the labelings have different lengths, or ``i`` is not an item index.
+    """
+    a, b = list(before), list(after)
+    if len(a) != len(b):
+        raise ValueError(f"labelings have lengths {len(a)} and {len(b)}: expected equal")
+    if not isinstance(i, int) or not 0 <= i < len(a):
+        raise ValueError(f"i={i!r} is invalid: accepted values are integers in [0, {len(a)})")
+    mates_a = {j for j in range(len(a)) if j != i and a[j] == a[i]}
+    mates_b = {j for j in range(len(b)) if j != i and b[j] == b[i]}
+    union = mates_a | mates_b
+    return 1.0 if not union else len(mates_a & mates_b) / len(union)
