@@ -36,3 +36,24 @@ def test_stack_index_and_to():
     moved = b.to("cpu")
     assert all(torch.equal(getattr(moved, n), getattr(b, n)) for n in BATCHED_FIELDS)
     assert all(getattr(moved, n) is None and getattr(seq, n) is None for n in OPTIONAL_FIELDS)
+
+
+def test_step_observation_reuses_its_distances_exactly():
+    """``step`` passes its agent-agent distances to ``observe`` (issue 22): the positions do
+    not move in between (reassignment, rewards), so ``S`` is a fresh ``observe()``'s, with
+    mid-episode events, discharging agents and the neighbour cap on."""
+    cfg = EnvConfig(
+        n_agents=40,
+        n_consumers=10,
+        comm_radius=0.6,
+        comm_max_neighbors=5,
+        discharging=True,
+        discharge_rate=0.5,
+        event_kinds=("drain", "loss", "join", "demand"),
+    )
+    env = ResourceEnv(cfg, batch_size=3, seed=0)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(12):
+        obs = env.step((torch.rand(3, 40, 2, generator=g) * 2 - 1) * 0.7)[0]
+        assert torch.equal(obs.agent_pos, env.pos)
+        assert torch.equal(obs.S, env.observe().S)
