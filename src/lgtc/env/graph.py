@@ -25,9 +25,14 @@ def adjacency(
     ``|p_i - p_j| <= radius`` (the neighbourhood N_i of paper §II). ``dist`` may pass the
     agent-to-agent distances when the caller has them. ``max_neighbors = k``: agent ``i`` keeps
     only its ``k`` nearest such ``j`` (ties to the lower index), as a radio that tracks at
-    most ``k`` peers (``EnvConfig.comm_max_neighbors``); ``A`` is then not symmetric."""
+    most ``k`` peers (``EnvConfig.comm_max_neighbors``); ``A`` is then not symmetric. On the
+    CPU the k nearest come from one pass per row (``_graph_kernels.nearest_k``: the same ``A``
+    bit for bit, faster at every N measured, 10 to 3000; issue 22); elsewhere from ``topk``."""
     d = pairwise_dist(pos, pos) if dist is None else dist  # [B, N, N]
     N = pos.shape[1]
+    kernel = d.device.type == "cpu" and d.dtype in (torch.float32, torch.float64)
+    if max_neighbors is not None and max_neighbors < N - 1 and kernel:
+        return _nearest_kernel(d, radius, active, max_neighbors, pos.dtype)
     eye = torch.eye(N, dtype=torch.bool, device=pos.device)
     both = active.unsqueeze(2) & active.unsqueeze(1)
     adj = (d <= radius) & both & ~eye
@@ -44,6 +49,21 @@ def adjacency(
             near = adj & (less | (tie & (tie.cumsum(-1) <= room)))
         adj = near
     return adj.to(pos.dtype)
+
+
+def _nearest_kernel(
+    d: torch.Tensor, radius: float, active: torch.Tensor, k: int, dtype: torch.dtype
+) -> torch.Tensor:
+    """``adjacency``'s k nearest neighbours (ties to the lower index), ``A[B, N, N]`` of
+    ``dtype``, by the kernel ``_graph_kernels.nearest_k`` on CPU tensors; ``radius`` in ``d``'s
+    dtype, as torch compares ``d <= radius``."""
+    from lgtc.env._graph_kernels import nearest_k  # numba: loaded on first use
+
+    A = torch.zeros(d.shape, dtype=dtype)
+    dn = d.detach().contiguous().numpy()
+    act = active.detach().expand(d.shape[:2]).contiguous().numpy()
+    nearest_k(dn, dn.dtype.type(radius), act, int(k), A.numpy())
+    return A
 
 
 def left_normalize(adj: torch.Tensor) -> torch.Tensor:

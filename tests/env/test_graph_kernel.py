@@ -1,0 +1,74 @@
+"""``adjacency(max_neighbors=k)`` on the CPU (issue 22): the one-pass kernel
+``_graph_kernels.nearest_k`` gives the dense ``topk`` rule's ``A`` bit for bit, ties at the
+``k``-th distance to the lower index included (agents on a lattice, stacked agents), with
+inactive agents, both float dtypes and radii that fall exactly on lattice distances."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from lgtc.env.graph import adjacency, pairwise_dist
+
+
+def _dense_rule(pos, radius, active, k):
+    """The dense rule as ``adjacency`` computes it without the kernel (its ``topk`` form)."""
+    d = pairwise_dist(pos, pos)
+    N = pos.shape[1]
+    eye = torch.eye(N, dtype=torch.bool)
+    adj = (d <= radius) & active.unsqueeze(2) & active.unsqueeze(1) & ~eye
+    far = d.masked_fill(~adj, float("inf"))
+    kth = far.topk(k, dim=-1, largest=False, sorted=False).values.amax(-1, keepdim=True)
+    less, tie = far < kth, adj & (far == kth)
+    near = adj & (less | (tie & (tie.cumsum(-1) <= k - less.sum(-1, keepdim=True))))
+    return near.to(pos.dtype)
+
+
+def _positions(B, N, layout, dtype, g):
+    pos = torch.rand(B, N, 2, generator=g, dtype=dtype) * 2 - 1
+    if layout == "lattice":  # many exactly equal distances
+        pos = (pos / 0.1).round() * 0.1
+    elif layout == "stacked":  # groups of agents on the same point (distance 0 ties)
+        pos = pos[:, torch.randint(0, max(1, N // 8), (N,), generator=g)]
+    return pos
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("layout", ["uniform", "lattice", "stacked"])
+def test_kernel_is_the_dense_rule(layout, dtype) -> None:
+    g = torch.Generator().manual_seed(7)
+    for N in (3, 17, 120, 400):
+        pos = _positions(2, N, layout, dtype, g)
+        active = torch.rand(2, N, generator=g) > 0.15
+        active[1, : N // 2] = False  # a batch row with half the team out
+        for radius in (0.2, 0.3, 1.0, 4.0):  # 0.2 and 0.3: lattice distances
+            for k in (1, 2, 5, 16, 40):
+                if k >= N - 1:
+                    continue
+                got = adjacency(pos, radius, active, max_neighbors=k)
+                want = _dense_rule(pos, radius, active, k)
+                assert got.dtype == want.dtype
+                assert torch.equal(got, want), (N, radius, k)
+
+
+def test_kernel_at_scale_with_the_step_distances() -> None:
+    """N = 1000 (issue 22's size), passing the distances as ``ResourceEnv.step`` does."""
+    g = torch.Generator().manual_seed(3)
+    pos = torch.rand(1, 1000, 2, generator=g) * 2 - 1
+    active = torch.rand(1, 1000, generator=g) > 0.05
+    d = pairwise_dist(pos, pos)
+    got = adjacency(pos, 1.0, active, dist=d, max_neighbors=16)
+    assert torch.equal(got, _dense_rule(pos, 1.0, active, 16))
+    assert int(got.sum(-1).max()) == 16
+
+
+def test_inactive_broadcast_and_nan() -> None:
+    """``active`` broadcast over the batch; an agent at a NaN position has no neighbours and
+    is no one's (``d <= radius`` is False), as in the dense rule."""
+    g = torch.Generator().manual_seed(5)
+    pos = torch.rand(3, 50, 2, generator=g) * 2 - 1
+    pos[1, 4] = float("nan")
+    active = (torch.rand(1, 50, generator=g) > 0.2).expand(3, -1)
+    got = adjacency(pos, 0.5, active, max_neighbors=6)
+    assert torch.equal(got, _dense_rule(pos, 0.5, active, 6))
+    assert float(got[1, 4].sum()) == 0.0 and float(got[1, :, 4].sum()) == 0.0
