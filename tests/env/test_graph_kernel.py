@@ -72,3 +72,27 @@ def test_inactive_broadcast_and_nan() -> None:
     got = adjacency(pos, 0.5, active, max_neighbors=6)
     assert torch.equal(got, _dense_rule(pos, 0.5, active, 6))
     assert float(got[1, 4].sum()) == 0.0 and float(got[1, :, 4].sum()) == 0.0
+
+
+def _close_pairs_rule(pair_dist, active, eps):
+    """``ClosePairs.of`` as computed without the kernel (``nonzero``, then the filter)."""
+    b, i, j = (pair_dist < eps).nonzero(as_tuple=True)
+    keep = (i != j) & active[b, i] & active[b, j]
+    b, i, j = b[keep], i[keep], j[keep]
+    return b, i, j, pair_dist[b, i, j]
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("layout", ["uniform", "lattice", "stacked"])
+def test_close_pairs_kernel_is_the_nonzero_rule(layout, dtype) -> None:
+    from lgtc.env.rewards import ClosePairs
+
+    g = torch.Generator().manual_seed(11)
+    for N in (2, 30, 300):
+        pos = _positions(2, N, layout, dtype, g)
+        active = torch.rand(2, N, generator=g) > 0.2
+        d = pairwise_dist(pos, pos)
+        for eps in (0.1, 0.2, 0.35):  # 0.1 and 0.2: lattice distances
+            got = ClosePairs.of(d, active, eps)
+            for x, y in zip(got, _close_pairs_rule(d, active, eps), strict=True):
+                assert x.dtype == y.dtype and torch.equal(x, y), (N, eps)

@@ -47,3 +47,32 @@ def nearest_k(d, radius: float, active, k: int, out) -> None:
                     lim = bd[k - 1]
             for t in range(n):
                 out[b, i, bj[t]] = 1.0
+
+
+@nb.njit(cache=True)
+def close_pairs(d, eps: float, active):
+    """``(b, i, j, dist)``: the ordered pairs of active agents ``i != j`` with
+    ``d[b, i, j] < eps``, in row-major order (as ``nonzero`` lists them); ``d`` ``[B, N, N]``,
+    ``active`` ``[B, N]`` bool, ``eps`` of ``d``'s dtype (``rewards.ClosePairs.of``)."""
+    B, N = active.shape
+    n = 0
+    for b in range(B):
+        for i in range(N):
+            if active[b, i]:
+                for j in range(N):
+                    if d[b, i, j] < eps and j != i and active[b, j]:
+                        n += 1
+    ob = np.empty(n, np.int64)
+    oi = np.empty(n, np.int64)
+    oj = np.empty(n, np.int64)
+    od = np.empty(n, d.dtype)
+    t = 0
+    for b in range(B):
+        for i in range(N):
+            if active[b, i]:
+                for j in range(N):
+                    x = d[b, i, j]
+                    if x < eps and j != i and active[b, j]:
+                        ob[t], oi[t], oj[t], od[t] = b, i, j, x
+                        t += 1
+    return ob, oi, oj, od

@@ -32,7 +32,16 @@ class ClosePairs(NamedTuple):
 
     @staticmethod
     def of(pair_dist: torch.Tensor, active: torch.Tensor, eps: float) -> ClosePairs:
-        """From the distances ``[B, N, N]`` and the ``active [B, N]`` agents."""
+        """From the distances ``[B, N, N]`` and the ``active [B, N]`` agents (on the CPU by
+        the one-pass kernel ``_graph_kernels.close_pairs``: the same lists; issue 22)."""
+        kernel = pair_dist.device.type == "cpu" and not pair_dist.requires_grad
+        if kernel and pair_dist.dtype in (torch.float32, torch.float64):
+            from lgtc.env._graph_kernels import close_pairs  # numba: loaded on first use
+
+            d = pair_dist.detach().contiguous().numpy()
+            act = active.detach().expand(d.shape[:2]).contiguous().numpy()
+            out = close_pairs(d, d.dtype.type(eps), act)
+            return ClosePairs(*(torch.from_numpy(x) for x in out))
         b, i, j = (pair_dist < eps).nonzero(as_tuple=True)
         keep = (i != j) & active[b, i] & active[b, j]
         b, i, j = b[keep], i[keep], j[keep]
