@@ -96,3 +96,39 @@ def test_close_pairs_kernel_is_the_nonzero_rule(layout, dtype) -> None:
             got = ClosePairs.of(d, active, eps)
             for x, y in zip(got, _close_pairs_rule(d, active, eps), strict=True):
                 assert x.dtype == y.dtype and torch.equal(x, y), (N, eps)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("n", [2, 3])
+def test_pair_dist_kernel_is_torch_norm(n, dtype) -> None:
+    """``pairwise_dist`` (the kernel where ``_kernel_is_norm`` holds) against torch's norm of
+    the differences, bit for bit: many shapes (the training batch's and issue 22's), lattice,
+    tiny and stacked coordinates, a non-contiguous input (torch's norm then reduces the
+    differences in another layout, with other roundings: the kernel is not taken)."""
+    from lgtc.env.graph import _norm_of_differences
+
+    g = torch.Generator().manual_seed(13)
+    shapes = [(1, 1, 1), (1, 2, 3), (1024, 10, 4), (64, 10, 10), (3, 33, 17), (2, 257, 259)]
+    for B, P, Q in [*shapes, (1, 1000, 1000), (1, 1000, 250)]:
+        a = torch.rand(B, P, n, generator=g, dtype=dtype) * 2 - 1
+        b = torch.rand(B, Q, n, generator=g, dtype=dtype) * 2 - 1
+        for x, y in ((a, b), ((a / 0.1).round() * 0.1, (b * 1e3).round() / 1e3), (a * 1e-20, b)):
+            assert torch.equal(pairwise_dist(x, y), _norm_of_differences(x, y)), (B, P, Q)
+        stacked = a[:, torch.randint(0, P, (P,), generator=g)]
+        assert torch.equal(pairwise_dist(stacked, stacked), _norm_of_differences(stacked, stacked))
+    a = torch.rand(2, n, 40, generator=g, dtype=dtype).transpose(1, 2)  # not contiguous
+    assert torch.equal(pairwise_dist(a, a), _norm_of_differences(a, a))
+
+
+def test_pair_dist_keeps_torch_where_the_kernel_does_not_apply() -> None:
+    """Autograd, a broadcast batch and 4 coordinates take torch's norm (same values)."""
+    from lgtc.env.graph import _norm_of_differences
+
+    g = torch.Generator().manual_seed(17)
+    a = (torch.rand(2, 9, 2, generator=g) * 2 - 1).requires_grad_()
+    pairwise_dist(a, torch.zeros(2, 3, 2)).sum().backward()
+    assert a.grad is not None and torch.isfinite(a.grad).all()
+    b = torch.rand(1, 5, 2, generator=g)
+    assert pairwise_dist(a.detach(), b).shape == (2, 9, 5)
+    c = torch.rand(2, 9, 4, generator=g)
+    assert torch.equal(pairwise_dist(c, c), _norm_of_differences(c, c))

@@ -1,6 +1,7 @@
-"""Numba kernel of ``adjacency``'s k-nearest rule (``lgtc.env.graph``, issue 22).
+"""Numba kernels of ``lgtc.env.graph`` and ``rewards.ClosePairs`` on the CPU (issue 22).
 
-One pass over each row of the distances keeps the ``k`` nearest admissible columns seen so far
+``pair_dist``: the Euclidean distances with the arithmetic of torch's CPU vector norm of the
+differences (see its doc). ``nearest_k``: ``adjacency``'s k-nearest rule. One pass over each row of the distances keeps the ``k`` nearest admissible columns seen so far
 in a buffer sorted by ``(distance, column)``; columns come in increasing order, so an equal
 distance never displaces an earlier column: the buffer ends as the first ``k`` of a stable
 sort of the row's admissible distances, the dense rule's ``k`` nearest with ties at the
@@ -12,6 +13,37 @@ from __future__ import annotations
 
 import numba as nb
 import numpy as np
+from numba.extending import intrinsic
+
+
+@intrinsic
+def _fma(typingctx, x, y, z):
+    """``x y + z`` rounded once (LLVM's ``llvm.fma``), in the type of ``x``."""
+    sig = x(x, y, z)
+
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+
+    return sig, codegen
+
+
+@nb.njit(cache=True)
+def pair_dist(a, b, out) -> None:
+    """``out[t, p, q] = |a[t, p] - b[t, q]|`` for ``a`` ``[B, P, n]``, ``b`` ``[B, Q, n]``
+    (one float dtype): per coordinate the difference, then ``acc = fma(x, x, acc)`` from
+    ``acc = 0`` in coordinate order, then the square root, in that dtype. That is how torch's
+    CPU ``norm(dim=-1)`` of the differences reduces 2 or 3 coordinates on FMA hardware
+    (measured bit for bit; ``graph.pairwise_dist`` checks it before use)."""
+    B, P, n = a.shape
+    Q = b.shape[1]
+    for t in range(B):
+        for p in range(P):
+            for q in range(Q):
+                acc = a.dtype.type(0.0)
+                for e in range(n):
+                    x = a[t, p, e] - b[t, q, e]
+                    acc = _fma(x, x, acc)
+                out[t, p, q] = np.sqrt(acc)
 
 
 @nb.njit(cache=True)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import torch
 
 
@@ -9,9 +11,61 @@ def pairwise_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Euclidean distances ``[B, P, Q]`` between ``a[B, P, n]`` and ``b[B, Q, n]``.
 
     Computed from differences (not the ``|a|^2 + |b|^2 - 2ab`` trick) so that zero distances
-    are exact and thresholds are reproducible.
+    are exact and thresholds are reproducible. On the CPU (contiguous float32 / float64, 2 or 3
+    coordinates, no autograd) by the kernel ``_graph_kernels.pair_dist``, the same values bit
+    for bit where ``_kernel_is_norm`` found it to reproduce torch's norm (issue 22).
     """
+    if _kernel_applies(a, b):
+        from lgtc.env._graph_kernels import pair_dist  # numba: loaded on first use
+
+        out = torch.empty((a.shape[0], a.shape[1], b.shape[1]), dtype=a.dtype)
+        pair_dist(a.detach().numpy(), b.detach().numpy(), out.numpy())
+        return out
+    return _norm_of_differences(a, b)
+
+
+def _norm_of_differences(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``pairwise_dist`` as torch computes it: the norm of the differences."""
     return (a.unsqueeze(2) - b.unsqueeze(1)).norm(dim=-1)
+
+
+def _kernel_applies(a: torch.Tensor, b: torch.Tensor) -> bool:
+    """Whether ``pairwise_dist(a, b)`` may take the kernel ``_graph_kernels.pair_dist``."""
+    return (
+        a.device.type == "cpu"
+        and b.device.type == "cpu"
+        and a.dtype == b.dtype
+        and a.dtype in (torch.float32, torch.float64)
+        and a.is_contiguous()  # else torch lays the differences out otherwise: other roundings
+        and b.is_contiguous()
+        and a.dim() == 3
+        and b.dim() == 3
+        and a.shape[0] == b.shape[0]
+        and a.shape[2] == b.shape[2]
+        and a.shape[2] in (2, 3)
+        and not (a.requires_grad or b.requires_grad)
+        and _kernel_is_norm(a.dtype)
+    )
+
+
+@functools.cache
+def _kernel_is_norm(dtype: torch.dtype) -> bool:
+    """Whether ``_graph_kernels.pair_dist`` gives torch's norm of the differences bit for bit
+    on a fixed probe (uniform, lattice and tiny coordinates in 2 and 3 dimensions): it holds
+    where torch's CPU kernels use FMA (AVX2 / AVX-512); elsewhere torch's norm is kept."""
+    from lgtc.env._graph_kernels import pair_dist
+
+    g = torch.Generator().manual_seed(22)
+    for n in (2, 3):
+        a = torch.rand(3, 67, n, generator=g, dtype=dtype) * 2 - 1
+        b = torch.rand(3, 45, n, generator=g, dtype=dtype) * 2 - 1
+        a[1], b[1] = (a[1] / 0.1).round() * 0.1, (b[1] * 1e3).round() / 1e3
+        a[2], b[2] = a[2] * 1e-20, b[2] * 1e-20
+        out = torch.empty((3, 67, 45), dtype=dtype)
+        pair_dist(a.numpy(), b.numpy(), out.numpy())
+        if not torch.equal(out, _norm_of_differences(a, b)):
+            return False
+    return True
 
 
 def adjacency(
