@@ -42,7 +42,17 @@ def ordered_release(offer: torch.Tensor, need: torch.Tensor) -> torch.Tensor:
 
 
 def consumer_index(dist: torch.Tensor, radius: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
-    """``[B, N]`` long: the consumer agent i is at (``at_consumer``'s rule), -1 for none."""
+    """``[B, N]`` long: the consumer agent i is at (``at_consumer``'s rule), -1 for none. On
+    the CPU by the one-pass kernel ``_kernels.nearest_inside`` (the same indices; issue 22)."""
+    kernel = dist.device.type == "cpu" and dist.dtype in (torch.float32, torch.float64)
+    if kernel and radius.dtype == dist.dtype and dist.dim() == 3 and dist.shape[-1] > 0:
+        from lgtc.env._kernels import nearest_inside  # numba: loaded on first use
+
+        out = torch.empty(dist.shape[:2], dtype=torch.long)
+        rad = radius.detach().expand(dist.shape[0], dist.shape[2]).contiguous().numpy()
+        act = active.detach().expand(dist.shape[:2]).contiguous().numpy()
+        nearest_inside(dist.detach().contiguous().numpy(), rad, act, out.numpy())
+        return out
     inside = dist <= radius.unsqueeze(1)  # [B, N, M]
     nearest = dist.masked_fill(~inside, float("inf")).argmin(dim=-1)  # [B, N]
     at = inside.gather(-1, nearest.unsqueeze(-1)).squeeze(-1) & active

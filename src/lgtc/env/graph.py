@@ -12,11 +12,11 @@ def pairwise_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
     Computed from differences (not the ``|a|^2 + |b|^2 - 2ab`` trick) so that zero distances
     are exact and thresholds are reproducible. On the CPU (contiguous float32 / float64, 2 or 3
-    coordinates, no autograd) by the kernel ``_graph_kernels.pair_dist``, the same values bit
+    coordinates, no autograd) by the kernel ``_kernels.pair_dist``, the same values bit
     for bit where ``_kernel_is_norm`` found it to reproduce torch's norm (issue 22).
     """
     if _kernel_applies(a, b):
-        from lgtc.env._graph_kernels import pair_dist  # numba: loaded on first use
+        from lgtc.env._kernels import pair_dist  # numba: loaded on first use
 
         out = torch.empty((a.shape[0], a.shape[1], b.shape[1]), dtype=a.dtype)
         pair_dist(a.detach().numpy(), b.detach().numpy(), out.numpy())
@@ -30,7 +30,7 @@ def _norm_of_differences(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def _kernel_applies(a: torch.Tensor, b: torch.Tensor) -> bool:
-    """Whether ``pairwise_dist(a, b)`` may take the kernel ``_graph_kernels.pair_dist``."""
+    """Whether ``pairwise_dist(a, b)`` may take the kernel ``_kernels.pair_dist``."""
     return (
         a.device.type == "cpu"
         and b.device.type == "cpu"
@@ -50,10 +50,10 @@ def _kernel_applies(a: torch.Tensor, b: torch.Tensor) -> bool:
 
 @functools.cache
 def _kernel_is_norm(dtype: torch.dtype) -> bool:
-    """Whether ``_graph_kernels.pair_dist`` gives torch's norm of the differences bit for bit
+    """Whether ``_kernels.pair_dist`` gives torch's norm of the differences bit for bit
     on a fixed probe (uniform, lattice and tiny coordinates in 2 and 3 dimensions): it holds
     where torch's CPU kernels use FMA (AVX2 / AVX-512); elsewhere torch's norm is kept."""
-    from lgtc.env._graph_kernels import pair_dist
+    from lgtc.env._kernels import pair_dist
 
     g = torch.Generator().manual_seed(22)
     for n in (2, 3):
@@ -80,7 +80,7 @@ def adjacency(
     agent-to-agent distances when the caller has them. ``max_neighbors = k``: agent ``i`` keeps
     only its ``k`` nearest such ``j`` (ties to the lower index), as a radio that tracks at
     most ``k`` peers (``EnvConfig.comm_max_neighbors``); ``A`` is then not symmetric. On the
-    CPU the k nearest come from one pass per row (``_graph_kernels.nearest_k``: the same ``A``
+    CPU the k nearest come from one pass per row (``_kernels.nearest_k``: the same ``A``
     bit for bit, faster at every N measured, 10 to 3000; issue 22); elsewhere from ``topk``."""
     d = pairwise_dist(pos, pos) if dist is None else dist  # [B, N, N]
     N = pos.shape[1]
@@ -109,9 +109,9 @@ def _nearest_kernel(
     d: torch.Tensor, radius: float, active: torch.Tensor, k: int, dtype: torch.dtype
 ) -> torch.Tensor:
     """``adjacency``'s k nearest neighbours (ties to the lower index), ``A[B, N, N]`` of
-    ``dtype``, by the kernel ``_graph_kernels.nearest_k`` on CPU tensors; ``radius`` in ``d``'s
+    ``dtype``, by the kernel ``_kernels.nearest_k`` on CPU tensors; ``radius`` in ``d``'s
     dtype, as torch compares ``d <= radius``."""
-    from lgtc.env._graph_kernels import nearest_k  # numba: loaded on first use
+    from lgtc.env._kernels import nearest_k  # numba: loaded on first use
 
     A = torch.zeros(d.shape, dtype=dtype)
     dn = d.detach().contiguous().numpy()

@@ -33,10 +33,10 @@ class ClosePairs(NamedTuple):
     @staticmethod
     def of(pair_dist: torch.Tensor, active: torch.Tensor, eps: float) -> ClosePairs:
         """From the distances ``[B, N, N]`` and the ``active [B, N]`` agents (on the CPU by
-        the one-pass kernel ``_graph_kernels.close_pairs``: the same lists; issue 22)."""
+        the one-pass kernel ``_kernels.close_pairs``: the same lists; issue 22)."""
         kernel = pair_dist.device.type == "cpu" and not pair_dist.requires_grad
         if kernel and pair_dist.dtype in (torch.float32, torch.float64):
-            from lgtc.env._graph_kernels import close_pairs  # numba: loaded on first use
+            from lgtc.env._kernels import close_pairs  # numba: loaded on first use
 
             d = pair_dist.detach().contiguous().numpy()
             act = active.detach().expand(d.shape[:2]).contiguous().numpy()

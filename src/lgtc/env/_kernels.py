@@ -1,12 +1,19 @@
-"""Numba kernels of ``lgtc.env.graph`` and ``rewards.ClosePairs`` on the CPU (issue 22).
+"""Numba kernels of the env's per-step geometry on the CPU (issue 22), each giving the torch
+rule it replaces bit for bit (``tests/env/test_graph_kernel.py``):
 
-``pair_dist``: the Euclidean distances with the arithmetic of torch's CPU vector norm of the
-differences (see its doc). ``nearest_k``: ``adjacency``'s k-nearest rule. One pass over each row of the distances keeps the ``k`` nearest admissible columns seen so far
-in a buffer sorted by ``(distance, column)``; columns come in increasing order, so an equal
-distance never displaces an earlier column: the buffer ends as the first ``k`` of a stable
-sort of the row's admissible distances, the dense rule's ``k`` nearest with ties at the
-``k``-th distance to the lower index. Self-contained (no callee in another file), so numba's
-on-disk cache (``cache=True``) follows this file's source.
+- ``pair_dist``: ``graph.pairwise_dist`` with the arithmetic of torch's CPU vector norm of
+  the differences (see its doc);
+- ``nearest_k``: ``graph.adjacency``'s k-nearest rule. One pass over each row of the
+  distances keeps the ``k`` nearest admissible columns seen so far in a buffer sorted by
+  ``(distance, column)``; columns come in increasing order, so an equal distance never
+  displaces an earlier column: the buffer ends as the first ``k`` of a stable sort of the
+  row's admissible distances, the dense rule's ``k`` nearest with ties at the ``k``-th
+  distance to the lower index;
+- ``close_pairs``: ``rewards.ClosePairs.of``'s lists;
+- ``nearest_inside``: ``delivery.consumer_index``.
+
+Self-contained (no callee in another file), so numba's on-disk cache (``cache=True``) follows
+this file's source.
 """
 
 from __future__ import annotations
@@ -108,3 +115,24 @@ def close_pairs(d, eps: float, active):
                         ob[t], oi[t], oj[t], od[t] = b, i, j, x
                         t += 1
     return ob, oi, oj, od
+
+
+@nb.njit(cache=True)
+def nearest_inside(dist, radius, active, out) -> None:
+    """``out[b, i]``: the consumer agent ``i`` is at (``delivery.consumer_index``), -1 for
+    none: the first ``m`` of least ``dist[b, i, m]`` counting those outside ``radius[b, m]``
+    as infinitely far (torch's ``argmin`` of the masked row: its first minimum), kept if
+    inside and the agent is active. ``dist`` ``[B, N, M]`` (M >= 1), ``radius`` ``[B, M]`` of
+    its dtype, ``active`` ``[B, N]`` bool, ``out`` ``[B, N]`` int64."""
+    B, N, M = dist.shape
+    inf = dist.dtype.type(np.inf)
+    for b in range(B):
+        for i in range(N):
+            best, bm, ins = inf, 0, False
+            for m in range(M):
+                x = dist[b, i, m]
+                inside = x <= radius[b, m]
+                v = x if inside else inf
+                if m == 0 or v < best:
+                    best, bm, ins = v, m, inside
+            out[b, i] = bm if ins and active[b, i] else -1

@@ -1,7 +1,8 @@
-"""``adjacency(max_neighbors=k)`` on the CPU (issue 22): the one-pass kernel
-``_graph_kernels.nearest_k`` gives the dense ``topk`` rule's ``A`` bit for bit, ties at the
-``k``-th distance to the lower index included (agents on a lattice, stacked agents), with
-inactive agents, both float dtypes and radii that fall exactly on lattice distances."""
+"""The env step's CPU kernels (``lgtc.env._kernels``, issue 22) and read-outs against the torch
+rules they replace, bit for bit: ``pairwise_dist`` (torch's norm), ``adjacency``'s k nearest
+(the dense ``topk`` rule, ties at the ``k``-th distance to the lower index), ``ClosePairs``,
+``consumer_index`` (masked ``argmin``); on lattices and stacked agents (exact ties), with
+inactive agents, NaN positions and both float dtypes."""
 
 from __future__ import annotations
 
@@ -132,3 +133,32 @@ def test_pair_dist_keeps_torch_where_the_kernel_does_not_apply() -> None:
     assert pairwise_dist(a.detach(), b).shape == (2, 9, 5)
     c = torch.rand(2, 9, 4, generator=g)
     assert torch.equal(pairwise_dist(c, c), _norm_of_differences(c, c))
+
+
+def _consumer_index_rule(dist, radius, active):
+    """``delivery.consumer_index`` as computed without the kernel (masked ``argmin``)."""
+    inside = dist <= radius.unsqueeze(1)
+    nearest = dist.masked_fill(~inside, float("inf")).argmin(dim=-1)
+    at = inside.gather(-1, nearest.unsqueeze(-1)).squeeze(-1) & active
+    return torch.where(at, nearest, -1)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("layout", ["uniform", "lattice", "stacked"])
+def test_consumer_index_kernel_is_the_argmin_rule(layout, dtype) -> None:
+    """Overlapping areas, equal distances to two consumers (lattice), radii on lattice
+    distances, inactive agents and a NaN position."""
+    from lgtc.env.delivery import consumer_index
+
+    g = torch.Generator().manual_seed(19)
+    for N, M in ((1, 1), (40, 9), (500, 120)):
+        pos = _positions(2, N, layout, dtype, g)
+        cons = _positions(2, M, "lattice" if layout == "lattice" else "uniform", dtype, g)
+        pos[1, 0] = float("nan")
+        for r in (0.1, 0.2, 0.45):
+            radius = torch.full((2, M), r, dtype=dtype)
+            radius[:, ::3] = 2 * r  # overlapping areas of two sizes
+            active = torch.rand(2, N, generator=g) > 0.2
+            dist = pairwise_dist(pos, cons)
+            got = consumer_index(dist, radius, active)
+            assert torch.equal(got, _consumer_index_rule(dist, radius, active)), (N, M, r)
