@@ -1,8 +1,8 @@
 """The env step's CPU kernels (``lgtc.env._kernels``, issue 22) and read-outs against the torch
 rules they replace, bit for bit: ``pairwise_dist`` (torch's norm), ``adjacency``'s k nearest
 (the dense ``topk`` rule, ties at the ``k``-th distance to the lower index), ``ClosePairs``,
-``consumer_index`` (masked ``argmin``); on lattices and stacked agents (exact ties), with
-inactive agents, NaN positions and both float dtypes."""
+``consumer_index`` (masked ``argmin``) and the 'sparse' ``completions``; on lattices and
+stacked agents (exact ties), with inactive agents, NaN positions and both float dtypes."""
 
 from __future__ import annotations
 
@@ -162,3 +162,30 @@ def test_consumer_index_kernel_is_the_argmin_rule(layout, dtype) -> None:
             dist = pairwise_dist(pos, cons)
             got = consumer_index(dist, radius, active)
             assert torch.equal(got, _consumer_index_rule(dist, radius, active)), (N, M, r)
+
+
+def test_sparse_completions_count_the_dense_sum() -> None:
+    """``Transition.completions`` in the 'sparse' step (read at the completed demands) is the
+    dense ``(contributed & completed).sum((2, 3))``."""
+    from dataclasses import replace
+
+    from lgtc.env.rewards import Transition
+
+    g = torch.Generator().manual_seed(23)
+    B, N, M, K = 3, 50, 12, 3
+    z = torch.zeros(B, N, 2)
+    tr = Transition(
+        pos_prev=z, pos=z, overshoot=z[..., 0], outstanding_prev=torch.zeros(B, M, K),
+        outstanding=torch.zeros(B, M, K), demand0=torch.ones(B, M, K),
+        required=torch.ones(B, M, dtype=torch.bool), at=torch.full((B, N), -1),
+        released_inst=torch.zeros(B, N, K), delivered_pers=torch.zeros(B, N, K),
+        delivered_pers_prev=z[..., 0], completed=torch.rand(B, M, K, generator=g) > 0.7,
+        contributed=torch.rand(B, N, M, K, generator=g) > 0.5, target_pos=z,
+        target_radius=z[..., 0], has_target=torch.ones(B, N, dtype=torch.bool),
+        pair_dist=torch.zeros(B, N, N), active=torch.ones(B, N, dtype=torch.bool),
+    )  # fmt: skip
+    want = (tr.contributed & tr.completed.unsqueeze(1)).sum(dim=(2, 3))
+    assert tr.consumer is not None and int(want.sum()) > 0
+    assert torch.equal(tr.completions(), want)
+    none = replace(tr, completed=torch.zeros(B, M, K, dtype=torch.bool))
+    assert torch.equal(none.completions(), torch.zeros(B, N, dtype=torch.long))

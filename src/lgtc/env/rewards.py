@@ -103,10 +103,16 @@ class Transition:
 
     def completions(self) -> torch.Tensor:
         """``[B, N]`` long: the instantaneous demands completed on this step that each agent
-        contributed to."""
-        if self.consumer is not None and not bool(self.completed.any()):
-            return torch.zeros(self.active.shape, dtype=torch.long, device=self.active.device)
-        return (self.contributed & self.completed.unsqueeze(1)).sum(dim=(2, 3))
+        contributed to: ``sum_{(m, k) completed} contributed[:, :, m, k]``; in the 'sparse'
+        step read at the few completed demands only (not the whole ``[B, N, M, K]``; the same
+        counts, issue 22)."""
+        if self.consumer is None:  # (the dense step: no host synchronization)
+            return (self.contributed & self.completed.unsqueeze(1)).sum(dim=(2, 3))
+        out = torch.zeros(self.active.shape, dtype=torch.long, device=self.active.device)
+        if not bool(self.completed.any()):
+            return out
+        b, m, k = self.completed.nonzero(as_tuple=True)
+        return out.index_add_(0, b, self.contributed[b, :, m, k].long())
 
 
 def reward_terms(tr: Transition, g: RewardConfig, eps: float) -> dict[str, torch.Tensor]:
