@@ -94,27 +94,34 @@ def close_pairs(d, eps: float, active):
     ``d[b, i, j] < eps``, in row-major order (as ``nonzero`` lists them); ``d`` ``[B, N, N]``,
     ``active`` ``[B, N]`` bool, ``eps`` of ``d``'s dtype (``rewards.ClosePairs.of``)."""
     B, N = active.shape
-    n = 0
+    n = 0  # an upper bound (self and inactive pairs included): a branch-free count
     for b in range(B):
         for i in range(N):
-            if active[b, i]:
-                for j in range(N):
-                    if d[b, i, j] < eps and j != i and active[b, j]:
-                        n += 1
+            for j in range(N):
+                n += d[b, i, j] < eps
     ob = np.empty(n, np.int64)
     oi = np.empty(n, np.int64)
     oj = np.empty(n, np.int64)
     od = np.empty(n, d.dtype)
     t = 0
+    W = 16  # columns tested at once (branch-free) before those of a block are looked at
     for b in range(B):
         for i in range(N):
-            if active[b, i]:
-                for j in range(N):
+            if not active[b, i]:
+                continue
+            for j0 in range(0, N, W):
+                j1 = min(j0 + W, N)
+                hit = False
+                for j in range(j0, j1):
+                    hit |= d[b, i, j] < eps
+                if not hit:
+                    continue
+                for j in range(j0, j1):
                     x = d[b, i, j]
                     if x < eps and j != i and active[b, j]:
                         ob[t], oi[t], oj[t], od[t] = b, i, j, x
                         t += 1
-    return ob, oi, oj, od
+    return ob[:t], oi[:t], oj[:t], od[:t]
 
 
 @nb.njit(cache=True)
