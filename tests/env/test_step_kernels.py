@@ -189,3 +189,10 @@ def test_sparse_completions_count_the_dense_sum() -> None:
     assert torch.equal(tr.completions(), want)
     none = replace(tr, completed=torch.zeros(B, M, K, dtype=torch.bool))
     assert torch.equal(none.completions(), torch.zeros(B, N, dtype=torch.long))
+
+
+def test_no_neighbour_cap_of_zero_reaches_the_kernel() -> None:
+    """``max_neighbors = 0`` (which ``EnvConfig`` refuses) keeps the dense rule's error."""
+    pos = torch.rand(1, 20, 2)
+    with pytest.raises(IndexError):  # torch's topk / amax of no value
+        adjacency(pos, 1.0, torch.ones(1, 20, dtype=torch.bool), max_neighbors=0)

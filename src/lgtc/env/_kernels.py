@@ -57,9 +57,9 @@ def pair_dist(a, b, out) -> None:
 def nearest_k(d, radius: float, active, k: int, out) -> None:
     """``out[b, i, j] = 1`` for the ``k`` nearest ``j`` of each active ``i`` among the active
     ``j != i`` with ``d[b, i, j] <= radius`` (ties to the lower ``j``); ``d`` ``[B, N, N]``,
-    ``active`` ``[B, N]`` bool, ``out`` ``[B, N, N]`` zeros on entry; ``radius`` of ``d``'s
-    dtype (as torch compares ``d <= radius``). A NaN distance is not admissible (``d <= radius``
-    is then False)."""
+    ``active`` ``[B, N]`` bool, ``out`` ``[B, N, N]`` zeros on entry, ``k >= 1`` (the caller's
+    check: the buffer has ``k`` slots); ``radius`` of ``d``'s dtype (as torch compares
+    ``d <= radius``). A NaN distance is not admissible (``d <= radius`` is then False)."""
     B, N = active.shape
     bd = np.empty(k, d.dtype)  # the buffer: distances, ascending...
     bj = np.empty(k, np.int64)  # ...and their columns
