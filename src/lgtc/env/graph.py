@@ -85,6 +85,7 @@ def adjacency(
     d = pairwise_dist(pos, pos) if dist is None else dist  # [B, N, N]
     N = pos.shape[1]
     kernel = d.device.type == "cpu" and d.dtype in (torch.float32, torch.float64)
+    kernel = kernel and d.dim() == 3 and tuple(d.shape[1:]) == (N, N)  # (else torch's error)
     if max_neighbors is not None and 1 <= max_neighbors < N - 1 and kernel:
         return _nearest_kernel(d, radius, active, max_neighbors, pos.dtype)
     eye = torch.eye(N, dtype=torch.bool, device=pos.device)
