@@ -35,6 +35,7 @@ class ClosePairs(NamedTuple):
         """From the distances ``[B, N, N]`` and the ``active [B, N]`` agents (on the CPU by
         the one-pass kernel ``_kernels.close_pairs``: the same lists; issue 22)."""
         kernel = pair_dist.device.type == "cpu" and not pair_dist.requires_grad
+        kernel = kernel and pair_dist.dim() == 3 and pair_dist.shape[1] == pair_dist.shape[2]
         if kernel and pair_dist.dtype in (torch.float32, torch.float64):
             from lgtc.env._kernels import close_pairs  # numba: loaded on first use
 
