@@ -32,7 +32,17 @@ class ClosePairs(NamedTuple):
 
     @staticmethod
     def of(pair_dist: torch.Tensor, active: torch.Tensor, eps: float) -> ClosePairs:
-        """From the distances ``[B, N, N]`` and the ``active [B, N]`` agents."""
+        """From the distances ``[B, N, N]`` and the ``active [B, N]`` agents (on the CPU by
+        the one-pass kernel ``_kernels.close_pairs``: the same lists; issue 22)."""
+        kernel = pair_dist.device.type == "cpu" and not pair_dist.requires_grad
+        kernel = kernel and pair_dist.dim() == 3 and pair_dist.shape[1] == pair_dist.shape[2]
+        if kernel and pair_dist.dtype in (torch.float32, torch.float64):
+            from lgtc.env._kernels import close_pairs  # numba: loaded on first use
+
+            d = pair_dist.detach().contiguous().numpy()
+            act = active.detach().expand(d.shape[:2]).contiguous().numpy()
+            out = close_pairs(d, d.dtype.type(eps), act)
+            return ClosePairs(*(torch.from_numpy(x) for x in out))
         b, i, j = (pair_dist < eps).nonzero(as_tuple=True)
         keep = (i != j) & active[b, i] & active[b, j]
         b, i, j = b[keep], i[keep], j[keep]
@@ -94,10 +104,16 @@ class Transition:
 
     def completions(self) -> torch.Tensor:
         """``[B, N]`` long: the instantaneous demands completed on this step that each agent
-        contributed to."""
-        if self.consumer is not None and not bool(self.completed.any()):
-            return torch.zeros(self.active.shape, dtype=torch.long, device=self.active.device)
-        return (self.contributed & self.completed.unsqueeze(1)).sum(dim=(2, 3))
+        contributed to: ``sum_{(m, k) completed} contributed[:, :, m, k]``; in the 'sparse'
+        step read at the few completed demands only (not the whole ``[B, N, M, K]``; the same
+        counts, issue 22)."""
+        if self.consumer is None:  # (the dense step: no host synchronization)
+            return (self.contributed & self.completed.unsqueeze(1)).sum(dim=(2, 3))
+        out = torch.zeros(self.active.shape, dtype=torch.long, device=self.active.device)
+        if not bool(self.completed.any()):
+            return out
+        b, m, k = self.completed.nonzero(as_tuple=True)
+        return out.index_add_(0, b, self.contributed[b, :, m, k].long())
 
 
 def reward_terms(tr: Transition, g: RewardConfig, eps: float) -> dict[str, torch.Tensor]:
