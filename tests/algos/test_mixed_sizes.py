@@ -58,3 +58,58 @@ def test_mixed_sizes_are_validated_and_round_trip(tiny_config, tmp_path):
             tiny_config(tmp_path, mixed_sizes=bad)
     with pytest.raises(ValueError, match="mixed_sizes"):
         tiny_config(tmp_path, algo="vdn-sac", mixed_sizes=((4, 2),))
+
+
+def test_joint_update_collects_every_size_each_iteration(tiny_config, tmp_path):
+    cfg = tiny_config(tmp_path, mixed_sizes=((5, 3),), mixed_update="joint")
+    tr = PPOTrainer(cfg)
+    assert [t.env.B for t in tr.teams] == [2, 2]  # num_envs = 4 split between the sizes
+    ro = tr.collect()
+    assert [(r.logp.shape[1], r.logp.shape[2]) for r in ro] == [(2, 3), (2, 5)]  # (B, N)
+    assert tr.env_steps == cfg.run.iteration_steps  # the same transitions per iteration
+    assert all(int(t.env.steps[0]) == cfg.run.steps_per_env % 12 for t in tr.teams)
+    before = [p.clone() for p in tr.policy.parameters()]
+    logs = tr.update(ro)
+    assert set(PPOTrainer.log_fields) <= set(logs)
+    assert any(not torch.equal(a, b) for a, b in zip(before, tr.policy.parameters()))
+
+
+def test_joint_step_averages_the_sizes_losses(tiny_config, tmp_path):
+    """One joint gradient step on minibatches of both sizes moves the weights as a step on
+    the mean of the two losses would (the same minibatches, fresh optimizer states)."""
+    cfg = tiny_config(tmp_path, mixed_sizes=((5, 3),), mixed_update="joint")
+    tr = PPOTrainer(cfg)
+    mbs = [tr._sequences(r).select(torch.arange(2)) for r in tr.collect()]
+    state = {k: v.clone() for k, v in tr.policy.state_dict().items()}
+    grads = []
+    for parts in ([mbs[0]], [mbs[1]]):
+        tr.policy.load_state_dict(state)
+        tr.opt.zero_grad(set_to_none=True)
+        tr._loss(parts[0])[0].backward()
+        grads.append([p.grad.clone() for p in tr.policy.parameters()])
+    tr.policy.load_state_dict(state)
+    tr.opt.zero_grad(set_to_none=True)
+    torch.stack([tr._loss(m)[0] for m in mbs]).mean().backward()
+    for g, g0, g1 in zip((p.grad for p in tr.policy.parameters()), *grads):
+        torch.testing.assert_close(g, (g0 + g1) / 2)
+
+
+def test_joint_run_resumes_bit_for_bit(tiny_config, tmp_path):
+    kw = {"mixed_sizes": ((4, 3), (2, 2), (3, 1)), "mixed_update": "joint"}
+    full = train(tiny_config(tmp_path / "full", total=3 * 64, **kw))
+    part = tmp_path / "part"
+    train(tiny_config(part, total=64, **kw))
+    resumed = train(resume=part, extend_to=3 * 64)
+    for a, b in zip(full.policy.parameters(), resumed.policy.parameters()):
+        assert torch.equal(a, b)
+    for ta, tb in zip(full.teams, resumed.teams):
+        assert torch.equal(ta.env.pos, tb.env.pos) and torch.equal(ta.x_pi, tb.x_pi)
+
+
+def test_mixed_update_is_validated(tiny_config, tmp_path):
+    with pytest.raises(ValueError, match="mixed_update"):
+        tiny_config(tmp_path, mixed_sizes=((5, 3),), mixed_update="together")
+    with pytest.raises(ValueError, match="mixed_update"):  # 4 environments, 3 sizes
+        tiny_config(tmp_path, mixed_sizes=((5, 3), (4, 2)), mixed_update="joint")
+    cfg = tiny_config(tmp_path, mixed_sizes=((5, 3),), mixed_update="joint")
+    assert from_dict(TrainConfig, to_dict(cfg)).mixed_update == "joint"

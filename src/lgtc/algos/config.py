@@ -38,12 +38,15 @@ from lgtc.validation import is_number as _real
 from lgtc.validation import requirer
 
 __all__ = [
-    "IMITATION_TARGETS", "PPO_ALGOS", "SAC_ALGOS", "TEACHERS", "Method", "PPOConfig",
+    "IMITATION_TARGETS", "MIXED_UPDATES", "PPO_ALGOS", "SAC_ALGOS", "TEACHERS", "Method", "PPOConfig",
     "PPOMethod", "RunConfig", "SACConfig", "SACMethod", "TrainConfig", "load_train_config",
     "method_of", "upgrade_config_dict",
 ]  # fmt: skip
 
 _require_train = requirer("TrainConfig")
+
+#: How mixed team sizes share the updates (``TrainConfig.mixed_update``).
+MIXED_UPDATES = ("turns", "joint")
 
 
 @dataclass(frozen=True)
@@ -73,6 +76,11 @@ class TrainConfig:
     iterations, and iteration ``k`` collects from size ``k mod (1 + len)`` (the task's first).
     The networks are the same for every size (equivariant in agents and consumers); the
     evaluations stay on the task. Empty: the task only (paper)."""
+    mixed_update: str = "turns"
+    """How ``mixed_sizes`` are trained: 'turns' (each iteration collects and updates on one
+    size, as above); 'joint' (each iteration collects ``run.num_envs / (1 + len)``
+    environments of every size, and every gradient step averages one minibatch of each size,
+    so no update pulls towards one size alone; ``run.num_envs`` must divide evenly)."""
     seed: int = 0
     """Seed of parameters, environments and action sampling."""
     run_dir: str = "runs/lgtc-ippo"
@@ -152,6 +160,13 @@ class TrainConfig:
             "a tuple of (n_agents, n_consumers) pairs of integers >= 1, for the ppo methods",
             sizes,
         )
+        _require_train(
+            self.mixed_update in MIXED_UPDATES
+            and (self.mixed_update == "turns" or self.run.num_envs % (1 + len(sizes)) == 0),
+            "mixed_update",
+            f"one of {MIXED_UPDATES} ('joint': run.num_envs divisible by the number of sizes)",
+            self.mixed_update,
+        )
         for n, m in sizes:  # each size must be a valid task
             try:
                 replace(self.env, n_agents=n, n_consumers=m)
@@ -205,6 +220,14 @@ class TrainConfig:
         """The tasks trained in turn: the task, then every ``mixed_sizes`` size of it."""
         sizes = [replace(self.env, n_agents=n, n_consumers=m) for n, m in self.mixed_sizes]
         return (self.env, *sizes)
+
+    @property
+    def team_num_envs(self) -> int:
+        """Environments per team: ``run.num_envs``, split among the sizes when
+        ``mixed_update = 'joint'``."""
+        if self.mixed_update == "joint":
+            return self.run.num_envs // len(self.team_envs)
+        return self.run.num_envs
 
     @property
     def model_config(self) -> ModelConfig:

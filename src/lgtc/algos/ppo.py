@@ -103,7 +103,7 @@ class PPOTrainer:
         self.gen = torch.Generator().manual_seed(cfg.seed + 7919)
         # one team per trained size (``mixed_sizes``), taken in turn by the iterations; team 0
         # is the task's, seeded as a single-size run is
-        B = cfg.run.num_envs
+        B = cfg.team_num_envs
         self.teams = [
             Team.new(e, B, cfg.seed + 104_729 * k, self.policy, self.value, self.device)
             for k, e in enumerate(cfg.team_envs)
@@ -153,12 +153,21 @@ class PPOTrainer:
 
     # ------------------------------------------------------------------ rollout
     @torch.no_grad()
-    def collect(self) -> Rollout:
+    def collect(self) -> Rollout | list[Rollout]:
         """Roll the policy out for ``run.steps_per_env`` steps of every environment of this
-        iteration's team (mixed sizes: the teams in turn)."""
-        self.team = self.teams[self.iteration % len(self.teams)]
+        iteration's team (mixed sizes: the teams in turn), or of every team
+        (``mixed_update = 'joint'``: one rollout per size; the logged episode figures are the
+        task's, the other sizes' are dropped)."""
+        T = self.cfg.run.steps_per_env
         with self.policy.frozen(), self.value.frozen():
-            return self._collect(self.team, self.cfg.run.steps_per_env)
+            if self.cfg.mixed_update == "joint" and len(self.teams) > 1:
+                rollouts = [self._collect(team, T) for team in self.teams]
+                for team in self.teams[1:]:
+                    team.stats.pop()
+                self.team = self.teams[0]
+                return rollouts
+            self.team = self.teams[self.iteration % len(self.teams)]
+            return self._collect(self.team, T)
 
     def _collect(self, team: Team, T: int) -> Rollout:
         """``T`` steps of every environment of ``team``, labelled by the teacher while its
@@ -223,33 +232,58 @@ class PPOTrainer:
             return p.lr
         return p.lr * max(0.0, 1.0 - self.iteration / self.cfg.run.n_iterations)
 
-    def update(self, ro: Rollout) -> dict[str, float]:
+    def update(self, ro: Rollout | list[Rollout]) -> dict[str, float]:
         """GAE, then ``epochs`` passes of minibatches of ``batch_size`` sequence chunks; the
-        figures of ``log_fields`` averaged over the minibatches."""
+        figures of ``log_fields`` averaged over the minibatches. A list (one rollout per team
+        size, ``mixed_update = 'joint'``): the advantages normalized per size, and each
+        gradient step averages the losses of one minibatch of every size (each
+        ``batch_size / sizes`` chunks, as many steps as the largest size's chunks need)."""
         p = self.cfg.ppo
         for group in self.opt.param_groups:
             group["lr"] = self.learning_rate()
-        term, trunc = ro.terminated.unsqueeze(-1), ro.truncated.unsqueeze(-1)  # [T, B, 1]
-        adv, ret = gae(ro.rewards, ro.values, ro.next_values, term, trunc, p.gamma, p.lam)
-        if p.norm_adv:
-            adv = normalize_advantages(adv, ro.valid)
-        seqs = replace(ro, advantages=adv, returns=ret).chunks(p.chunk_len)
+        seqs = [self._sequences(r) for r in (ro if isinstance(ro, list) else [ro])]
+        bs = max(1, p.batch_size // len(seqs))
+        steps = max(-(-s.n_seqs // bs) for s in seqs)
         logs: dict[str, list[float]] = {}
         for _ in range(p.epochs):
-            perm = torch.randperm(seqs.n_seqs, generator=self.gen).to(self.device)
-            for start in range(0, seqs.n_seqs, p.batch_size):
-                d = self._minibatch(seqs.select(perm[start : start + p.batch_size]))
-                for k, v in d.items():
-                    logs.setdefault(k, []).append(v)
+            perms = [torch.randperm(s.n_seqs, generator=self.gen).to(self.device) for s in seqs]
+            for k in range(steps):
+                mbs = [s.select(pm[k * bs : (k + 1) * bs]) for s, pm in zip(seqs, perms)]
+                d = self._minibatch([m for m in mbs if m.n_seqs > 0])
+                for key, v in d.items():
+                    logs.setdefault(key, []).append(v)
                 if p.target_kl is not None and d["approx_kl"] > p.target_kl:
                     return _means(logs)
         return _means(logs)
 
-    def _minibatch(self, mb: Rollout) -> dict[str, float]:
-        """One gradient step on sequences ``mb`` (fields ``[L, b, ...]``), replayed from the
-        states stored at their first step: the clipped surrogate, the value loss, the
-        method's regularizer, the entropy bonus and, while its weight lasts, the teacher's
-        imitation loss."""
+    def _sequences(self, ro: Rollout) -> Rollout:
+        """GAE on one rollout (advantages normalized if ``ppo.norm_adv``), cut in chunks."""
+        p = self.cfg.ppo
+        term, trunc = ro.terminated.unsqueeze(-1), ro.truncated.unsqueeze(-1)  # [T, B, 1]
+        adv, ret = gae(ro.rewards, ro.values, ro.next_values, term, trunc, p.gamma, p.lam)
+        if p.norm_adv:
+            adv = normalize_advantages(adv, ro.valid)
+        return replace(ro, advantages=adv, returns=ret).chunks(p.chunk_len)
+
+    def _minibatch(self, mbs: list[Rollout]) -> dict[str, float]:
+        """One gradient step on the mean of the losses of the minibatches ``mbs`` (one per
+        team size; a single one otherwise), their figures averaged."""
+        p = self.cfg.ppo
+        losses, figs = zip(*(self._loss(mb) for mb in mbs))
+        loss = torch.stack(losses).mean()
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        gn_pi = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), p.max_grad_norm)
+        gn_v = torch.nn.utils.clip_grad_norm_(self.value.parameters(), p.max_grad_norm)
+        self.opt.step()
+        out = {k: sum(f[k] for f in figs) / len(figs) for k in figs[0]}
+        return out | {"grad_norm_policy": gn_pi.item(), "grad_norm_value": gn_v.item()}
+
+    def _loss(self, mb: Rollout) -> tuple[torch.Tensor, dict[str, float]]:
+        """The loss on sequences ``mb`` (fields ``[L, b, ...]``), replayed from the states
+        stored at their first step: the clipped surrogate, the value loss, the method's
+        regularizer, the entropy bonus and, while its weight lasts, the teacher's imitation
+        loss; and its figures."""
         p = self.cfg.ppo
         assert mb.advantages is not None and mb.returns is not None
         pout, _, aux_pi = self.policy.forward_sequence(mb.obs, mb.x_pi[0], mb.first)
@@ -271,15 +305,10 @@ class PPOTrainer:
         if self.teacher is not None and coef > 0:
             il, imitation = self.teacher.loss(pout, aux_pi, mb)
             loss = loss + coef * il
-        self.opt.zero_grad(set_to_none=True)
-        loss.backward()
-        gn_pi = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), p.max_grad_norm)
-        gn_v = torch.nn.utils.clip_grad_norm_(self.value.parameters(), p.max_grad_norm)
-        self.opt.step()
-        return {
+        return loss, {
             "policy_loss": pg.item(), "value_loss": vl.item(), "regularizer": reg.item(),
-            "entropy": ent.item(), "grad_norm_policy": gn_pi.item(), "grad_norm_value": gn_v.item(),
-            "approx_kl": dpg["approx_kl"].item(), "clip_frac": dpg["clip_frac"].item(),
+            "entropy": ent.item(), "approx_kl": dpg["approx_kl"].item(),
+            "clip_frac": dpg["clip_frac"].item(),
             "explained_variance": dv["explained_variance"].item(),
             "action_std": pout.std.mean().item(), "imitation_coef": coef, **imitation,
         }  # fmt: skip
