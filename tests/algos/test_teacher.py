@@ -140,3 +140,30 @@ def test_teacher_is_for_the_ppo_methods_only(tiny_config, tmp_path):
         TrainConfig(teacher="oracle")
     with pytest.raises(ValueError, match="imitation_target"):
         PPOConfig(imitation_target="velocity")
+
+
+def test_imitation_after_the_event_gets_the_extra_weight(tiny_config, tmp_path):
+    cfg = _guided(tiny_config, tmp_path, imitation_target="both", imitation_event_extra=2.0)
+    cfg = replace(cfg, env=replace(cfg.env, event_kinds=("loss",), event_prob=1.0))
+    tr = PPOTrainer(cfg)
+    ro = tr.collect()
+    after = ro.after_event  # [T, B]: False until the episode's event, then True until a reset
+    assert after is not None and bool(after.any()) and bool((~after).any())
+    for b in range(after.shape[1]):
+        for t in range(1, after.shape[0]):
+            assert not (after[t - 1, b] and not after[t, b]) or bool(ro.first[t, b])
+    mb = tr._sequences(ro)
+    pout, _, aux = tr.policy.forward_sequence(mb.obs, mb.x_pi[0], mb.first)
+    loss, logs = tr.teacher.loss(pout, aux, mb)
+    il, _ = attention_imitation(aux.xi, mb.teacher, mb.valid)
+    al, _ = action_imitation(pout.mean, mb.teacher_action, mb.valid, cfg.env.v_max)
+    m = mb.valid & mb.after_event.unsqueeze(-1)
+    ia, _ = attention_imitation(aux.xi, mb.teacher, m)
+    aa, _ = action_imitation(pout.mean, mb.teacher_action, m, cfg.env.v_max)
+    torch.testing.assert_close(loss, il + al + 2.0 * (ia + aa))
+    assert logs["imitation_loss"] == pytest.approx(il.item())
+    # without the switch no flag is stored and the loss is the plain one
+    plain = PPOTrainer(_guided(tiny_config, tmp_path / "plain", imitation_target="both"))
+    assert plain.collect().after_event is None
+    with pytest.raises(ValueError, match="imitation_event_extra"):
+        PPOConfig(imitation_event_extra=-1.0)

@@ -51,6 +51,7 @@ class Step:
     final_values: torch.Tensor  # [B, N] V of the episode's last observation where it ended, else 0
     teacher: torch.Tensor | None = None  # [B, N] long
     teacher_action: torch.Tensor | None = None  # [B, N, n]
+    after_event: torch.Tensor | None = None  # [B] bool, the episode's event has happened
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,7 @@ class Rollout:
     x_v: torch.Tensor  # [T, B, N, F] value state before each step
     teacher: torch.Tensor | None = None  # [T, B, N] long, the teacher's consumer (-1: none)
     teacher_action: torch.Tensor | None = None  # [T, B, N, n] the expert's velocity
+    after_event: torch.Tensor | None = None  # [T, B] bool (``PPOConfig.imitation_event_extra``)
     advantages: torch.Tensor | None = None  # [T, B, N] once computed (``PPOTrainer.update``)
     returns: torch.Tensor | None = None  # [T, B, N] value targets, likewise
 
@@ -98,7 +100,7 @@ class Rollout:
             next_values=torch.where(done, st("final_values"), nxt), rewards=st("rewards"),
             terminated=term, truncated=trunc, first=st("first"), valid=obs.active,
             x_pi=st("x_pi"), x_v=st("x_v"), teacher=labels("teacher"),
-            teacher_action=labels("teacher_action"),
+            teacher_action=labels("teacher_action"), after_event=labels("after_event"),
         )  # fmt: skip
 
     def map(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> Rollout:

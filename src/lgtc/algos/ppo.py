@@ -176,7 +176,9 @@ class PPOTrainer:
         if self.teacher is not None and self.imitation_coef() > 0:
             label = self.teacher.labeller(team.env.cfg)
         # the teacher labels the state the student acts in, before it acts
-        steps = [self._step(team, label(team.env) if label else (None, None)) for _ in range(T)]
+        steps = [
+            self._step(team, label(team.env) if label else (None, None, None)) for _ in range(T)
+        ]
         self.env_steps += T * team.env.B
         return Rollout.stack(steps, self._value(team.obs, team.x_v)[0])
 
@@ -200,7 +202,7 @@ class PPOTrainer:
             obs=obs, x_pi=team.x_pi, x_v=team.x_v, first=team.first, actions=z,
             logp=pout.log_prob(z), values=v, rewards=learned_reward(r, self.spec.reward),
             terminated=term, truncated=trunc, final_values=fv, teacher=labels[0],
-            teacher_action=labels[1],
+            teacher_action=labels[1], after_event=labels[2],
         )  # fmt: skip
         team.obs, team.x_pi, team.x_v, team.first = nxt, x_pi, x_v, done
         return step

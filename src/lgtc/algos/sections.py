@@ -130,6 +130,10 @@ class PPOConfig:
     imitation_steps: int = 300_000
     """With ``TrainConfig.teacher``: environment steps over which the imitation weight decays
     linearly to 0; from then on the loss is the paper's PPO loss."""
+    imitation_event_extra: float = 0.0
+    """With ``TrainConfig.teacher``: extra weight of the imitation loss measured on the steps
+    after an episode's event only (``EnvConfig.event_kinds``): the term becomes
+    ``coef (L + extra L_after)``. 0: every step alike."""
     anneal_lr: bool = False
     """Decay the learning rate linearly from ``lr`` to 0 over the run's iterations
     (``run.n_iterations``; iteration k uses ``lr (1 - k / n)``). Table I: constant."""
@@ -144,7 +148,7 @@ class PPOConfig:
         for name in ("clip", "lr", "max_grad_norm"):
             v = getattr(self, name)
             _require(math.isfinite(v) and v > 0, name, "a finite number > 0", v)
-        for name in ("reg_alpha", "ent_coef"):
+        for name in ("reg_alpha", "ent_coef", "imitation_event_extra"):
             v = getattr(self, name)
             _require(math.isfinite(v) and v >= 0, name, "a finite number >= 0", v)
         _require(isinstance(self.anneal_lr, bool), "anneal_lr", "True or False", self.anneal_lr)
