@@ -71,9 +71,10 @@ def cases() -> dict:
         "guided-consumer": small("guided", ppo={"imitation_target": "consumer"}),
         "guided-action": small("guided", ppo={"imitation_target": "action"}),
         "guided-decay": small("guided", ppo={"imitation_steps": 300}),
-        "mixed": small("default", mixed_sizes=mixed),
-        "mixed-guided": small("guided", mixed_sizes=mixed),
-        "momappo": small("default", algo="momappo", mixed_sizes=mixed[:1]),
+        # recorded before mixed_update existed: the sizes in turns
+        "mixed": small("default", mixed_sizes=mixed, mixed_update="turns"),
+        "mixed-guided": small("guided", mixed_sizes=mixed, mixed_update="turns"),
+        "momappo": small("default", algo="momappo", mixed_sizes=mixed[:1], mixed_update="turns"),
         "ippo-kl": small("default", algo="ippo", ppo={"target_kl": 1e-4, "anneal_lr": True}),
         "paper": replace(small("paper"), ppo=replace(small("paper").ppo, batch_size=16)),
     }

@@ -25,8 +25,8 @@ RECORDED = Path(__file__).parent / "data" / "trainer_hashes.json"
 CASES = {
     "rl": {},
     "guided": {"teacher": "expert"},
-    "mixed": {"mixed_sizes": ((5, 3), (2, 2))},
-    "mixed-guided": {"teacher": "expert", "mixed_sizes": ((5, 3),)},
+    "mixed": {"mixed_sizes": ((5, 3), (2, 2)), "mixed_update": "turns"},  # recorded in turns
+    "mixed-guided": {"teacher": "expert", "mixed_sizes": ((5, 3),), "mixed_update": "turns"},
 }
 
 

@@ -8,13 +8,14 @@ import pytest
 import torch
 
 from lgtc.algos import TrainConfig
+from lgtc.algos.config import load_train_config
 from lgtc.algos.ppo import PPOTrainer
 from lgtc.algos.runner import train
 from lgtc.configio import from_dict, to_dict
 
 
 def test_iterations_take_the_sizes_in_turn_and_keep_their_episodes(tiny_config, tmp_path):
-    tr = PPOTrainer(tiny_config(tmp_path, mixed_sizes=((5, 3),)))
+    tr = PPOTrainer(tiny_config(tmp_path, mixed_sizes=((5, 3),), mixed_update="turns"))
     assert [t.env.cfg.n_agents for t in tr.teams] == [3, 5]
     shapes = []
     for k in range(4):
@@ -30,7 +31,7 @@ def test_iterations_take_the_sizes_in_turn_and_keep_their_episodes(tiny_config, 
 
 
 def test_mixed_run_resumes_bit_for_bit(tiny_config, tmp_path):
-    kw = {"mixed_sizes": ((4, 3), (2, 2))}
+    kw = {"mixed_sizes": ((4, 3), (2, 2)), "mixed_update": "turns"}
     full = train(tiny_config(tmp_path / "full", total=4 * 64, **kw))
     part = tmp_path / "part"
     train(tiny_config(part, total=2 * 64, **kw))
@@ -43,7 +44,9 @@ def test_mixed_run_resumes_bit_for_bit(tiny_config, tmp_path):
 
 def test_a_run_without_mixed_sizes_is_the_single_size_run(tiny_config, tmp_path):
     assert len(PPOTrainer(tiny_config(tmp_path / "a")).teams) == 1
-    mixed = train(tiny_config(tmp_path / "b", mixed_sizes=((4, 2),), total=64))
+    mixed = train(
+        tiny_config(tmp_path / "b", mixed_sizes=((4, 2),), mixed_update="turns", total=64)
+    )
     # the first iteration of a mixed run is the task's, identical to the single-size run's
     first = train(tiny_config(tmp_path / "c", total=64))
     for a, b in zip(first.policy.parameters(), mixed.policy.parameters()):
@@ -109,7 +112,20 @@ def test_joint_run_resumes_bit_for_bit(tiny_config, tmp_path):
 def test_mixed_update_is_validated(tiny_config, tmp_path):
     with pytest.raises(ValueError, match="mixed_update"):
         tiny_config(tmp_path, mixed_sizes=((5, 3),), mixed_update="together")
-    with pytest.raises(ValueError, match="mixed_update"):  # 4 environments, 3 sizes
-        tiny_config(tmp_path, mixed_sizes=((5, 3), (4, 2)), mixed_update="joint")
-    cfg = tiny_config(tmp_path, mixed_sizes=((5, 3),), mixed_update="joint")
+    with pytest.raises(ValueError, match="mixed_update"):  # 4 environments, 5 sizes
+        tiny_config(tmp_path, mixed_sizes=((5, 3), (4, 2), (2, 1), (6, 2)))
+    cfg = tiny_config(tmp_path, mixed_sizes=((5, 3),))
+    assert cfg.mixed_update == "joint"  # the default
     assert from_dict(TrainConfig, to_dict(cfg)).mixed_update == "joint"
+    # 4 environments among 3 sizes: 2, 1, 1; the iteration's transitions are the same
+    three = tiny_config(tmp_path, mixed_sizes=((5, 3), (4, 2)))
+    assert three.team_num_envs == (2, 1, 1)
+    tr = PPOTrainer(three)
+    tr.collect()
+    assert tr.env_steps == three.run.iteration_steps
+
+
+def test_configs_stored_before_mixed_update_train_in_turns(tiny_config, tmp_path):
+    d = to_dict(tiny_config(tmp_path, mixed_sizes=((5, 3),)))
+    del d["mixed_update"]
+    assert load_train_config(d).mixed_update == "turns"

@@ -76,11 +76,13 @@ class TrainConfig:
     iterations, and iteration ``k`` collects from size ``k mod (1 + len)`` (the task's first).
     The networks are the same for every size (equivariant in agents and consumers); the
     evaluations stay on the task. Empty: the task only (paper)."""
-    mixed_update: str = "turns"
-    """How ``mixed_sizes`` are trained: 'turns' (each iteration collects and updates on one
-    size, as above); 'joint' (each iteration collects ``run.num_envs / (1 + len)``
-    environments of every size, and every gradient step averages one minibatch of each size,
-    so no update pulls towards one size alone; ``run.num_envs`` must divide evenly)."""
+    mixed_update: str = "joint"
+    """How ``mixed_sizes`` are trained: 'joint' (each iteration collects ``run.num_envs``
+    environments split as evenly as they go among the sizes, the task's first, and every
+    gradient step averages one minibatch of each size, so no update pulls towards one size
+    alone); 'turns' (each iteration collects ``run.num_envs`` environments of one size and
+    updates on it alone, as above; it collapsed once the imitation weight was low,
+    docs/design.md; configs stored before this field existed)."""
     seed: int = 0
     """Seed of parameters, environments and action sampling."""
     run_dir: str = "runs/lgtc-ippo"
@@ -162,9 +164,9 @@ class TrainConfig:
         )
         _require_train(
             self.mixed_update in MIXED_UPDATES
-            and (self.mixed_update == "turns" or self.run.num_envs % (1 + len(sizes)) == 0),
+            and (self.mixed_update == "turns" or self.run.num_envs >= 1 + len(sizes)),
             "mixed_update",
-            f"one of {MIXED_UPDATES} ('joint': run.num_envs divisible by the number of sizes)",
+            f"one of {MIXED_UPDATES} ('joint': at least one of run.num_envs per size)",
             self.mixed_update,
         )
         for n, m in sizes:  # each size must be a valid task
@@ -222,12 +224,13 @@ class TrainConfig:
         return (self.env, *sizes)
 
     @property
-    def team_num_envs(self) -> int:
-        """Environments per team: ``run.num_envs``, split among the sizes when
-        ``mixed_update = 'joint'``."""
+    def team_num_envs(self) -> tuple[int, ...]:
+        """Environments of each team (``team_envs``): ``run.num_envs`` each, or split as
+        evenly as they go (the first teams one more) when ``mixed_update = 'joint'``."""
+        n, B = len(self.team_envs), self.run.num_envs
         if self.mixed_update == "joint":
-            return self.run.num_envs // len(self.team_envs)
-        return self.run.num_envs
+            return tuple(B // n + (k < B % n) for k in range(n))
+        return (B,) * n
 
     @property
     def model_config(self) -> ModelConfig:
@@ -268,7 +271,9 @@ def upgrade_config_dict(d: dict[str, Any]) -> dict[str, Any]:
     ``run.num_envs`` and ``run.iteration_steps``. Configs written before
     ``ModelConfig.encoder`` existed used the paper's encoder: ``model.encoder = "paper"``.
     Configs written before the method section (issue 20) held both ``ppo`` and ``sac``: the
-    one the method does not read is dropped. Current dicts are returned as they are.
+    one the method does not read is dropped. Configs written before
+    ``TrainConfig.mixed_update`` trained mixed sizes in turns: ``mixed_update = "turns"``.
+    Current dicts are returned as they are.
     """
     d = copy.deepcopy(d)
     if "run" not in d and isinstance(d.get("ppo"), dict):
@@ -279,6 +284,8 @@ def upgrade_config_dict(d: dict[str, Any]) -> dict[str, Any]:
     if "ppo" in d and "sac" in d and d.get("algo", "lgtc-ippo") in ALGOS:
         unread = "sac" if ALGOS[d.get("algo", "lgtc-ippo")].trainer == "ppo" else "ppo"
         del d[unread]  # the flat layout carried both sections; the method reads one
+    if "mixed_update" not in d:
+        d["mixed_update"] = "turns"
     return d
 
 

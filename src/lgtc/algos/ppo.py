@@ -103,10 +103,9 @@ class PPOTrainer:
         self.gen = torch.Generator().manual_seed(cfg.seed + 7919)
         # one team per trained size (``mixed_sizes``), taken in turn by the iterations; team 0
         # is the task's, seeded as a single-size run is
-        B = cfg.team_num_envs
         self.teams = [
             Team.new(e, B, cfg.seed + 104_729 * k, self.policy, self.value, self.device)
-            for k, e in enumerate(cfg.team_envs)
+            for k, (e, B) in enumerate(zip(cfg.team_envs, cfg.team_num_envs))
         ]
         self.team = self.teams[0]  # the last rollout's (its episode figures: ``stats``)
         self.teacher = Teacher(cfg) if cfg.teacher is not None else None
