@@ -56,6 +56,13 @@ def test_guided_events_preset_is_guided_with_events_and_coverage():
     assert back == g
 
 
+def test_guided_adapt_preset_keeps_the_teacher_on():
+    e, a = preset("guided-events"), preset("guided-adapt")
+    assert replace(a, ppo=replace(a.ppo, imitation_steps=e.ppo.imitation_steps)) == e
+    tr_coef = 1.0 - a.run.total_steps / a.ppo.imitation_steps  # the weight at the end
+    assert a.ppo.imitation_coef * tr_coef > 0.99
+
+
 def test_cli_preset_is_the_base_that_flags_override(monkeypatch):
     seen = []
     monkeypatch.setattr(runner, "train", lambda cfg, **kw: seen.append(cfg) or _Done())

@@ -15,6 +15,10 @@
   demand and present supply observed (``EnvConfig.observe_coverage``) and read by the encoder
   (``ModelConfig.coverage_features``): the adaptation recipe of docs/design.md (issue 21).
   About 15 CPU-minutes (the events' reassignments).
+- ``"guided-adapt"``: ``"guided-events"`` with the imitation weight kept near 1 for the whole
+  run instead of decaying to 0: the expert's parking of free agents at uncovered consumers is
+  taught to the end; the best re-cover rates of docs/design.md (issue 21), the final loss not
+  the paper's. About 13-15 CPU-minutes.
 
 ``lgtc train --preset paper`` starts from a preset; any other flag then overrides it.
 """
@@ -54,10 +58,16 @@ GUIDED_EVENTS = replace(
     model=replace(GUIDED.model, coverage_features=True),
 )
 
+#: The adaptation recipe: ``GUIDED_EVENTS`` with the teacher kept on for the whole run
+#: (docs/design.md, "Adaptation, third round": run K2). ``imitation_steps`` far beyond the
+#: run's length leaves the weight at 1 - 921,600 / 1e8, about 0.99, at the end.
+GUIDED_ADAPT = replace(GUIDED_EVENTS, ppo=replace(GUIDED_EVENTS.ppo, imitation_steps=100_000_000))
+
 PRESETS: dict[str, TrainConfig] = {
     "default": TrainConfig(),
     "guided": GUIDED,
     "guided-events": GUIDED_EVENTS,
+    "guided-adapt": GUIDED_ADAPT,
     "paper": PAPER,
 }
 
