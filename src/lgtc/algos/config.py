@@ -272,7 +272,8 @@ def upgrade_config_dict(d: dict[str, Any]) -> dict[str, Any]:
     ``ModelConfig.encoder`` existed used the paper's encoder: ``model.encoder = "paper"``.
     Configs written before the method section (issue 20) held both ``ppo`` and ``sac``: the
     one the method does not read is dropped. Configs written before
-    ``TrainConfig.mixed_update`` trained mixed sizes in turns: ``mixed_update = "turns"``.
+    ``TrainConfig.mixed_update`` trained mixed sizes in turns: ``mixed_update = "turns"`` where
+    they have ``mixed_sizes`` (without them the field changes nothing and takes its default).
     Current dicts are returned as they are.
     """
     d = copy.deepcopy(d)
@@ -284,7 +285,7 @@ def upgrade_config_dict(d: dict[str, Any]) -> dict[str, Any]:
     if "ppo" in d and "sac" in d and d.get("algo", "lgtc-ippo") in ALGOS:
         unread = "sac" if ALGOS[d.get("algo", "lgtc-ippo")].trainer == "ppo" else "ppo"
         del d[unread]  # the flat layout carried both sections; the method reads one
-    if "mixed_update" not in d:
+    if "mixed_update" not in d and d.get("mixed_sizes"):  # without them it changes nothing
         d["mixed_update"] = "turns"
     return d
 
