@@ -30,12 +30,16 @@ def test_iterations_take_the_sizes_in_turn_and_keep_their_episodes(tiny_config, 
     assert torch.equal(steps, torch.full_like(steps, 32 % 12))
 
 
-def test_mixed_run_resumes_bit_for_bit(tiny_config, tmp_path):
-    kw = {"mixed_sizes": ((4, 3), (2, 2)), "mixed_update": "turns"}
-    full = train(tiny_config(tmp_path / "full", total=4 * 64, **kw))
+@pytest.mark.parametrize(
+    ("update", "sizes", "done", "total"),
+    [("turns", ((4, 3), (2, 2)), 2, 4), ("joint", ((4, 3), (2, 2), (3, 1)), 1, 3)],
+)
+def test_mixed_run_resumes_bit_for_bit(tiny_config, tmp_path, update, sizes, done, total):
+    kw = {"mixed_sizes": sizes, "mixed_update": update}
+    full = train(tiny_config(tmp_path / "full", total=total * 64, **kw))
     part = tmp_path / "part"
-    train(tiny_config(part, total=2 * 64, **kw))
-    resumed = train(resume=part, extend_to=4 * 64)
+    train(tiny_config(part, total=done * 64, **kw))
+    resumed = train(resume=part, extend_to=total * 64)
     for a, b in zip(full.policy.parameters(), resumed.policy.parameters()):
         assert torch.equal(a, b)
     for ta, tb in zip(full.teams, resumed.teams):
@@ -95,18 +99,6 @@ def test_joint_step_averages_the_sizes_losses(tiny_config, tmp_path):
     torch.stack([tr._loss(m)[0] for m in mbs]).mean().backward()
     for g, g0, g1 in zip((p.grad for p in tr.policy.parameters()), *grads):
         torch.testing.assert_close(g, (g0 + g1) / 2)
-
-
-def test_joint_run_resumes_bit_for_bit(tiny_config, tmp_path):
-    kw = {"mixed_sizes": ((4, 3), (2, 2), (3, 1)), "mixed_update": "joint"}
-    full = train(tiny_config(tmp_path / "full", total=3 * 64, **kw))
-    part = tmp_path / "part"
-    train(tiny_config(part, total=64, **kw))
-    resumed = train(resume=part, extend_to=3 * 64)
-    for a, b in zip(full.policy.parameters(), resumed.policy.parameters()):
-        assert torch.equal(a, b)
-    for ta, tb in zip(full.teams, resumed.teams):
-        assert torch.equal(ta.env.pos, tb.env.pos) and torch.equal(ta.x_pi, tb.x_pi)
 
 
 def test_mixed_update_is_validated(tiny_config, tmp_path):
