@@ -71,18 +71,19 @@ class TrainConfig:
     to 0 (``ppo.imitation_coef``, ``ppo.imitation_steps``). The student's observation and
     messages never contain them. None: pure RL (paper)."""
     mixed_sizes: tuple[tuple[int, int], ...] = ()
-    """Further team sizes ``(N, M)`` trained in turn with the task's own (PPO methods): each
-    size has its own batch of ``run.num_envs`` environments, whose episodes carry on across
-    iterations, and iteration ``k`` collects from size ``k mod (1 + len)`` (the task's first).
-    The networks are the same for every size (equivariant in agents and consumers); the
-    evaluations stay on the task. Empty: the task only (paper)."""
+    """Further team sizes ``(N, M)`` trained with the task's own (PPO methods): each size has
+    its own batch of environments, whose episodes carry on across iterations; how the sizes
+    share the iterations and updates is ``mixed_update``. The networks are the same for every
+    size (equivariant in agents and consumers); the evaluations stay on the task. Empty: the
+    task only (paper)."""
     mixed_update: str = "joint"
     """How ``mixed_sizes`` are trained: 'joint' (each iteration collects ``run.num_envs``
     environments split as evenly as they go among the sizes, the task's first, and every
     gradient step averages one minibatch of each size, so no update pulls towards one size
     alone); 'turns' (each iteration collects ``run.num_envs`` environments of one size and
-    updates on it alone, as above; it collapsed once the imitation weight was low,
-    docs/design.md; configs stored before this field existed)."""
+    updates on it alone, iteration ``k`` taking size ``k mod (1 + len)``, the task's first;
+    it collapsed once the imitation weight was low, docs/design.md; what configs stored with
+    mixed sizes before this field existed read as)."""
     seed: int = 0
     """Seed of parameters, environments and action sampling."""
     run_dir: str = "runs/lgtc-ippo"

@@ -78,8 +78,9 @@ def _team_keys(k: int) -> tuple[str, str]:
 class PPOTrainer:
     """The ``Trainer`` of the 'ppo' methods (``lgtc.algos.registry``): owns the teams of
     environments, the two networks, the optimizer, the teacher and every RNG of a run.
-    ``collect`` is one rollout of ``run.iteration_steps`` transitions of one team,
-    ``update`` one PPO update on it. Every tensor lives on ``run.device``; the generator
+    ``collect`` is one rollout of ``run.iteration_steps`` transitions of one team (or, with
+    ``mixed_update = 'joint'``, one rollout per team, together that many), ``update`` one PPO
+    update on it. Every tensor lives on ``run.device``; the generator
     (action noise, minibatch order) is a CPU one, its draws moved there."""
 
     log_fields = (
@@ -101,8 +102,8 @@ class PPOTrainer:
             lr=cfg.ppo.lr,
         )
         self.gen = torch.Generator().manual_seed(cfg.seed + 7919)
-        # one team per trained size (``mixed_sizes``), taken in turn by the iterations; team 0
-        # is the task's, seeded as a single-size run is
+        # one team per trained size (``mixed_sizes``; ``mixed_update``: all of them in every
+        # iteration, or in turn); team 0 is the task's, seeded as a single-size run is
         self.teams = [
             Team.new(e, B, cfg.seed + 104_729 * k, self.policy, self.value, self.device)
             for k, (e, B) in enumerate(zip(cfg.team_envs, cfg.team_num_envs))
