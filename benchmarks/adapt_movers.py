@@ -31,7 +31,6 @@ import argparse
 import json
 
 import numpy as np
-import torch
 
 from lgtc.eval.metrics import (
     adjusted_rand_index,
@@ -43,6 +42,7 @@ from lgtc.eval.policy import load_networks
 from lgtc.eval.rollout import Step, run_episodes
 from lgtc.experiments.adapt import SCENARIOS, AdaptArgs, _discharge_reset, scenario_env
 from lgtc.experiments.common import StateTracker, agents_at, coverage
+from lgtc.threads import set_threads
 
 
 def _groups(at: np.ndarray) -> np.ndarray:
@@ -172,7 +172,7 @@ def main() -> None:
     p.add_argument("--net", choices=("policy", "value"), default="policy")
     p.add_argument("--out", default=None, help="also write every event's figures here (JSON)")
     args = p.parse_args()
-    torch.set_num_threads(1)
+    set_threads(1)
     res = movers(args.scenario, args.checkpoint, args.episodes, args.net)
     print(json.dumps({k: res[k] for k in ("scenario", "checkpoint", "net", "summary")}))
     if args.out:

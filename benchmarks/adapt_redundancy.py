@@ -21,6 +21,7 @@ from lgtc.eval.policy import policy_from_checkpoint
 from lgtc.eval.rollout import Step, run_episodes
 from lgtc.experiments.adapt import AdaptArgs, scenario_env
 from lgtc.models.relative import spare_delivery
+from lgtc.threads import set_threads
 
 
 def _count(o, kind_modes: tuple[int, ...], stats: dict[str, int]) -> None:
@@ -44,7 +45,7 @@ def _count(o, kind_modes: tuple[int, ...], stats: dict[str, int]) -> None:
 
 
 def main(path: str) -> dict:
-    torch.set_num_threads(1)
+    set_threads(1)
     policy, cfg = policy_from_checkpoint(path)
     a, out = AdaptArgs(), {}
     for i, name in enumerate(("drain", "loss")):

@@ -23,6 +23,7 @@ from lgtc.eval.policy import policy_from_checkpoint
 from lgtc.eval.rollout import Step, run_episodes
 from lgtc.experiments.adapt import SCENARIOS, AdaptArgs, scenario_env
 from lgtc.experiments.common import agents_at, coverage, served
+from lgtc.threads import set_threads
 
 
 def who_covers(scenario: str, checkpoint: str | None, episodes: int) -> dict[str, int]:
@@ -72,7 +73,7 @@ def main() -> None:
     p.add_argument("checkpoint", nargs="?", default=None)
     p.add_argument("--episodes", type=int, default=100)
     args = p.parse_args()
-    torch.set_num_threads(1)
+    set_threads(1)
     out = who_covers(args.scenario, args.checkpoint, args.episodes)
     who = args.checkpoint or "expert"
     print(json.dumps({"scenario": args.scenario, "method": who, **out}))

@@ -27,6 +27,7 @@ import torch
 
 from lgtc.assign import solve_assignment
 from lgtc.assign.instances import random_instances
+from lgtc.threads import set_threads
 
 SIZES = ((10, 4), (20, 6), (40, 10))
 
@@ -57,7 +58,7 @@ def main() -> None:
     ap.add_argument("--skip-scip", action="store_true", help="only the bounded solver part")
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
-    torch.set_num_threads(1)
+    set_threads(1)
     print(f"# {platform.processor() or platform.machine()}, torch {torch.__version__}")
     # warm-up: loads (or compiles, once) the numba kernels, outside the timings
     w = [torch.from_numpy(x) for x in random_instances(rng, 2, 6, 3)]

@@ -31,6 +31,7 @@ from lgtc.env import EnvConfig, ResourceEnv
 from lgtc.env.scenario import Scene, sample_scene
 from lgtc.eval.policy import load_networks
 from lgtc.experiments.common import write_json
+from lgtc.threads import set_threads
 
 CHECKPOINTS = (
     "docs/results/checkpoints/lgtc-ippo-guided-s2",
@@ -121,7 +122,7 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="docs/results/adapt/consensus.json")
     a = p.parse_args()
-    torch.set_num_threads(1)
+    set_threads(1)
     res: dict = {"scenes": a.scenes, "ticks": a.ticks, "seed": a.seed, "runs": {}}
     t0, c0 = time.perf_counter(), time.process_time()
     for ckpt in a.checkpoints:

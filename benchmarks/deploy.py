@@ -63,6 +63,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lgtc.threads import set_threads
+
 PARTS = ("export", "runtime", "kill", "faults", "quadrotor")
 
 
@@ -89,7 +91,7 @@ def export_figures(checkpoint: str, out: Path, episodes: int, reps: int, rounds:
 
     env10 = cfg.env if cfg.env.n_agents == 10 else replace(cfg.env, n_agents=10)
     obs_seq, _ = record_episodes(net, env10, 1, 123, squash, steps=min(50, env10.max_steps))
-    torch.set_num_threads(1)
+    set_threads(1)
     team = OnnxTeam(d, threads=1)
     F = net.cfg.state_features
     feeds = [team.feed(o, np.zeros((1, 10, F), np.float32)) for o in obs_seq]

@@ -34,6 +34,7 @@ from collections.abc import Callable
 import torch
 
 from lgtc.env import EnvConfig, ResourceEnv
+from lgtc.threads import set_threads
 
 
 def disc_actions(pool: int, shape: tuple[int, ...], v_max: float, gen: torch.Generator) -> list:
@@ -156,7 +157,7 @@ def main() -> None:
     cfg = EnvConfig()
     torch.manual_seed(0)
     if args.threads is not None:
-        torch.set_num_threads(args.threads)
+        set_threads(args.threads)
     threads = torch.get_num_threads()
     load0 = os.getloadavg()[0]
     try:

@@ -62,11 +62,10 @@ def _args(method: str, steps: int, eval_every: int, episodes: int, eval_seed: in
 
 
 def _job(method: str, seed: int, steps: int, a: argparse.Namespace) -> str:
-    import torch
-
     from lgtc.experiments.compare import train_with_evals
+    from lgtc.threads import set_threads
 
-    torch.set_num_threads(1)
+    set_threads(1)
     algo, teacher, args = _args(method, steps, a.eval_every, a.episodes, a.eval_seed)
     out = Path(a.out)
     cfg = replace(
@@ -173,13 +172,12 @@ def main() -> None:
 
     import multiprocessing
 
-    import torch
-
     from lgtc.checkpoint import atomic_write_text
     from lgtc.control.expert import Expert
     from lgtc.control.heuristic import NearestDemandHeuristic
     from lgtc.env import EnvConfig
     from lgtc.eval.rollout import run_episodes
+    from lgtc.threads import set_threads
 
     t0 = time.perf_counter()
     jobs = [
@@ -194,7 +192,7 @@ def main() -> None:
                 flush=True,
             )
 
-    torch.set_num_threads(1)
+    set_threads(1)
     env = EnvConfig()
     refs = {
         "expert": run_episodes(env, Expert(env), a.episodes, a.eval_seed, 25),

@@ -27,6 +27,7 @@ import torch
 
 from lgtc.env.obs import Obs
 from lgtc.models import LGTCNet, ModelConfig, clip_velocity, normalized_adjacency
+from lgtc.threads import set_threads
 
 
 def make_obs(B: int, N: int, M: int, K: int, device: str, seed: int = 0) -> Obs:
@@ -107,7 +108,7 @@ def main() -> None:
     n_threads = os.cpu_count() or 1
     desc = f"{args.variant}, U={cfg.unfolds}, h={cfg.ode_step}, {dev}"
 
-    torch.set_num_threads(1)
+    set_threads(1)
     obs1 = make_obs(1, 10, 4, 4, dev)
     tick_ms = median_ms(net, obs1, args.reps, dev, True, args.rounds)
     plain_ms = median_ms(net, obs1, args.reps, dev, False, args.rounds)
@@ -117,7 +118,7 @@ def main() -> None:
     obs_big = make_obs(1024, 10, 4, 4, dev, seed=1)
     rates = {}
     for threads in sorted({1, n_threads}):
-        torch.set_num_threads(threads)
+        set_threads(threads)
         ms = median_ms(net, obs_big, args.reps_big, dev, True, max(1, args.rounds // 2))
         rates[threads] = 1024 * 10 / (ms / 1e3)
         print(f"[{desc}] B=1024 N=10, {threads} thread(s): {ms:.1f} ms/tick, ", end="")

@@ -52,6 +52,7 @@ from lgtc.env import EnvConfig, ResourceEnv
 from lgtc.eval.policy import NetPolicy, policy_from_checkpoint
 from lgtc.models import LGTCNet
 from lgtc.models.graph import Neighbors, graph_view, mask_support
+from lgtc.threads import set_threads
 
 CKPT = "docs/results/checkpoints/lgtc-ippo-guided-s2"
 
@@ -237,7 +238,7 @@ def main() -> None:
     ap.add_argument("--rate-seconds", type=float, default=3.0)
     ap.add_argument("--out", default="docs/results/scale.json")
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+    set_threads(args.threads)
     auto = "cuda" if torch.cuda.is_available() else "cpu"
     device = torch.device(auto if args.device == "auto" else args.device)
     policy, cfg = policy_from_checkpoint(CKPT)

@@ -27,12 +27,11 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=1, help="untimed iterations per configuration")
     a = ap.parse_args()
 
-    import torch
-
     from lgtc.algos.presets import preset
     from lgtc.algos.runner import make_trainer
+    from lgtc.threads import set_threads
 
-    torch.set_num_threads(1)
+    set_threads(1)
     trainers = {}
     for name, key in (("table1", "paper"), ("default", "default")):
         cfg = preset(key)

@@ -107,9 +107,9 @@ def main() -> None:
     ap.add_argument("--no-resume", action="store_true", help="skip the committed checkpoints")
     a = ap.parse_args()
 
-    import torch
+    from lgtc.threads import set_threads
 
-    torch.set_num_threads(1)
+    set_threads(1)
     out: dict = {}
     for name, cfg in cases().items():
         t0, c0 = time.perf_counter(), time.process_time()

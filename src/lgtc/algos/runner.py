@@ -39,6 +39,7 @@ from lgtc.algos.sac import SACTrainer
 from lgtc.algos.trainer import COMMON_FIELDS, Trainer
 from lgtc.checkpoint import atomic_write_text, load_checkpoint, save_checkpoint
 from lgtc.configio import to_dict
+from lgtc.threads import set_threads
 from lgtc.validation import require_extra
 
 #: The trainer class of each ``AlgoSpec.trainer``.
@@ -231,7 +232,7 @@ def train(
     if extend_to is not None and resume is None:
         raise ValueError("extend_to extends a run being resumed: pass resume=RUN_DIR")
     if cfg is not None and cfg.threads:
-        torch.set_num_threads(cfg.threads)
+        set_threads(cfg.threads)
     if resume is not None:
         run = Path(resume)
         if not run.is_dir():
@@ -239,7 +240,7 @@ def train(
         tr, wall0, cpu0 = _resume(run, extend_to)
         cfg = tr.cfg
         if cfg.threads:
-            torch.set_num_threads(cfg.threads)
+            set_threads(cfg.threads)
         at: tuple[int, int] | None = (tr.iteration, tr.env_steps)
     else:
         assert cfg is not None

@@ -214,8 +214,9 @@ def run_agent(spec: AgentSpec, me: int) -> int:
     from lgtc.deploy.export import OnnxAgent
     from lgtc.deploy.robot import SimRobot
     from lgtc.deploy.transport import key, zenoh_config
+    from lgtc.threads import set_threads
 
-    torch.set_num_threads(1)
+    set_threads(1)
     agent = OnnxAgent(spec.export_dir, threads=1)
     man = agent.manifest
     n, K, F = man["dim"], man["n_kinds"], man["state_dim"]

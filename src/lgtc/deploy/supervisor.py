@@ -32,10 +32,10 @@ from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from lgtc.checkpoint import atomic_write_text
 from lgtc.deploy.config import DeployConfig, deploy_task
+from lgtc.threads import set_threads
 from lgtc.validation import requirer
 
 _require = requirer("DeployConfig")
@@ -270,7 +270,7 @@ def run_deploy(cfg: DeployConfig, on_running: Callable[[list[int]], None] | None
     from lgtc.deploy.transport import endpoint, free_ports, zenoh_config
     from lgtc.eval.policy import load_networks
 
-    torch.set_num_threads(1)
+    set_threads(1)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     nets = load_networks(cfg.checkpoint)

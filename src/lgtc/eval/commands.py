@@ -16,6 +16,7 @@ from lgtc.configio import to_dict
 from lgtc.env import EnvConfig, Policy
 from lgtc.eval.policy import NetPolicy, policy_from_checkpoint
 from lgtc.eval.rollout import run_episodes
+from lgtc.threads import set_threads
 from lgtc.validation import resolve_device
 
 
@@ -247,7 +248,7 @@ def demo_command(
     from lgtc.eval.plots import bar_chart, learning_curve
 
     base = preset(recipe)  # a bad name fails before anything is written
-    torch.set_num_threads(threads)
+    set_threads(threads)
     folder = Path(out) / time.strftime("demo-%Y%m%d-%H%M%S")
     folder.mkdir(parents=True, exist_ok=False)
     steps = base.run.total_steps if total_steps is None else total_steps

@@ -29,7 +29,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Annotated, Any
 
-import torch
 import tyro
 
 from lgtc.algos import ALGOS, SACConfig, TrainConfig
@@ -48,6 +47,7 @@ from lgtc.experiments.compare_runs import (
     write_reference,
 )
 from lgtc.experiments.jobs import run_jobs
+from lgtc.threads import set_threads
 from lgtc.validation import is_int, requirer
 
 __all__ = [
@@ -176,7 +176,7 @@ def run_compare(args: CompareArgs, out: str | Path) -> dict[str, list[dict]]:
     """Train every method for every seed (resuming what ``out`` holds), evaluating as they
     train; redraw the figure and the table after each run. Returns ``load_runs(out)``."""
     root = Path(out)
-    torch.set_num_threads(args.threads)
+    set_threads(args.threads)
     t0 = time.perf_counter()
     write_reference(args, root)
     jobs = []

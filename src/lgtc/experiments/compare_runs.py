@@ -10,14 +10,13 @@ import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import torch
-
 from lgtc.algos import TrainConfig, Trainer
 from lgtc.algos.config import load_train_config, upgrade_config_dict
 from lgtc.checkpoint import CheckpointError, atomic_write_text, resolve_checkpoint
 from lgtc.configio import to_dict
 from lgtc.eval.policy import NetPolicy
 from lgtc.eval.rollout import run_episodes
+from lgtc.threads import set_threads
 
 if TYPE_CHECKING:
     from lgtc.experiments.compare import CompareArgs
@@ -165,7 +164,7 @@ def train_with_evals(cfg: TrainConfig, args: CompareArgs, json_path: str | Path)
 def run_job(job: tuple[TrainConfig, CompareArgs, Path]) -> dict:
     """One comparison run (``job`` = ``train_with_evals``' arguments) in any process: its
     record."""
-    torch.set_num_threads(max(job[0].threads, 1))
+    set_threads(max(job[0].threads, 1))
     return train_with_evals(*job)
 
 

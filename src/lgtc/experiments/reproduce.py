@@ -21,6 +21,7 @@ from tyro.conf import Positional
 
 from lgtc.experiments.adapt import AdaptArgs
 from lgtc.experiments.common import read_json, write_json
+from lgtc.threads import set_threads
 
 
 @dataclass(frozen=True)
@@ -143,7 +144,7 @@ def reproduce_command(
             ``--no-compare`` only draws what ``compare_dir`` holds.
     """
     if threads:
-        torch.set_num_threads(threads)
+        set_threads(threads)
     budget = QUICK if quick else FULL
     return run_reproduce(checkpoint, budget, out, seed, compare_dir, quick, compare)
 
