@@ -3,10 +3,12 @@ hand."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 from env_scenes import act, make_env, scene
 
-from lgtc.env import TERMS, EnvConfig
+from lgtc.env import TERMS, EnvConfig, RewardConfig
 
 CFG = EnvConfig(n_agents=2, n_consumers=1, n_kinds=2, modes=(0, 1), kinds_per_agent=1)
 
@@ -82,6 +84,24 @@ def test_collision_penalty():
     expected = -5.0 * (0.1**2 - 0.06**2)
     assert t["rw_ij"] == pytest.approx([expected, expected])
     assert env.collisions.item() == 1
+
+
+@pytest.mark.parametrize("delivery", ["dense", "sparse"])
+@pytest.mark.parametrize("gap", [0.06, 0.12])
+def test_collision_margin_penalizes_past_eps_and_counts_at_eps(delivery, gap):
+    """``collision_margin = 0.5``: rw_ij reaches 0.15 (= eps 1.5) with the same quadratic form,
+    the collision count stays at eps = 0.1; the per-agent ('sparse') step agrees."""
+    cfg = replace(CFG, reward=RewardConfig(collision_margin=0.5))
+    sc = scene(
+        [[0.5, 0.5], [0.5 + gap, 0.5]], [[0.4, 0.0], [0.0, 0.3]], [[0.0, 0.0]], [[0.6, 0.5]],
+        [0.15],
+    )  # fmt: skip
+    env = make_env(cfg, sc)
+    env.delivery = delivery
+    _, _, _, _, info = env.step(act([0.0, 0.0], [0.0, 0.0]))
+    expected = -5.0 * (0.15**2 - gap**2)
+    assert info["terms"]["rw_ij"][0].tolist() == pytest.approx([expected, expected])
+    assert env.collisions.item() == (1 if gap < 0.1 else 0)
 
 
 def test_boundary_penalty_and_projection():

@@ -33,6 +33,12 @@ class RewardConfig:
     """rw_s: bonus per step when every consumer with outstanding demand has a releasing agent."""
     g_collision: float = 5.0
     """rw_ij gain: -g (eps^2 - |p_i - p_j|^2) for each neighbour closer than eps."""
+    collision_margin: float = 0.0
+    """rw_ij's reach beyond the collision distance: the penalty is -g (e^2 - |p_i - p_j|^2)
+    for each neighbour closer than ``e = collision_eps (1 + margin)``; the collisions counted
+    stay those closer than ``collision_eps``. 0: the paper's term (at the threshold it is 0,
+    so the count's pairs just inside it cost almost nothing); > 0 makes a counted collision
+    cost ``g (e^2 - eps^2)`` at least (docs/design.md, one checkpoint across sizes)."""
     g_release: float = 1.0
     """rw_im: gain times the instantaneous quantity the agent released this step."""
     g_complete: float = 0.5

@@ -37,7 +37,14 @@ from lgtc.env.events import (
 )
 from lgtc.env.graph import pairwise_dist, support_matrix
 from lgtc.env.obs import Obs
-from lgtc.env.rewards import SATISFIED_TOL, TERMS, ClosePairs, Transition, reward_terms
+from lgtc.env.rewards import (
+    SATISFIED_TOL,
+    TERMS,
+    ClosePairs,
+    Transition,
+    penalty_reach,
+    reward_terms,
+)  # fmt: skip
 from lgtc.env.scenario import Scene, sample_scene
 from lgtc.env.targets import nearest_wanting
 from lgtc.validation import resolve_device
@@ -490,7 +497,8 @@ class ResourceEnv:
             newly_disabled = newly_disabled | self._disable_empty()  # landed at end of step
 
         pair = pairwise_dist(pos, pos)  # [B, N, N]
-        close = ClosePairs.of(pair, rewarded, c.collision_eps) if at.dim() == 2 else None
+        reach = penalty_reach(c.reward, c.collision_eps)  # rw_ij's pairs (the count's at eps)
+        close = ClosePairs.of(pair, rewarded, reach) if at.dim() == 2 else None
         tr = Transition(
             pos_prev=pos_prev,
             pos=pos,
@@ -560,6 +568,8 @@ class ResourceEnv:
             keep = (
                 (close.i < close.j) & self.active[close.b, close.i] & self.active[close.b, close.j]
             )
+            if self.cfg.reward.collision_margin != 0:  # the lists reach past eps (rw_ij's)
+                keep &= close.d < self.cfg.collision_eps
             return torch.bincount(close.b[keep], minlength=self.B)
         both = self.active.unsqueeze(2) & self.active.unsqueeze(1)
         return ((pair < self.cfg.collision_eps) & both & self._upper).sum((1, 2))

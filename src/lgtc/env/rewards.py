@@ -143,8 +143,9 @@ def reward_terms(tr: Transition, g: RewardConfig, eps: float) -> dict[str, torch
         all_cov = (tr.covered() | ~tr.required).all(-1) & tr.required.any(-1)  # [B]
         rw_s = g.g_sync * all_cov.to(act.dtype).unsqueeze(1) * act
 
-    # rw_ij: -g (eps^2 - |p_i - p_j|^2) for each other active agent closer than eps.
-    rw_ij = -g.g_collision * _collision_penalty(tr, eps)
+    # rw_ij: -g (e^2 - |p_i - p_j|^2) for each other active agent closer than e (the paper:
+    # e = eps; RewardConfig.collision_margin widens it).
+    rw_ij = -g.g_collision * _collision_penalty(tr, penalty_reach(g, eps))
 
     # rw_im: proportional to the instantaneous quantity released this step.
     rw_im = g.g_release * tr.per_agent(tr.released_inst)
@@ -177,6 +178,12 @@ def reward_terms(tr: Transition, g: RewardConfig, eps: float) -> dict[str, torch
         "rw_g": rw_g,
         "rw_b": rw_b,
     }
+
+
+def penalty_reach(g: RewardConfig, eps: float) -> float:
+    """The distance under which rw_ij penalizes a pair: ``eps (1 + collision_margin)``
+    (``eps`` itself, exactly, at the default margin 0)."""
+    return eps if g.collision_margin == 0 else eps * (1.0 + g.collision_margin)
 
 
 def _collision_penalty(tr: Transition, eps: float) -> torch.Tensor:
