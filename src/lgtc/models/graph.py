@@ -70,6 +70,59 @@ def graph_view(S: torch.Tensor, mode: str = "auto") -> torch.Tensor | Neighbors:
     return neighbors_of(S, nz)
 
 
+def support_view(
+    S: torch.Tensor, active: torch.Tensor, mode: str = "auto"
+) -> tuple[torch.Tensor, torch.Tensor | Neighbors]:
+    """``(mask_support(S, active), graph_view(of it, mode))``: the masked support ``[B, N, N]``
+    and its form for the products (itself, or its ``Neighbors`` ``[B, N, k]``), the same
+    tensors bit for bit. Where the lists are possible ('sparse', or 'auto' at
+    ``N >= SPARSE_MIN_AGENTS``) on contiguous CPU float32 / float64 tensors without autograd,
+    by the kernels ``_kernels.masked_support`` (the products and the row counts of non-zeros
+    in one pass: no ``[B, N, N]`` bool or int64 copies) and ``_kernels.neighbor_lists``
+    (issue 22); elsewhere by the torch functions. The masked support is still made in full:
+    ``Encoded.S`` / ``Aux.S`` return it, and ``Aux.degree`` (the regularizer's rate in
+    training) and ``relative.carrier_rank`` read it."""
+    if mode not in GRAPH_MODES:
+        raise ValueError(f"graph mode {mode!r} is invalid: accepted values are {GRAPH_MODES}")
+    if not _view_kernel_applies(S, active, mode):
+        masked = mask_support(S, active)
+        return masked, graph_view(masked, mode)
+    from lgtc.models._kernels import masked_support, neighbor_lists  # numba: on first use
+
+    B, N, _ = S.shape
+    masked = torch.empty_like(S, memory_format=torch.contiguous_format)
+    cnt = torch.empty((B, N), dtype=torch.long)
+    a = active.to(S.dtype).contiguous()  # as mask_support's factor
+    most = masked_support(S.numpy(), a.numpy(), masked.numpy(), cnt.numpy())
+    if mode == "auto" and most * SPARSE_MAX_FILL > N:
+        return masked, masked
+    k = max(1, most)
+    idx = torch.empty((B, N, k), dtype=torch.long)
+    w = torch.empty((B, N, k), dtype=S.dtype)
+    mask = torch.empty((B, N, k), dtype=torch.bool)
+    neighbor_lists(masked.numpy(), cnt.numpy(), idx.numpy(), w.numpy(), mask.numpy())
+    return masked, Neighbors(idx, w, mask)
+
+
+def _view_kernel_applies(S: torch.Tensor, active: torch.Tensor, mode: str) -> bool:
+    """Whether ``support_view(S, active, mode)`` may take the kernels: lists possible, CPU,
+    float32 / float64, ``S [B, N, N]`` contiguous (the torch product keeps ``S``'s layout,
+    which the reductions on it follow) with ``B N > 0``, ``active [B, N]``, no autograd."""
+    N = S.shape[-1]
+    return (
+        (mode == "sparse" or (mode == "auto" and N >= SPARSE_MIN_AGENTS))
+        and S.device.type == "cpu"
+        and active.device.type == "cpu"
+        and S.dtype in (torch.float32, torch.float64)
+        and S.dim() == 3
+        and S.shape[1] == N
+        and tuple(active.shape) == tuple(S.shape[:2])
+        and S.numel() > 0
+        and S.is_contiguous()
+        and not (S.requires_grad or active.requires_grad)
+    )
+
+
 def gather_rows(X: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """``X [B, R, F]`` at ``idx [B, N, k]`` -> ``[B, N, k, F]`` (row ``j = idx_bik`` of ``X_b``;
     one ``index_select`` of whole rows on the flattened batch, several times faster than a

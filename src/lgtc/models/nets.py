@@ -42,9 +42,9 @@ from lgtc.models.encoders import AgentEncoder, ConsumerEncoder
 from lgtc.models.graph import (
     GraphFilter,
     Neighbors,
-    graph_view,
     mask_support,
     out_degree_weight,
+    support_view,
 )
 from lgtc.models.lgtc_cell import LGTCCell, attention_logits
 from lgtc.models.regularizer import contraction_penalty, contraction_rate
@@ -331,7 +331,9 @@ class LGTCNet(nn.Module):
             )
         active = obs.active
         a = active.to(obs.S.dtype)
-        S = mask_support(obs.S, active)
+        # the masked S (kept in full: Aux.S, Aux.degree, carrier_rank) and its dense or
+        # neighbour-list form (models.graph; on the CPU by kernels, the same tensors)
+        S, graph = support_view(obs.S, active, self.graph_mode)
         mode = obs.kind_mode.to(a.dtype)  # once for both encoders
         phi = self.consumer_enc.encode(
             obs.consumer_pos, obs.consumer_radius, obs.consumer_demand, mode
@@ -341,7 +343,6 @@ class LGTCNet(nn.Module):
         else:
             psi = self.agent_enc.encode(obs.agent_pos, obs.agent_supply, mode)
         pooled = phi.sum(1, keepdim=True) if self.cfg.consumer_pool == "sum" else phi.mean(1, True)
-        graph = graph_view(S, self.graph_mode)  # dense S or neighbour lists (models.graph)
         delta = self.psi_filter(graph, psi) + pooled
         enc = Encoded(phi, delta, S, a.unsqueeze(-1), active, obs.agent_pos, graph=graph)
         if not self.cfg.relative:

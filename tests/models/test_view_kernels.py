@@ -1,0 +1,134 @@
+"""The policy tick's CPU kernels (``lgtc.models._kernels``, issue 22) against the torch rules
+they replace, bit for bit: ``graph.support_view`` (``mask_support`` then ``graph_view``: the
+masked support and its neighbour lists); on lattices and stacked points, with disabled and
+isolated agents, NaN / infinite values, both float dtypes and B > 1; the fallbacks."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from lgtc.env.graph import support_matrix
+from lgtc.models import graph
+from lgtc.models.graph import Neighbors, graph_view, mask_support, support_view
+
+DTYPES = [torch.float32, torch.float64]
+LAYOUTS = ["uniform", "lattice", "stacked"]
+
+
+def _bits(t: torch.Tensor) -> torch.Tensor:
+    """``t`` as integers of its width (floats compared bit for bit: NaN, -0.0 included)."""
+    if t.dtype == torch.float32:
+        return t.view(torch.int32)
+    return t.view(torch.int64) if t.dtype == torch.float64 else t
+
+
+def _same(x: torch.Tensor, y: torch.Tensor) -> bool:
+    """Same dtype, shape, strides and bits."""
+    return (
+        x.dtype == y.dtype
+        and x.shape == y.shape
+        and x.stride() == y.stride()
+        and torch.equal(_bits(x), _bits(y))
+    )
+
+
+def _same_view(got, want) -> bool:
+    """``support_view``'s pair against ``(mask_support, graph_view)``'s, bit for bit; a dense
+    view must be the masked support itself, as ``graph_view`` returns it."""
+    (gm, gv), (wm, wv) = got, want
+    if not _same(gm, wm) or isinstance(gv, Neighbors) != isinstance(wv, Neighbors):
+        return False
+    if not isinstance(wv, Neighbors):
+        return gv is gm
+    return all(_same(a, b) for a, b in zip(gv, wv, strict=True))
+
+
+def _positions(B: int, N: int, layout: str, dtype: torch.dtype, g, n: int = 2) -> torch.Tensor:
+    pos = torch.rand(B, N, n, generator=g, dtype=dtype) * 2 - 1
+    if layout == "lattice":  # many exactly equal distances
+        pos = (pos / 0.1).round() * 0.1
+    elif layout == "stacked":  # groups of points at the same place (distance-0 ties)
+        pos = pos[:, torch.randint(0, max(1, N // 8), (N,), generator=g)]
+    return pos
+
+
+def _torch_view(S: torch.Tensor, active: torch.Tensor, mode: str):
+    masked = mask_support(S, active)
+    return masked, graph_view(masked, mode)
+
+
+# ----- support_view -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_support_view_is_mask_then_graph_view(layout, dtype) -> None:
+    """The env's supports (k-nearest caps and radius graphs: isolated agents, sparse and dense
+    rows), with disabled agents the env's S still links (the mask does the work), B = 3, every
+    mode, on both sides of ``SPARSE_MIN_AGENTS`` and of the 'auto' fill limit."""
+    g = torch.Generator().manual_seed(1)
+    for N in (20, 255, 256, 400):
+        pos = _positions(3, N, layout, dtype, g)
+        env_active = torch.rand(3, N, generator=g) > 0.1
+        active = env_active & (torch.rand(3, N, generator=g) > 0.1)
+        active[2] = False  # a batch row with the whole team out
+        for radius, cap in ((0.15, None), (0.3, 8), (1.0, 16), (1.0, None)):
+            S = support_matrix(pos, radius, env_active, max_neighbors=cap)
+            for mode in ("auto", "sparse", "dense"):
+                got = support_view(S, active, mode)
+                assert _same_view(got, _torch_view(S, active, mode)), (N, radius, cap, mode)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_support_view_special_values(dtype) -> None:
+    """NaN and infinite entries (NaN or inf times a disabled agent's 0 is NaN: still a
+    non-zero, listed), negative values and -0.0 (-x * 0 is -0.0: not listed), an active mask
+    of S's own float dtype, and an empty row for every agent (k = 1 of padding)."""
+    g = torch.Generator().manual_seed(2)
+    B, N = 2, 300
+    S = torch.rand(B, N, N, generator=g, dtype=dtype)
+    S = S * (torch.rand(B, N, N, generator=g) < 0.02)
+    S[0, 3, 7], S[0, 4, 5], S[1, 9, 0] = float("nan"), float("inf"), float("-inf")
+    S[1, 10, 11], S[1, 12, 13] = -0.5, -0.0
+    active = torch.rand(B, N, generator=g) > 0.2
+    active[0, 3], active[0, 5], active[1, 0], active[1, 11] = False, False, False, False
+    for mode in ("auto", "sparse"):
+        got = support_view(S, active, mode)
+        assert _same_view(got, _torch_view(S, active, mode)), mode
+        assert torch.isnan(got[0][0, 3, 7]) and torch.isnan(got[0][0, 4, 5])
+        af = active.to(dtype)
+        assert _same_view(support_view(S, af, mode), _torch_view(S, af, mode))
+    empty = torch.zeros(B, N, N, dtype=dtype)
+    got = support_view(empty, active, "sparse")
+    assert _same_view(got, _torch_view(empty, active, "sparse")) and got[1].idx.shape[-1] == 1
+
+
+def test_support_view_keeps_torch_where_the_kernels_do_not_apply() -> None:
+    """Autograd, a non-contiguous S and a broadcast ``active`` take the torch functions (the
+    same results); an unknown mode is refused as ``graph_view`` refuses it."""
+    g = torch.Generator().manual_seed(3)
+    pos = torch.rand(2, 300, 2, generator=g, dtype=torch.float64) * 2 - 1
+    active = torch.rand(2, 300, generator=g) > 0.1
+    S = support_matrix(pos, 0.2, active)
+    assert not graph._view_kernel_applies(S.requires_grad_(), active, "sparse")
+    masked, nb = support_view(S, active, "sparse")
+    nb.w.sum().backward()
+    assert S.grad is not None and masked.requires_grad
+    St = S.detach().transpose(1, 2)
+    assert _same_view(support_view(St, active, "sparse"), _torch_view(St, active, "sparse"))
+    one = active[:1]
+    assert _same_view(support_view(S.detach(), one, "auto"), _torch_view(S.detach(), one, "auto"))
+    with pytest.raises(ValueError, match=r"auto.*dense.*sparse"):
+        support_view(S.detach(), active, "csr")
+
+
+def test_support_view_at_scale() -> None:
+    """Issue 22's size: N = 1000 with a 16-neighbour cap and 5% of the team disabled."""
+    g = torch.Generator().manual_seed(4)
+    pos = torch.rand(1, 1000, 2, generator=g) * 2 - 1
+    active = torch.rand(1, 1000, generator=g) > 0.05
+    S = support_matrix(pos, 1.0, torch.ones(1, 1000, dtype=torch.bool), max_neighbors=16)
+    got = support_view(S, active, "auto")
+    assert isinstance(got[1], Neighbors) and got[1].idx.shape[-1] == 16
+    assert _same_view(got, _torch_view(S, active, "auto"))
