@@ -1,7 +1,9 @@
 """The policy tick's CPU kernels (``lgtc.models._kernels``, issue 22) against the torch rules
 they replace, bit for bit: ``graph.support_view`` (``mask_support`` then ``graph_view``: the
-masked support and its neighbour lists); on lattices and stacked points, with disabled and
-isolated agents, NaN / infinite values, both float dtypes and B > 1; the fallbacks."""
+masked support and its neighbour lists) and ``relative.nearest_consumers`` (``topk`` of the
+squared distances, with torch's own order on ties); on lattices and stacked points (exact
+ties), with disabled and isolated agents, NaN / infinite values, both float dtypes and B > 1;
+the fallbacks."""
 
 from __future__ import annotations
 
@@ -9,8 +11,9 @@ import pytest
 import torch
 
 from lgtc.env.graph import support_matrix
-from lgtc.models import graph
+from lgtc.models import _kernels, graph, relative
 from lgtc.models.graph import Neighbors, graph_view, mask_support, support_view
+from lgtc.models.relative import _nearest_kernel, _nearest_topk, nearest_consumers
 
 DTYPES = [torch.float32, torch.float64]
 LAYOUTS = ["uniform", "lattice", "stacked"]
@@ -132,3 +135,101 @@ def test_support_view_at_scale() -> None:
     got = support_view(S, active, "auto")
     assert isinstance(got[1], Neighbors) and got[1].idx.shape[-1] == 16
     assert _same_view(got, _torch_view(S, active, "auto"))
+
+
+# ----- nearest_consumers ------------------------------------------------------------------------
+
+
+def _d2(p: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+    return (c.unsqueeze(1) - p.unsqueeze(2)).square().sum(-1)
+
+
+@pytest.mark.parametrize("n", [2, 3])
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_nearest_kernel_is_topk(layout, dtype, n) -> None:
+    """Indices equal to ``topk``'s (and the kernel's distances to torch's, bit for bit) for k
+    on both of torch's sorts (``k * 64 <= M``: partial sort; above: nth_element), k = M and
+    k > M, at B = 2; lattices and stacked points hold many ties (rows the kernel hands to
+    ``topk``)."""
+    g = torch.Generator().manual_seed(5)
+    for N, M in ((1, 1), (7, 3), (60, 130), (300, 600)):
+        p = _positions(2, N, layout, dtype, g, n)
+        c = _positions(2, M, layout, dtype, g, n)
+        for k in (1, 2, 8, 16, M, M + 3):
+            got = nearest_consumers(p, c, k)
+            assert _same(got, _nearest_topk(p, c, k)), (N, M, k)
+        _, d2 = _nearest_kernel(p, c, min(8, M))
+        assert _same(d2, _d2(p, c))
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_ties_and_non_finite_rows_are_flagged(dtype) -> None:
+    """The kernel flags exactly the rows whose answer a tie could change (there ``topk`` is
+    taken), and those rows exist in the probes above: a lattice's equal distances, a repeated
+    consumer, NaN and infinite positions."""
+    g = torch.Generator().manual_seed(6)
+    p = _positions(1, 200, "lattice", dtype, g)
+    c = torch.cat([_positions(1, 99, "lattice", dtype, g), torch.zeros(1, 1, 2, dtype=dtype)], 1)
+    c[0, 5] = c[0, 4]
+    p[0, 0], p[0, 1], c[0, 7] = float("nan"), float("inf"), float("nan")
+    d2 = torch.empty(1, 200, 100, dtype=dtype)
+    idx = torch.empty(1, 200, 8, dtype=torch.long)
+    tied = torch.empty(1, 200, dtype=torch.bool)
+    _kernels.nearest_view(p.numpy(), c.numpy(), 8, d2.numpy(), idx.numpy(), tied.numpy())
+    inf = float("inf")
+    vals = _d2(p, c).sort(dim=-1, stable=True).values.nan_to_num(nan=inf, posinf=inf)
+    kth = vals[..., 7:8]
+    want = (vals[..., 1:8] == vals[..., :7]).any(-1) | (vals[..., 8] == kth[..., 0])
+    want |= ~torch.isfinite(kth[..., 0])
+    assert torch.equal(tied, want) and 0 < int(tied.sum()) < 200
+    assert bool(tied[0, 0]) and bool(tied[0, 1])
+    assert _same(nearest_consumers(p, c, 8), _nearest_topk(p, c, 8))
+
+
+def test_nearest_keeps_topk_where_the_kernel_does_not_apply() -> None:
+    """Mixed dtypes, 4 coordinates, a non-contiguous input, a broadcast batch and k = 0 take
+    ``topk`` (its results, its errors); autograd inputs take the kernel (indices only)."""
+    g = torch.Generator().manual_seed(7)
+    p = torch.rand(2, 50, 2, generator=g, dtype=torch.float64)
+    c = torch.rand(2, 20, 2, generator=g, dtype=torch.float64)
+    assert _same(nearest_consumers(p, c.float(), 4), _nearest_topk(p, c.float(), 4))
+    p4, c4 = torch.rand(2, 50, 4, generator=g), torch.rand(2, 20, 4, generator=g)
+    assert _same(nearest_consumers(p4, c4, 4), _nearest_topk(p4, c4, 4))
+    pt = torch.rand(2, 2, 50, generator=g).transpose(1, 2)
+    assert _same(nearest_consumers(pt, c.float(), 4), _nearest_topk(pt, c.float(), 4))
+    assert _same(nearest_consumers(p, c[:1], 4), _nearest_topk(p, c[:1], 4))
+    assert nearest_consumers(p, c, 0).shape == (2, 50, 0)
+    assert relative._nearest_kernel_applies(p.requires_grad_(), c, 4)
+    assert _same(nearest_consumers(p, c, 4), _nearest_topk(p.detach(), c, 4))
+
+
+def test_a_failed_probe_keeps_topk(monkeypatch) -> None:
+    """The probe fails where the kernel would give other indices (here: a kernel that drops
+    its tie flags), and ``nearest_consumers`` then gives ``topk``'s."""
+    real = _kernels.nearest_view
+
+    def untied(p, c, k, d2, idx, tied) -> None:
+        real(p, c, k, d2, idx, tied)
+        tied[:] = False  # the kernel's own tie order everywhere: not torch's
+
+    monkeypatch.setattr(_kernels, "nearest_view", untied)
+    assert relative._view_is_topk.__wrapped__(torch.float32) is False
+    monkeypatch.setattr(_kernels, "nearest_view", real)
+    assert relative._view_is_topk.__wrapped__(torch.float32) is True
+    calls = []
+    monkeypatch.setattr(relative, "_view_is_topk", lambda dtype: calls.append(dtype) or False)
+    monkeypatch.setattr(relative, "_nearest_kernel", None)  # must not be reached
+    g = torch.Generator().manual_seed(8)
+    p, c = (
+        _positions(2, 80, "lattice", torch.float32, g),
+        _positions(2, 30, "lattice", torch.float32, g),
+    )
+    assert _same(nearest_consumers(p, c, 8), _nearest_topk(p, c, 8)) and calls
+
+
+def test_nearest_at_scale() -> None:
+    """Issue 22's size: N = 1000 agents, M = 250 consumers, k = 8, float32."""
+    g = torch.Generator().manual_seed(9)
+    p, c = torch.rand(1, 1000, 2, generator=g) * 2 - 1, torch.rand(1, 250, 2, generator=g) * 2 - 1
+    assert _same(nearest_consumers(p, c, 8), _nearest_topk(p, c, 8))

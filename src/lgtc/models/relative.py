@@ -22,6 +22,7 @@ consumers, so the features are equivariant to permutations of agents and of cons
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from functools import partial
 
@@ -184,9 +185,88 @@ def gather_consumers(t: torch.Tensor, view: torch.Tensor) -> torch.Tensor:
 def nearest_consumers(agent_pos: torch.Tensor, consumer_pos: torch.Tensor, k: int) -> torch.Tensor:
     """Each agent's consumer view: the indices ``[B, N, min(k, M)]`` of its ``k`` nearest
     consumers by ``|d_m - p_i|``, nearest first (``ModelConfig.consumer_topk``). What agent i
-    computes it from is its own position and the consumers' (which it observes)."""
+    computes it from is its own position and the consumers' (which it observes).
+
+    By ``topk`` of the squared distances ``[B, N, M]``. On the CPU (contiguous float32 /
+    float64, 2 or 3 coordinates) by the kernel ``_kernels.nearest_view`` where
+    ``_view_is_topk`` found it to reproduce this rule: the same indices, bit for bit; on the
+    rows where ties could order the view, ``topk`` itself, on the kernel's distances (issue
+    22). Indices only: no gradient flows through them, so the kernel serves training too."""
+    M = consumer_pos.shape[-2]
+    if _nearest_kernel_applies(agent_pos, consumer_pos, k) and _view_is_topk(agent_pos.dtype):
+        return _nearest_kernel(agent_pos.detach(), consumer_pos.detach(), min(k, M))[0]
+    return _nearest_topk(agent_pos, consumer_pos, k)
+
+
+def _nearest_topk(agent_pos: torch.Tensor, consumer_pos: torch.Tensor, k: int) -> torch.Tensor:
+    """``nearest_consumers`` as torch computes it: ``topk`` of the squared distances."""
     d2 = (consumer_pos.unsqueeze(1) - agent_pos.unsqueeze(2)).square().sum(-1)  # [B, N, M]
     return d2.topk(min(k, d2.shape[-1]), dim=-1, largest=False, sorted=True).indices
+
+
+def _nearest_kernel(
+    agent_pos: torch.Tensor, consumer_pos: torch.Tensor, k: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(nearest_consumers [B, N, k], the squared distances [B, N, M])`` (``1 <= k <= M``)
+    by ``_kernels.nearest_view``: its indices where they are the only answer, ``topk`` of its
+    distances on the rows it flags (torch's ``topk`` takes each row on its own: the indices
+    of the whole call)."""
+    from lgtc.models._kernels import nearest_view  # numba: loaded on first use
+
+    B, N, _ = agent_pos.shape
+    d2 = torch.empty((B, N, consumer_pos.shape[1]), dtype=agent_pos.dtype)
+    idx = torch.empty((B, N, k), dtype=torch.long)
+    tied = torch.empty((B, N), dtype=torch.bool)
+    nearest_view(agent_pos.numpy(), consumer_pos.numpy(), k, d2.numpy(), idx.numpy(), tied.numpy())
+    if bool(tied.any()):
+        rows = tied.nonzero(as_tuple=True)
+        idx[rows] = d2[rows].topk(k, dim=-1, largest=False, sorted=True).indices
+    return idx, d2
+
+
+def _nearest_kernel_applies(agent_pos: torch.Tensor, consumer_pos: torch.Tensor, k: int) -> bool:
+    """Whether ``nearest_consumers`` may take ``_nearest_kernel``: CPU, one float dtype,
+    contiguous ``[B, N, n]`` and ``[B, M, n]`` with ``n`` 2 or 3 (the sums ``_view_is_topk``
+    checks), ``M >= 1`` and ``k >= 1`` (else torch's empty view or error)."""
+    return (
+        agent_pos.device.type == "cpu"
+        and consumer_pos.device.type == "cpu"
+        and agent_pos.dtype == consumer_pos.dtype
+        and agent_pos.dtype in (torch.float32, torch.float64)
+        and agent_pos.dim() == 3
+        and consumer_pos.dim() == 3
+        and agent_pos.shape[0] == consumer_pos.shape[0]
+        and agent_pos.shape[2] == consumer_pos.shape[2]
+        and agent_pos.shape[2] in (2, 3)
+        and consumer_pos.shape[1] >= 1
+        and agent_pos.shape[0] * agent_pos.shape[1] > 0
+        and k >= 1
+        and agent_pos.is_contiguous()
+        and consumer_pos.is_contiguous()
+    )
+
+
+@functools.cache
+def _view_is_topk(dtype: torch.dtype) -> bool:
+    """Whether ``_nearest_kernel`` gives ``_nearest_topk``'s indices (and its distances torch's
+    squared distances) bit for bit on a fixed tie-heavy probe in 2 and 3 dimensions: uniform,
+    lattice (many equal distances) and repeated points, at ``k * 64 <= M`` and above (the two
+    sorts of torch's ``topk``). Elsewhere ``topk`` is kept."""
+    g = torch.Generator().manual_seed(22)
+    for n in (2, 3):
+        p = torch.rand(3, 150, n, generator=g, dtype=dtype) * 2 - 1
+        c = torch.rand(3, 130, n, generator=g, dtype=dtype) * 2 - 1
+        p[1], c[1] = (p[1] / 0.1).round() * 0.1, (c[1] / 0.1).round() * 0.1
+        p[2], c[2] = p[2, torch.randint(0, 20, (150,), generator=g)], c[2, :13].repeat(10, 1)
+        want = (c.unsqueeze(1) - p.unsqueeze(2)).square().sum(-1)
+        bits = torch.int32 if dtype == torch.float32 else torch.int64
+        for k in (1, 2, 8, 130):
+            idx, d2 = _nearest_kernel(p, c, k)
+            if not torch.equal(idx, _nearest_topk(p, c, k)):
+                return False
+            if not torch.equal(d2.view(bits), want.view(bits)):  # the distances, bit for bit
+                return False
+    return True
 
 
 def scatter_consumers(x: torch.Tensor, view: torch.Tensor | None, M: int) -> torch.Tensor:
