@@ -3,9 +3,11 @@ they replace, bit for bit: ``graph.support_view`` (``mask_support`` then ``graph
 masked support and its neighbour lists) and ``relative.nearest_consumers`` (``topk`` of the
 squared distances, with torch's own order on ties); on lattices and stacked points (exact
 ties), with disabled and isolated agents, NaN / infinite values, both float dtypes and B > 1;
-the fallbacks."""
+the fallbacks; and whole networks (``LGTCNet``, ``NetPolicy``) with and without the kernels."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import pytest
 import torch
@@ -233,3 +235,93 @@ def test_nearest_at_scale() -> None:
     g = torch.Generator().manual_seed(9)
     p, c = torch.rand(1, 1000, 2, generator=g) * 2 - 1, torch.rand(1, 250, 2, generator=g) * 2 - 1
     assert _same(nearest_consumers(p, c, 8), _nearest_topk(p, c, 8))
+
+
+# ----- whole networks ---------------------------------------------------------------------------
+
+
+def _torch_rules(monkeypatch) -> None:
+    """Every ``support_view`` / ``nearest_consumers`` call by the torch functions."""
+    monkeypatch.setattr(graph, "_view_kernel_applies", lambda *a: False)
+    monkeypatch.setattr(relative, "_nearest_kernel_applies", lambda *a: False)
+
+
+def _scene(N: int = 300, B: int = 2, seed: int = 10):
+    """An env at N = 300 (sparse graphs: a 6-neighbour cap), a tenth of the team disabled in
+    the model's view, and a few steps of its observations."""
+    from lgtc.env import EnvConfig, ResourceEnv
+
+    cfg = EnvConfig(n_agents=N, n_consumers=N // 4, comm_max_neighbors=6, assign_solver="auto")
+    env = ResourceEnv(cfg, batch_size=B, seed=seed)
+    g = torch.Generator().manual_seed(seed)
+    obs = [env.observe()]
+    for _ in range(2):
+        u = 0.3 * torch.randn(B, N, 2, generator=g).clamp(-1, 1)
+        obs.append(env.step(u)[0])
+    off = torch.rand(B, N, generator=g) < 0.1
+    return [replace(o, active=o.active & ~off) for o in obs]
+
+
+CONFIGS = [
+    {"variant": "ippo", "consumer_topk": 8},
+    {"variant": "lgtc", "consumer_topk": 4, "neighbor_scales": (0.1, 0.3)},
+    {"variant": "lgtc", "consumer_topk": None, "gate": "soft"},
+]
+
+
+@pytest.mark.parametrize("kw", CONFIGS)
+def test_network_outputs_and_gradients_with_and_without_kernels(kw, monkeypatch) -> None:
+    """``forward`` (outputs, state, Aux) and a training step (``forward_sequence``, the
+    regularizer's data-dependent rate through ``Aux.degree``, backward) are the same bit for
+    bit with the kernels and with the torch rules, on sparse graphs (N = 300)."""
+    from lgtc_testkit import randomize_
+
+    from lgtc.models import LGTCNet, ModelConfig
+
+    obs = _scene()
+    seq = obs[0].stack(obs)
+    torch.manual_seed(0)
+    net = LGTCNet(ModelConfig(**kw))
+    randomize_(net, torch.Generator().manual_seed(1), 0.3)
+    assert isinstance(net.encode(obs[0]).graph, Neighbors)
+
+    def run() -> list[torch.Tensor]:
+        net.zero_grad(set_to_none=True)
+        out, x, aux = net(obs[1])
+        outs = [out.mean, out.log_std, x, *(t for t in aux if t is not None)]
+        sout, _, saux = net.forward_sequence(seq)
+        loss = sout.mean.square().mean() + net.regularizer(saux)
+        loss.backward()
+        return [*outs, sout.mean, loss, *(p.grad for p in net.parameters() if p.grad is not None)]
+
+    with_kernels = run()
+    _torch_rules(monkeypatch)
+    with_torch = run()
+    assert len(with_kernels) == len(with_torch)
+    for a, b in zip(with_kernels, with_torch, strict=True):
+        assert _same(a, b)
+
+
+def test_policy_actions_with_and_without_kernels(monkeypatch) -> None:
+    """The committed guided checkpoint's ``NetPolicy`` with a consumer view of 8 (issue 22's
+    tick) on the env at N = 300: the same actions at every step of a short episode."""
+    from lgtc.env import ResourceEnv
+    from lgtc.eval.policy import NetPolicy, load_networks
+    from lgtc.models import LGTCNet
+
+    nets = load_networks("docs/results/checkpoints/lgtc-ippo-guided-s2")
+    pols = []
+    for _ in range(2):
+        net = LGTCNet(replace(nets.policy.cfg, consumer_topk=8), "policy")
+        net.load_state_dict(nets.policy.state_dict())
+        pols.append(NetPolicy(net))
+    cfg = replace(nets.cfg.env, n_agents=300, n_consumers=75, comm_max_neighbors=16)
+    env = ResourceEnv(replace(cfg, assign_solver="auto"), batch_size=1, seed=0)
+    obs = env.reset(seed=1)
+    for _ in range(3):
+        u = pols[0](env, obs)
+        with monkeypatch.context() as m:
+            _torch_rules(m)
+            assert _same(u, pols[1](env, obs))
+        obs = env.step(u)[0]
+    assert isinstance(pols[0].net.encode(obs).graph, Neighbors)
