@@ -237,6 +237,28 @@ def test_nearest_at_scale() -> None:
     assert _same(nearest_consumers(p, c, 8), _nearest_topk(p, c, 8))
 
 
+@pytest.mark.filterwarnings("ignore::torch.jit.TracerWarning")
+def test_traced_calls_record_the_torch_ops() -> None:
+    """Under ``torch.jit.trace`` (what the ONNX export of ``lgtc.deploy`` runs) both keep the
+    torch functions: the traced graph computes new inputs' views, not the traced input's
+    (which a kernel's output would leave in it as a constant)."""
+    g = torch.Generator().manual_seed(11)
+
+    def views(S, active, p, c):
+        return support_view(S, active, "sparse")[0], nearest_consumers(p, c, 4)
+
+    def inputs():
+        pos = torch.rand(1, 300, 2, generator=g) * 2 - 1
+        active = torch.rand(1, 300, generator=g) > 0.1
+        c = torch.rand(1, 40, 2, generator=g) * 2 - 1
+        return support_matrix(pos, 0.2, active), active, pos, c
+
+    traced = torch.jit.trace(views, inputs(), check_trace=False)
+    new = inputs()
+    for a, b in zip(traced(*new), views(*new), strict=True):
+        assert _same(a, b)
+
+
 # ----- whole networks ---------------------------------------------------------------------------
 
 

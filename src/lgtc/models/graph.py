@@ -107,10 +107,12 @@ def support_view(
 def _view_kernel_applies(S: torch.Tensor, active: torch.Tensor, mode: str) -> bool:
     """Whether ``support_view(S, active, mode)`` may take the kernels: lists possible, CPU,
     float32 / float64, ``S [B, N, N]`` contiguous (the torch product keeps ``S``'s layout,
-    which the reductions on it follow) with ``B N > 0``, ``active [B, N]``, no autograd."""
+    which the reductions on it follow) with ``B N > 0``, ``active [B, N]``, no autograd; not
+    while torch traces or compiles the call (an export's graph must hold torch's ops)."""
     N = S.shape[-1]
     return (
-        (mode == "sparse" or (mode == "auto" and N >= SPARSE_MIN_AGENTS))
+        not (torch.jit.is_tracing() or torch.compiler.is_compiling())
+        and (mode == "sparse" or (mode == "auto" and N >= SPARSE_MIN_AGENTS))
         and S.device.type == "cpu"
         and active.device.type == "cpu"
         and S.dtype in (torch.float32, torch.float64)

@@ -227,9 +227,11 @@ def _nearest_kernel(
 def _nearest_kernel_applies(agent_pos: torch.Tensor, consumer_pos: torch.Tensor, k: int) -> bool:
     """Whether ``nearest_consumers`` may take ``_nearest_kernel``: CPU, one float dtype,
     contiguous ``[B, N, n]`` and ``[B, M, n]`` with ``n`` 2 or 3 (the sums ``_view_is_topk``
-    checks), ``M >= 1`` and ``k >= 1`` (else torch's empty view or error)."""
+    checks), ``M >= 1`` and ``k >= 1`` (else torch's empty view or error); not while torch
+    traces or compiles the call (an ONNX export: the graph must hold torch's ops)."""
     return (
-        agent_pos.device.type == "cpu"
+        not (torch.jit.is_tracing() or torch.compiler.is_compiling())
+        and agent_pos.device.type == "cpu"
         and consumer_pos.device.type == "cpu"
         and agent_pos.dtype == consumer_pos.dtype
         and agent_pos.dtype in (torch.float32, torch.float64)
