@@ -238,6 +238,7 @@ def test_nearest_at_scale() -> None:
 
 
 @pytest.mark.filterwarnings("ignore::torch.jit.TracerWarning")
+@pytest.mark.filterwarnings("ignore:`torch.jit.trace` is deprecated:DeprecationWarning")
 def test_traced_calls_record_the_torch_ops() -> None:
     """Under ``torch.jit.trace`` (what the ONNX export of ``lgtc.deploy`` runs) both keep the
     torch functions: the traced graph computes new inputs' views, not the traced input's
