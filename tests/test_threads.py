@@ -28,5 +28,5 @@ def test_set_threads_bounds_torch_and_blas() -> None:
 
 @pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2"])
 def test_set_threads_refuses_bad_counts(bad) -> None:
-    with pytest.raises(ValueError, match="threads=.*accepted values are integers >= 1"):
+    with pytest.raises(ValueError, match=r"threads=.*accepted values are integers >= 1"):
         set_threads(bad)
