@@ -121,3 +121,35 @@ def test_configs_stored_before_mixed_update_train_in_turns(tiny_config, tmp_path
     d = to_dict(tiny_config(tmp_path, mixed_sizes=((5, 3),)))
     del d["mixed_update"]
     assert load_train_config(d).mixed_update == "turns"
+
+
+def test_joint_run_logs_every_sizes_episode_figures(tiny_config, tmp_path, monkeypatch):
+    """``mixed_update = 'joint'``: progress.csv has ``team{k}_*`` columns, and they hold what
+    team k's own episode counter gave (the task's figures stay the row's own)."""
+    import csv
+
+    from lgtc.algos.ppo import SIZE_FIGURES
+    from lgtc.algos.trainer import EpisodeStats
+
+    popped: list[tuple[int, dict[str, float]]] = []
+    pop = EpisodeStats.pop
+
+    def spy(self: EpisodeStats) -> dict[str, float]:
+        out = pop(self)
+        popped.append((id(self), out))
+        return out
+
+    monkeypatch.setattr(EpisodeStats, "pop", spy)
+    cfg = tiny_config(tmp_path, mixed_sizes=((5, 3), (2, 1)), mixed_update="joint", total=64)
+    tr = train(cfg)
+    rows = list(csv.DictReader((tmp_path / "progress.csv").open()))
+    extra = [f"team{k}_{f}" for k in (1, 2) for f in SIZE_FIGURES]
+    assert list(rows[0])[-len(extra) :] == extra
+    # 16 steps per env, 12-step episodes: every env of every size finished one episode
+    for k in (1, 2):
+        mine = [o for i, o in popped if i == id(tr.teams[k].stats)]
+        assert len(mine) == 1 and mine[0]["episodes"] == tr.teams[k].env.B
+        for f in SIZE_FIGURES:
+            assert float(rows[0][f"team{k}_{f}"]) == pytest.approx(mine[0][f], rel=1e-12)
+    assert 0.0 <= float(rows[0]["team1_demand_satisfied"]) <= 1.0
+    assert float(rows[0]["episodes"]) == tr.teams[0].env.B  # the task's own

@@ -70,6 +70,11 @@ class Team:
         self.obs = self.env.observe()
 
 
+#: The episode figures logged per extra team size in ``mixed_update = 'joint'``
+#: (``PPOTrainer.status``: ``team{k}_<figure>``, k as in ``TrainConfig.team_envs``).
+SIZE_FIGURES = ("episode_return", "demand_satisfied", "collisions", "episodes")
+
+
 def _team_keys(k: int) -> tuple[str, str]:
     """Checkpoint prefixes of team ``k``: team 0 under the names of a single-size run."""
     return ("env", "trainer") if k == 0 else (f"team{k}.env", f"team{k}")
@@ -112,6 +117,14 @@ class PPOTrainer:
         self.teacher = Teacher(cfg) if cfg.teacher is not None else None
         self.iteration = 0
         self.env_steps = 0
+        self._size_logs: dict[str, float] = {}  # the extra sizes' figures since ``status``
+        if self._joint():  # their columns in progress.csv (``SIZE_FIGURES``)
+            extra = [f"team{k}_{f}" for k in range(1, len(self.teams)) for f in SIZE_FIGURES]
+            self.log_fields = (*PPOTrainer.log_fields, *extra)
+
+    def _joint(self) -> bool:
+        """Whether every iteration collects every team size (``mixed_update = 'joint'``)."""
+        return self.cfg.mixed_update == "joint" and len(self.teams) > 1
 
     @property
     def env(self) -> ResourceEnv:
@@ -149,25 +162,42 @@ class PPOTrainer:
             team.load_state_dict(tensors, *_team_keys(k))
 
     def status(self) -> dict[str, float]:
-        return {}
+        """``mixed_update = 'joint'``: the episode figures of every size but the task's
+        (``team{k}_<figure>``, ``SIZE_FIGURES``) over the episodes they finished since the
+        last call; the task's are the row's own (``stats``)."""
+        out, self._size_logs = self._size_logs, {}
+        return out
 
     # ------------------------------------------------------------------ rollout
     @torch.no_grad()
     def collect(self) -> Rollout | list[Rollout]:
         """Roll the policy out for ``run.steps_per_env`` steps of every environment of this
         iteration's team (mixed sizes: the teams in turn), or of every team
-        (``mixed_update = 'joint'``: one rollout per size; the logged episode figures are the
-        task's, the other sizes' are dropped)."""
+        (``mixed_update = 'joint'``: one rollout per size; the episode figures of the sizes
+        other than the task's go to ``status``)."""
         T = self.cfg.run.steps_per_env
         with self.policy.frozen(), self.value.frozen():
-            if self.cfg.mixed_update == "joint" and len(self.teams) > 1:
+            if self._joint():
                 rollouts = [self._collect(team, T) for team in self.teams]
-                for team in self.teams[1:]:
-                    team.stats.pop()
+                for k, team in enumerate(self.teams[1:], start=1):
+                    self._merge_size_figures(k, team.stats.pop())
                 self.team = self.teams[0]
                 return rollouts
             self.team = self.teams[self.iteration % len(self.teams)]
             return self._collect(self.team, T)
+
+    def _merge_size_figures(self, k: int, figs: dict[str, float]) -> None:
+        """Fold team ``k``'s popped episode figures into ``status``'s (means weighted by
+        their episodes, should an iteration collect more than once)."""
+        n = figs.get("episodes", 0.0)
+        if n == 0:
+            return
+        key = f"team{k}_"
+        m = self._size_logs.get(key + "episodes", 0.0)
+        for f in SIZE_FIGURES[:-1]:
+            old = self._size_logs.get(key + f, 0.0)
+            self._size_logs[key + f] = (old * m + figs[f] * n) / (m + n)
+        self._size_logs[key + "episodes"] = m + n
 
     def _collect(self, team: Team, T: int) -> Rollout:
         """``T`` steps of every environment of ``team``, labelled by the teacher while its

@@ -10,7 +10,7 @@ and the ``on_iteration`` hook is called.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import torch
 
@@ -32,8 +32,9 @@ class Trainer(Protocol):
     """A training method as the runner drives it. It owns its environments, networks,
     optimizers and every RNG, so that ``state_dict`` is everything an exact resume needs."""
 
-    log_fields: ClassVar[tuple[str, ...]]
-    """Method-specific columns of the logged rows (after ``COMMON_FIELDS``)."""
+    log_fields: tuple[str, ...]
+    """Method-specific columns of the logged rows (after ``COMMON_FIELDS``; a PPO run with
+    ``mixed_update = 'joint'`` adds each extra size's episode figures, ``team{k}_*``)."""
     cfg: TrainConfig
     device: torch.device
     """Where its tensors live (``RunConfig.device``, resolved)."""
