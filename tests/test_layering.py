@@ -20,7 +20,7 @@ ALLOWED = {
     # what studies a policy sits above what runs it (the generic loop in eval, the runtime)
     "experiments": {"assign", "env", "models", "control", "algos", "eval", "deploy"},
 }
-SHARED = {"validation", "checkpoint", "configio"}  # leaf modules any room may use
+SHARED = {"validation", "checkpoint", "configio", "threads"}  # leaf modules any room may use
 
 
 def imports(path: Path) -> set[str]:
