@@ -35,7 +35,7 @@ from lgtc.env.events import (
     draw_events,
     hidden_consumers,
 )
-from lgtc.env.graph import pairwise_dist, support_matrix
+from lgtc.env.graph import grid_applies, pairwise_dist, support_matrix
 from lgtc.env.obs import Obs
 from lgtc.env.rewards import (
     SATISFIED_TOL,
@@ -496,9 +496,8 @@ class ResourceEnv:
             self.supply = (self.supply - decay * self._pers).clamp_min(0.0)
             newly_disabled = newly_disabled | self._disable_empty()  # landed at end of step
 
-        pair = pairwise_dist(pos, pos)  # [B, N, N]
         reach = penalty_reach(c.reward, c.collision_eps)  # rw_ij's pairs (the count's at eps)
-        close = ClosePairs.of(pair, rewarded, reach) if at.dim() == 2 else None
+        pair, close = self._pairs(pos, rewarded, reach, at.dim() == 2)
         tr = Transition(
             pos_prev=pos_prev,
             pos=pos,
@@ -562,7 +561,21 @@ class ResourceEnv:
             "newly_disabled": newly_disabled,
         }
 
-    def _collisions(self, pair: torch.Tensor, close: ClosePairs | None) -> torch.Tensor:
+    def _pairs(
+        self, pos: torch.Tensor, rewarded: torch.Tensor, reach: float, sparse: bool
+    ) -> tuple[torch.Tensor | None, ClosePairs | None]:
+        """The agents' distances ``[B, N, N]`` and / or the ``ClosePairs`` under ``reach`` of
+        the ``rewarded [B, N]`` agents ('sparse' delivery). Where the capped graph is found on
+        the grid of cells (``graph.grid_applies``), the pairs come from the grid too and the
+        distances are not formed (None: ``observe`` builds ``S`` on the grid); the same lists
+        and values (issue 22)."""
+        c = self.cfg
+        if sparse and grid_applies(pos, c.comm_radius, self.active, c.comm_max_neighbors):
+            return None, ClosePairs.near(pos, rewarded, reach)
+        pair = pairwise_dist(pos, pos)  # [B, N, N]
+        return pair, ClosePairs.of(pair, rewarded, reach) if sparse else None
+
+    def _collisions(self, pair: torch.Tensor | None, close: ClosePairs | None) -> torch.Tensor:
         """``[B]`` the pairs ``i < j`` of active agents closer than ``collision_eps``."""
         if close is not None:  # of the agents still active (a discharged one has landed)
             keep = (
@@ -571,6 +584,7 @@ class ResourceEnv:
             if self.cfg.reward.collision_margin != 0:  # the lists reach past eps (rw_ij's)
                 keep &= close.d < self.cfg.collision_eps
             return torch.bincount(close.b[keep], minlength=self.B)
+        assert pair is not None  # (the distances are formed when the pairs are not)
         both = self.active.unsqueeze(2) & self.active.unsqueeze(1)
         return ((pair < self.cfg.collision_eps) & both & self._upper).sum((1, 2))
 

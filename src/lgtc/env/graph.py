@@ -3,8 +3,15 @@
 from __future__ import annotations
 
 import functools
+import math
 
 import torch
+
+#: From this many agents, on the CPU, a capped graph (``max_neighbors``) and the close pairs
+#: are found on a uniform grid of cells (``grid_applies``: ``_kernels.grid_nearest_k`` and
+#: ``grid_close_pairs``, the dense rules' values bit for bit) instead of from the ``[B, N, N]``
+#: distances. Measured in ``docs/design.md`` (issue 22's grid).
+GRID_MIN_AGENTS = 256
 
 
 def pairwise_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -81,7 +88,10 @@ def adjacency(
     only its ``k`` nearest such ``j`` (ties to the lower index), as a radio that tracks at
     most ``k`` peers (``EnvConfig.comm_max_neighbors``); ``A`` is then not symmetric. On the
     CPU the k nearest come from one pass per row (``_kernels.nearest_k``: the same ``A``
-    bit for bit, faster at every N measured, 10 to 3000; issue 22); elsewhere from ``topk``."""
+    bit for bit, faster at every N measured, 10 to 3000; issue 22); elsewhere from ``topk``.
+    Without ``dist``, where ``grid_applies``, on a grid of cells without the distances."""
+    if dist is None and grid_applies(pos, radius, active, max_neighbors):
+        return _grid_nearest(pos, radius, active, max_neighbors, normalize=False)
     d = pairwise_dist(pos, pos) if dist is None else dist  # [B, N, N]
     N = pos.shape[1]
     kernel = d.device.type == "cpu" and d.dtype in (torch.float32, torch.float64)
@@ -121,6 +131,41 @@ def _nearest_kernel(
     return A
 
 
+def grid_applies(
+    pos: torch.Tensor, radius: float, active: torch.Tensor, max_neighbors: int | None
+) -> bool:
+    """Whether the capped graph of ``pos [B, N, n]`` is found on the grid of cells
+    (``_kernels.grid_nearest_k``, and ``ResourceEnv.step``'s close pairs by
+    ``_kernels.grid_close_pairs``): on the CPU from ``GRID_MIN_AGENTS`` agents, in 2
+    coordinates, with ``1 <= max_neighbors < N - 1`` (else the graph is uncapped), a finite
+    radius, and where ``pairwise_dist`` takes its kernel (whose arithmetic the grid's is)."""
+    N = pos.shape[1] if pos.dim() == 3 else 0
+    return (
+        max_neighbors is not None
+        and N >= GRID_MIN_AGENTS
+        and 1 <= max_neighbors < N - 1
+        and pos.shape[2] == 2
+        and math.isfinite(radius)
+        and tuple(active.shape) == tuple(pos.shape[:2])
+        and active.device.type == "cpu"
+        and _kernel_applies(pos, pos)
+    )
+
+
+def _grid_nearest(
+    pos: torch.Tensor, radius: float, active: torch.Tensor, k: int, normalize: bool
+) -> torch.Tensor:
+    """``[B, N, N]`` of ``pos``'s dtype: ``adjacency``'s capped ``A`` (``normalize``: its
+    ``left_normalize``), by ``_kernels.grid_nearest_k`` (zero-filled, then ``N k`` writes)."""
+    from lgtc.env._kernels import grid_nearest_k  # numba: loaded on first use
+
+    out = torch.zeros((pos.shape[0], pos.shape[1], pos.shape[1]), dtype=pos.dtype)
+    p = pos.detach().numpy()
+    act = active.detach().to(torch.bool).contiguous().numpy()
+    grid_nearest_k(p, p.dtype.type(radius), act, int(k), normalize, out.numpy())
+    return out
+
+
 def left_normalize(adj: torch.Tensor) -> torch.Tensor:
     """``S = D^-1 A`` (rows sum to 1; an isolated agent has a zero row), per the paper's Remark."""
     deg = adj.sum(-1, keepdim=True)  # [B, N, 1]
@@ -134,5 +179,9 @@ def support_matrix(
     dist: torch.Tensor | None = None,
     max_neighbors: int | None = None,
 ) -> torch.Tensor:
-    """The graph support ``S[B, N, N]`` used by the model: left-normalized adjacency."""
+    """The graph support ``S[B, N, N]`` used by the model: left-normalized adjacency (where
+    ``grid_applies`` and no ``dist`` is given, written at once by the grid's kernel: the same
+    values, ``1 / deg`` in the dtype as ``left_normalize`` divides)."""
+    if dist is None and grid_applies(pos, radius, active, max_neighbors):
+        return _grid_nearest(pos, radius, active, max_neighbors, normalize=True)
     return left_normalize(adjacency(pos, radius, active, dist, max_neighbors))

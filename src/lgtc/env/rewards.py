@@ -48,6 +48,19 @@ class ClosePairs(NamedTuple):
         b, i, j = b[keep], i[keep], j[keep]
         return ClosePairs(b, i, j, pair_dist[b, i, j])
 
+    @staticmethod
+    def near(pos: torch.Tensor, active: torch.Tensor, eps: float) -> ClosePairs:
+        """``of(pairwise_dist(pos, pos), active, eps)`` without the ``[B, N, N]`` distances:
+        the same lists in the same order, on a grid of cells (``_kernels.grid_close_pairs``)
+        for CPU float ``pos [B, N, 2]`` where ``pairwise_dist`` takes its kernel
+        (``graph.grid_applies``'s conditions but the cap and the size), a finite ``eps``."""
+        from lgtc.env._kernels import grid_close_pairs  # numba: loaded on first use
+
+        p = pos.detach().numpy()
+        act = active.detach().to(torch.bool).contiguous().numpy()
+        out = grid_close_pairs(p, p.dtype.type(eps), act)
+        return ClosePairs(*(torch.from_numpy(x) for x in out))
+
 
 @dataclass(frozen=True)
 class Transition:
