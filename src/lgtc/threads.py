@@ -4,8 +4,8 @@
 whose pool has one thread per core; once a large enough product has woken it (the
 assignment's cost matrix ``so @ inv.T`` is one, at a few hundred agents), its threads keep
 spinning between calls. Measured on a 2-core machine at N = 1000 (``benchmarks/scale.py``'s
-env step and policy tick): CPU time twice the wall time, one core burnt by a thread that
-does no work, which a second process on the machine then lacks. ``set_threads`` bounds both
+env step): CPU time twice the wall time, one core burnt by a thread that does no work,
+which a second process on the machine then lacks. ``set_threads`` bounds both
 (threadpoolctl, for the pools of the libraries it finds loaded: it loads numpy's and scipy's
 first, so that every later product runs within the bound).
 """
