@@ -57,6 +57,19 @@ def pair_dist(a, b, out) -> None:
 
 
 @nb.njit(cache=True)
+def _insert(bd, bj, t: int, x, j: int) -> None:
+    """Put ``(x, j)`` into the buffer ``bd`` (distances) / ``bj`` (columns), sorted by
+    ``(distance, column)`` over its first ``t`` slots, at slot ``t`` or below: the larger
+    entries shift up one slot (the one at ``t``, if any, is dropped)."""
+    while t > 0 and (bd[t - 1] > x or (bd[t - 1] == x and bj[t - 1] > j)):
+        bd[t] = bd[t - 1]
+        bj[t] = bj[t - 1]
+        t -= 1
+    bd[t] = x
+    bj[t] = j
+
+
+@nb.njit(cache=True)
 def nearest_k(d, radius: float, active, k: int, out) -> None:
     """``out[b, i, j] = 1`` for the ``k`` nearest ``j`` of each active ``i`` among the active
     ``j != i`` with ``d[b, i, j] <= radius`` (ties to the lower ``j``); ``d`` ``[B, N, N]``,
@@ -76,13 +89,9 @@ def nearest_k(d, radius: float, active, k: int, out) -> None:
                 x = d[b, i, j]
                 if not x <= lim or (n == k and x == lim) or j == i or not active[b, j]:
                     continue
-                t = n if n < k else k - 1  # the slot freed (the last one when full)
-                while t > 0 and bd[t - 1] > x:  # shift the larger ones up (stable)
-                    bd[t] = bd[t - 1]
-                    bj[t] = bj[t - 1]
-                    t -= 1
-                bd[t] = x
-                bj[t] = j
+                # the slot freed (the last one when full); the columns come in increasing
+                # order, so an equal distance never moves an earlier column (stable)
+                _insert(bd, bj, n if n < k else k - 1, x, j)
                 if n < k:
                     n += 1
                 if n == k:
@@ -268,13 +277,7 @@ def grid_nearest_k(pos, radius: float, active, k: int, normalize: bool, out) -> 
                                     continue
                             elif not (x < bd[k - 1] or (x == bd[k - 1] and j < bj[k - 1])):
                                 continue
-                            t = n if n < k else k - 1  # the slot freed (the last when full)
-                            while t > 0 and (bd[t - 1] > x or (bd[t - 1] == x and bj[t - 1] > j)):
-                                bd[t] = bd[t - 1]
-                                bj[t] = bj[t - 1]
-                                t -= 1
-                            bd[t] = x
-                            bj[t] = j
+                            _insert(bd, bj, n if n < k else k - 1, x, j)  # (the last when full)
                             if n < k:
                                 n += 1
                 lim = np.float64(bd[k - 1]) if n == k else np.float64(radius)
