@@ -179,25 +179,17 @@ class PPOTrainer:
         with self.policy.frozen(), self.value.frozen():
             if self._joint():
                 rollouts = [self._collect(team, T) for team in self.teams]
-                for k, team in enumerate(self.teams[1:], start=1):
-                    self._merge_size_figures(k, team.stats.pop())
+                # one collect per iteration (run.iteration_steps is num_envs x steps_per_env)
+                self._size_logs = {
+                    f"team{k}_{f}": v
+                    for k, team in enumerate(self.teams[1:], start=1)
+                    for f, v in team.stats.pop().items()
+                    if f in SIZE_FIGURES
+                }
                 self.team = self.teams[0]
                 return rollouts
             self.team = self.teams[self.iteration % len(self.teams)]
             return self._collect(self.team, T)
-
-    def _merge_size_figures(self, k: int, figs: dict[str, float]) -> None:
-        """Fold team ``k``'s popped episode figures into ``status``'s (means weighted by
-        their episodes, should an iteration collect more than once)."""
-        n = figs.get("episodes", 0.0)
-        if n == 0:
-            return
-        key = f"team{k}_"
-        m = self._size_logs.get(key + "episodes", 0.0)
-        for f in SIZE_FIGURES[:-1]:
-            old = self._size_logs.get(key + f, 0.0)
-            self._size_logs[key + f] = (old * m + figs[f] * n) / (m + n)
-        self._size_logs[key + "episodes"] = m + n
 
     def _collect(self, team: Team, T: int) -> Rollout:
         """``T`` steps of every environment of ``team``, labelled by the teacher while its

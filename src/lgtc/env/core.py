@@ -578,11 +578,9 @@ class ResourceEnv:
     def _collisions(self, pair: torch.Tensor | None, close: ClosePairs | None) -> torch.Tensor:
         """``[B]`` the pairs ``i < j`` of active agents closer than ``collision_eps``."""
         if close is not None:  # of the agents still active (a discharged one has landed)
-            keep = (
-                (close.i < close.j) & self.active[close.b, close.i] & self.active[close.b, close.j]
-            )
-            if self.cfg.reward.collision_margin != 0:  # the lists reach past eps (rw_ij's)
-                keep &= close.d < self.cfg.collision_eps
+            # the lists reach rw_ij's penalty_reach, which a collision_margin widens past eps
+            keep = (close.i < close.j) & (close.d < self.cfg.collision_eps)
+            keep &= self.active[close.b, close.i] & self.active[close.b, close.j]
             return torch.bincount(close.b[keep], minlength=self.B)
         assert pair is not None  # (the distances are formed when the pairs are not)
         both = self.active.unsqueeze(2) & self.active.unsqueeze(1)

@@ -195,8 +195,8 @@ def reward_terms(tr: Transition, g: RewardConfig, eps: float) -> dict[str, torch
 
 def penalty_reach(g: RewardConfig, eps: float) -> float:
     """The distance under which rw_ij penalizes a pair: ``eps (1 + collision_margin)``
-    (``eps`` itself, exactly, at the default margin 0)."""
-    return eps if g.collision_margin == 0 else eps * (1.0 + g.collision_margin)
+    (``eps`` itself, exactly, at the default margin 0: ``eps * 1.0``)."""
+    return eps * (1.0 + g.collision_margin)
 
 
 def _collision_penalty(tr: Transition, eps: float) -> torch.Tensor:
