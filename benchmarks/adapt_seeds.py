@@ -5,9 +5,13 @@ recipe and scenario prints the mean and the worst seed of the re-cover rate, the
 re-cover time and the demand after the event over the expert's, and whether the targets hold
 (re-cover rate >= 0.95 and median <= 3 s in every scenario, demand after >= 0.9 of the
 expert's in every scenario; every seed counted). Writes the result under ``"seeds"`` into
-``--into`` (default: the summary itself), atomically.
+``--into`` (default: the first summary), atomically.
+
+Several summaries (suite runs on the same episodes: the same ``args``) are merged first; their
+expert figures must agree, and a label found in two of them must carry the same figures.
 
     python benchmarks/adapt_seeds.py docs/results/adapt_seeds.json --into docs/results/adapt.json
+    python benchmarks/adapt_seeds.py A.json B.json C.json --into docs/results/adapt.json
 """
 
 from __future__ import annotations
@@ -56,12 +60,33 @@ def by_recipe(summary: dict) -> dict:
     return dict(out)
 
 
+def _figures(m: dict) -> dict:
+    """A method's results without its timings (``wall_s``, ``cpu_s``: they vary run to run)."""
+    return {k: v for k, v in m.items() if k not in ("wall_s", "cpu_s")}
+
+
+def merge(summaries: list[dict]) -> dict:
+    """One summary with every method of ``summaries`` (suite runs with the same ``args``)."""
+    first = summaries[0]
+    out = {"scenarios": {k: dict(v) for k, v in first["scenarios"].items()}}
+    for s in summaries[1:]:
+        if s["args"] != first["args"]:
+            raise ValueError(f"summaries ran different suites: {s['args']} != {first['args']}")
+        for scenario, methods in s["scenarios"].items():
+            mine = out["scenarios"][scenario]
+            for label, m in methods.items():
+                if label in mine and _figures(mine[label]) != _figures(m):
+                    raise ValueError(f"{scenario}: {label!r} has two different results")
+                mine[label] = m
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("summary")
+    p.add_argument("summary", nargs="+")
     p.add_argument("--into", default=None)
     a = p.parse_args()
-    res = by_recipe(json.loads(Path(a.summary).read_text()))
+    res = by_recipe(merge([json.loads(Path(f).read_text()) for f in a.summary]))
     for recipe, scenarios in res.items():
         for scenario, r in scenarios.items():
             if scenario == "targets":
@@ -74,9 +99,10 @@ def main() -> None:
                 f"worst {rr['worst']:.2f}  worst median {'never' if med is None else med}  "
                 f"demand after mean {da['mean']:.3f} worst {da['worst']:.3f}"
             )
-    into = Path(a.into or a.summary)
+    into = Path(a.into or a.summary[0])
     doc = json.loads(into.read_text()) if into.exists() else {}
-    doc["seeds"] = {"source": a.summary, "targets": TARGETS, "recipes": res}
+    source = a.summary[0] if len(a.summary) == 1 else a.summary
+    doc["seeds"] = {"source": source, "targets": TARGETS, "recipes": res}
     atomic_write_text(into, json.dumps(doc, indent=1) + "\n")
     print(json.dumps({k: v["targets"] for k, v in res.items()}))
 

@@ -63,6 +63,19 @@ def test_guided_adapt_preset_keeps_the_teacher_on():
     assert a.ppo.imitation_coef * tr_coef > 0.99
 
 
+def test_guided_presence_preset_is_guided_adapt_with_every_episode_an_event_and_presence():
+    a, p = preset("guided-adapt"), preset("guided-presence")
+    assert p.env.event_prob == 1.0 and p.env.observe_presence and p.model.presence_features
+    back = replace(
+        p,
+        env=replace(p.env, event_prob=a.env.event_prob, observe_presence=False),
+        model=replace(p.model, presence_features=False),
+    )
+    assert back == a
+    # the run's own config.json (what P2 of docs/design.md stored) is this preset
+    assert a.env.event_prob == 0.5 and not a.env.observe_presence
+
+
 def test_cli_preset_is_the_base_that_flags_override(monkeypatch):
     seen = []
     monkeypatch.setattr(runner, "train", lambda cfg, **kw: seen.append(cfg) or _Done())

@@ -167,3 +167,25 @@ def test_imitation_after_the_event_gets_the_extra_weight(tiny_config, tmp_path):
     assert plain.collect().after_event is None
     with pytest.raises(ValueError, match="imitation_event_extra"):
         PPOConfig(imitation_event_extra=-1.0)
+
+
+def test_guided_presence_run_with_events_resumes_bit_for_bit(tiny_config, tmp_path):
+    """The switches of the 'guided-presence' preset (events in every episode, the coverage and
+    presence observations and features) in a tiny run: the rollouts carry the presence count,
+    and a resumed run ends with the same weights as an uninterrupted one."""
+
+    def cfg(path, total=3 * 64):
+        c = _guided(tiny_config, path, total=total, imitation_target="both")
+        env = replace(c.env, event_kinds=("loss", "join"), event_prob=1.0,
+                      observe_coverage=True, observe_presence=True)  # fmt: skip
+        model = replace(c.model, coverage_features=True, presence_features=True)
+        return replace(c, env=env, model=model)
+
+    ro = PPOTrainer(cfg(tmp_path / "ro")).collect()
+    assert ro.obs.consumer_present is not None and bool((ro.obs.consumer_present >= 0).all())
+    full = train(cfg(tmp_path / "full"))
+    part = tmp_path / "part"
+    train(cfg(part, total=64))
+    resumed = train(resume=part, extend_to=3 * 64)
+    for a, b in zip(full.policy.parameters(), resumed.policy.parameters(), strict=True):
+        assert torch.equal(a, b)

@@ -8,7 +8,8 @@ import torch
 
 from lgtc.env import EnvConfig, Obs, ResourceEnv
 from lgtc.env.config import PERSISTENT
-from lgtc.env.obs import OPTIONAL_FIELDS
+
+COVERAGE = ("consumer_demand0", "consumer_supply")
 
 
 def _rollout(cfg: EnvConfig, steps: int, seed: int = 3) -> list[tuple[Obs, torch.Tensor]]:
@@ -32,7 +33,8 @@ def test_the_switch_adds_fields_and_changes_nothing_else():
     for (a, ra), (b, rb) in zip(plain, cov, strict=True):
         assert torch.equal(ra, rb) and torch.equal(a.agent_pos, b.agent_pos)
         assert torch.equal(a.consumer_demand, b.consumer_demand)
-        assert all(getattr(a, n) is None and getattr(b, n) is not None for n in OPTIONAL_FIELDS)
+        assert all(getattr(a, n) is None and getattr(b, n) is not None for n in COVERAGE)
+        assert a.consumer_present is None and b.consumer_present is None  # observe_presence
 
 
 def test_present_supply_is_what_the_persistent_demand_is_missing():

@@ -147,3 +147,22 @@ def test_share_present_pays_for_an_agent_parked_at_a_consumer_that_needs_one() -
         assert info["terms"]["rw_s"][0].tolist() == pytest.approx([expect, expect])
     with pytest.raises(ValueError, match="sync_rule"):
         RewardConfig(sync_rule="any")
+
+
+def test_split_present_credits_each_held_consumer_to_the_agents_inside() -> None:
+    """'split_present' rw_s: a consumer with outstanding demand pays g_sync, split among the
+    active agents inside it (empty ones too); a consumer that needs nothing pays nobody, nor
+    does an agent outside every area; the dense and sparse delivery give the same terms."""
+    base = EnvConfig(n_agents=4, n_consumers=2, n_kinds=2, modes=(0, 1), kinds_per_agent=1)
+    demand = [[0.0, 0.5], [0.0, 0.0]]  # consumer 0 wants kind 1, consumer 1 nothing
+    consumers = [[0.0, 0.0], [-0.8, -0.8]]
+    supply = [[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]]
+    two_in = [[0.05, 0.0], [-0.05, 0.0], [-0.8, -0.8], [0.9, 0.9]]
+    one_in = [[0.05, 0.0], [0.5, 0.5], [-0.8, -0.8], [0.9, 0.9]]
+    for pos, expect in ((two_in, [0.5, 0.5, 0.0, 0.0]), (one_in, [1.0, 0.0, 0.0, 0.0])):
+        for delivery in ("dense", "sparse"):
+            sc = scene(pos, supply, consumers, demand, [0.15, 0.15])
+            env = make_env(_with(base, sync_rule="split_present", g_sync=1.0), sc)
+            env.delivery = delivery
+            _, _, _, _, info = env.step(act(*([0.0, 0.0] for _ in range(4))))
+            assert info["terms"]["rw_s"][0].tolist() == pytest.approx(expect), delivery

@@ -19,6 +19,10 @@
   run instead of decaying to 0: the expert's parking of free agents at uncovered consumers is
   taught to the end; the best re-cover rates of docs/design.md (issue 21), the final loss not
   the paper's. About 13-15 CPU-minutes.
+- ``"guided-presence"``: ``"guided-adapt"`` with an event in every training episode
+  (``event_prob = 1``) and each consumer's count of the agents inside it observed
+  (``EnvConfig.observe_presence``) and read by the encoder (``ModelConfig.presence_features``):
+  the best re-cover rates after losses of docs/design.md ("Adaptation, fourth round").
 
 ``lgtc train --preset paper`` starts from a preset; any other flag then overrides it.
 """
@@ -63,11 +67,20 @@ GUIDED_EVENTS = replace(
 #: run's length leaves the weight at 1 - 921,600 / 1e8, about 0.99, at the end.
 GUIDED_ADAPT = replace(GUIDED_EVENTS, ppo=replace(GUIDED_EVENTS.ppo, imitation_steps=100_000_000))
 
+#: ``GUIDED_ADAPT`` with an event in every episode and the consumers' presence count observed
+#: (docs/design.md, "Adaptation, fourth round": run P2).
+GUIDED_PRESENCE = replace(
+    GUIDED_ADAPT,
+    env=replace(GUIDED_ADAPT.env, event_prob=1.0, observe_presence=True),
+    model=replace(GUIDED_ADAPT.model, presence_features=True),
+)
+
 PRESETS: dict[str, TrainConfig] = {
     "default": TrainConfig(),
     "guided": GUIDED,
     "guided-events": GUIDED_EVENTS,
     "guided-adapt": GUIDED_ADAPT,
+    "guided-presence": GUIDED_PRESENCE,
     "paper": PAPER,
 }
 

@@ -19,7 +19,7 @@ ASSIGN_TARGETS = ("assignment", "nearest")
 ASSIGN_SOLVERS = ("exact", "scip", "bounded", "auto")
 GLOBAL_SHARES = ("team", "own")
 GLOBAL_SHAPES = ("linear", "squared")
-SYNC_RULES = ("all_releasing", "share_present")
+SYNC_RULES = ("all_releasing", "share_present", "split_present")
 
 
 @dataclass(frozen=True)
@@ -71,7 +71,12 @@ class RewardConfig:
     """rw_s: 'all_releasing' (the paper: g_sync to every agent on a step when every consumer with
     outstanding demand has an agent releasing at it) or 'share_present' (g_sync times the share
     of consumers that need nothing or have an active agent inside their area: Eq. QP's
-    one-agent-per-consumer coverage, the adaptation suite's rule, paid per consumer)."""
+    one-agent-per-consumer coverage, the adaptation suite's rule, paid per consumer) or
+    'split_present' (the same coverage credited to the agents that hold it: each consumer with
+    outstanding demand pays g_sync per step, split evenly among the active agents inside its
+    area; an agent alone at such a consumer gets g_sync, one of n gets g_sync / n, so a
+    redundant or empty agent gains by moving to a consumer nobody holds; docs/design.md,
+    adaptation, fourth round)."""
 
     def __post_init__(self) -> None:
         _require(
@@ -215,6 +220,12 @@ class EnvConfig:
     present inside its area (``Obs.consumer_demand0``, ``Obs.consumer_supply``): what an agent
     inside a covered consumer needs to tell whether it is needed there or redundant (issue
     21). False: the observation of the paper (its fields are None; the task is unchanged)."""
+    observe_presence: bool = False
+    """Each consumer also broadcasts how many active agents are inside its area
+    (``Obs.consumer_present``, the env's ``at_consumer`` rule): whether a consumer is held at
+    all, which its outstanding demand does not tell when the agents inside carry nothing it
+    wants or release instantaneous kinds (docs/design.md, adaptation, fourth round). False:
+    the field is None; the task is unchanged."""
 
     def __post_init__(self) -> None:
         self._check_sizes()
@@ -227,6 +238,12 @@ class EnvConfig:
             "observe_coverage",
             "True or False",
             self.observe_coverage,
+        )
+        _require(
+            isinstance(self.observe_presence, bool),
+            "observe_presence",
+            "True or False",
+            self.observe_presence,
         )
         self._check_assign()
 

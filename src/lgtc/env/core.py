@@ -413,6 +413,7 @@ class ResourceEnv:
             ),
             active=self.active.clone(),
             **(self._coverage_obs() if self.cfg.observe_coverage else {}),
+            **(self._presence_obs() if self.cfg.observe_presence else {}),
         )
 
     def _coverage_obs(self) -> dict[str, torch.Tensor]:
@@ -421,6 +422,11 @@ class ResourceEnv:
         at = at_consumer(self._dist(), self.radius, self.active).to(self.dtype)  # [B, N, M]
         present = torch.einsum("bnm,bnk->bmk", at, self.supply * self._pers)
         return {"consumer_demand0": self.demand0.clone(), "consumer_supply": present}
+
+    def _presence_obs(self) -> dict[str, torch.Tensor]:
+        """``EnvConfig.observe_presence``: the number of active agents at each consumer."""
+        at = at_consumer(self._dist(), self.radius, self.active)  # [B, N, M]
+        return {"consumer_present": at.sum(1).to(self.dtype)}
 
     def _check_actions(self, actions: torch.Tensor) -> torch.Tensor:
         c = self.cfg

@@ -39,6 +39,9 @@ class Obs:
     consumer_supply: torch.Tensor | None = None
     """[B, M, K] persistent supply of the active agents *at* consumer m (``at_consumer``;
     zero on instantaneous kinds; ``EnvConfig.observe_coverage``; else None)."""
+    consumer_present: torch.Tensor | None = None
+    """[B, M] number of active agents *at* consumer m (``at_consumer``), as a float
+    (``EnvConfig.observe_presence``; else None)."""
 
     @property
     def batch_size(self) -> int:
@@ -80,8 +83,9 @@ class Obs:
         return replace(self.map(lambda v: v.to(device)), kind_mode=self.kind_mode.to(device))
 
 
-#: The optional fields (None unless ``EnvConfig.observe_coverage``), batched when present.
-OPTIONAL_FIELDS = ("consumer_demand0", "consumer_supply")
+#: The optional fields (None unless ``EnvConfig.observe_coverage`` / ``observe_presence``),
+#: batched when present.
+OPTIONAL_FIELDS = ("consumer_demand0", "consumer_supply", "consumer_present")
 #: Every field of ``Obs`` that is always present with the batch dimension (all but
 #: ``kind_mode`` and the optional ones).
 BATCHED_FIELDS = tuple(

@@ -115,6 +115,23 @@ class Transition:
             return self.at.bool().any(dim=1)
         return self._at_consumers(torch.ones_like(self.consumer, dtype=torch.bool))
 
+    def present_share(self) -> torch.Tensor:
+        """``[B, N]``: ``1 / n_m`` for an active agent inside consumer m's area where m has
+        outstanding demand (``required``) and ``n_m`` active agents inside, else 0 (the
+        'split_present' rw_s; the same values in either form of ``at``)."""
+        dtype = self.pos.dtype
+        if self.consumer is None:
+            at = self.at.to(dtype)  # [B, N, M] one-hot
+            w = self.required.to(dtype) / at.sum(1).clamp_min(1.0)  # [B, M]
+            return (at * w.unsqueeze(1)).sum(-1)
+        c = self.consumer
+        inside = c >= 0
+        idx = c.clamp_min(0)
+        n = torch.zeros(self.required.shape, dtype=dtype, device=c.device)
+        n.scatter_add_(1, idx, inside.to(dtype))  # [B, M] agents inside
+        w = self.required.to(dtype) / n.clamp_min(1.0)
+        return torch.where(inside, w.gather(1, idx), torch.zeros((), dtype=dtype))
+
     def completions(self) -> torch.Tensor:
         """``[B, N]`` long: the instantaneous demands completed on this step that each agent
         contributed to: ``sum_{(m, k) completed} contributed[:, :, m, k]``; in the 'sparse'
@@ -152,6 +169,8 @@ def reward_terms(tr: Transition, g: RewardConfig, eps: float) -> dict[str, torch
     if g.sync_rule == "share_present":  # the share of consumers fine: need nothing, or an agent
         fine = tr.present() | ~tr.required  # [B, M]
         rw_s = g.g_sync * fine.to(act.dtype).mean(-1, keepdim=True) * act
+    elif g.sync_rule == "split_present":  # each held consumer's g_sync, split among its agents
+        rw_s = g.g_sync * tr.present_share() * act
     else:
         all_cov = (tr.covered() | ~tr.required).all(-1) & tr.required.any(-1)  # [B]
         rw_s = g.g_sync * all_cov.to(act.dtype).unsqueeze(1) * act

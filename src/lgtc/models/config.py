@@ -105,6 +105,11 @@ class ModelConfig:
     present at it (the env's ``observe_coverage``), and the pair cue ``spare_im``: what agent
     i's persistent supply delivers at m beyond the others there (``relative.PairEncoder``;
     issue 21). False: the encoder of the default recipe."""
+    presence_features: bool = False
+    """'relative' encoder: also read how many agents other than i are at each consumer (the
+    env's ``observe_presence``; ``relative.others_present``), as a pair feature and an
+    attention cue 'nobody else holds m' (docs/design.md, adaptation, fourth round). False:
+    the encoder of the default recipe."""
     consumer_topk: int | None = None
     """'relative' encoder: each agent's consumer view holds at most k consumers, its k nearest
     (``relative.nearest_consumers``: by ``|d_m - p_i|``, ``min(k, M)`` of them). Its pair
@@ -217,6 +222,13 @@ class ModelConfig:
             "coverage_features",
             "True or False (True only with encoder='relative')",
             self.coverage_features,
+        )
+        _require(
+            isinstance(self.presence_features, bool)
+            and not (self.presence_features and self.encoder != "relative"),
+            "presence_features",
+            "True or False (True only with encoder='relative')",
+            self.presence_features,
         )
         _require(
             self.consumer_topk is None

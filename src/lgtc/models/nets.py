@@ -50,6 +50,7 @@ from lgtc.models.lgtc_cell import LGTCCell, attention_logits
 from lgtc.models.regularizer import contraction_penalty, contraction_rate
 from lgtc.models.relative import (
     COVERAGE_CUES,
+    PRESENCE_CUES,
     PRIOR_CUES,
     RANK_CUES,
     FlatAgentEncoder,
@@ -224,10 +225,12 @@ class LGTCNet(nn.Module):
         self.psi_filter = GraphFilter(G, G)  # sum_k S^k Psi B_k + b_u
         if cfg.relative:
             self.pair_enc = PairEncoder(
-                cfg.dim, cfg.n_kinds, H, G, cfg.coverage_features, cfg.rank_features
-            )
+                cfg.dim, cfg.n_kinds, H, G, cfg.coverage_features, cfg.rank_features,
+                cfg.presence_features,
+            )  # fmt: skip
             cues = PRIOR_CUES + (COVERAGE_CUES if cfg.coverage_features else 0)
             cues += RANK_CUES if cfg.rank_features else 0
+            cues += PRESENCE_CUES if cfg.presence_features else 0
             self.prior = nn.Linear(cues, 1, bias=False) if cfg.attention_prior else None
             if self.prior is not None:
                 nn.init.zeros_(self.prior.weight)  # learned from zero: no rule hand-coded
@@ -359,9 +362,10 @@ class LGTCNet(nn.Module):
             )  # [B, N, M, 2]
             if view is not None:
                 rank = torch.gather(rank, 2, view.unsqueeze(-1).expand(-1, -1, -1, rank.shape[-1]))
+        pres = None if obs.consumer_present is None else (obs.consumer_present, active)
         pair, rel, cues = self.pair_enc(
             obs.agent_pos, obs.agent_supply, obs.consumer_pos, obs.consumer_radius,
-            obs.consumer_demand, mode, cov, view=view, rank=rank,
+            obs.consumer_demand, mode, cov, view=view, rank=rank, presence=pres,
         )  # fmt: skip
         bias = None if self.prior is None else self.prior(cues).squeeze(-1)  # [B, N, M]
         nbr = None if self.nbr_enc is None else self.nbr_enc(obs.agent_pos, graph)

@@ -38,6 +38,22 @@ PRIOR_CUES = 4
 COVERAGE_CUES = 2
 #: Cues added with ``ModelConfig.rank_features`` (``carrier_rank``: first, log1p(closer)).
 RANK_CUES = 2
+#: Cues added with ``ModelConfig.presence_features`` (nobody but i is at m).
+PRESENCE_CUES = 1
+
+
+def others_present(
+    present: torch.Tensor, dist: torch.Tensor, radius: torch.Tensor, active: torch.Tensor,
+    view: torch.Tensor | None = None,
+) -> torch.Tensor:  # fmt: skip
+    """``n_m - at_im`` ``[B, N, M]``: the active agents at consumer m other than i, from the
+    count ``present [B, M]`` (``Obs.consumer_present``), ``|p_i - d_m| [B, N, M]``, ``R [B, M]``
+    and ``active [B, N]``; ``at_im`` is the env's rule, which i evaluates from its own position.
+    With ``view [B, N, k]``, ``dist`` and the result are ``[B, N, k]``."""
+    per = viewer(view)
+    R = radius if view is None else per(radius)
+    at = at_consumer(dist, R, active).to(present.dtype)  # [B, N, M]
+    return per(present) - at
 
 
 def carrier_rank(
@@ -80,6 +96,10 @@ class PairEncoder(nn.Module):
     at an empty consumer), whereas ``min(so_i, de_m)`` is 0 at a consumer that i itself
     covers. Two cues follow it (``COVERAGE_CUES``: ``spare > 0`` on some kind, its sum).
 
+    With ``presence`` (``ModelConfig.presence_features``) the pair part also reads
+    ``log1p(o_im)``, ``o_im = n_m - at_im`` the agents at m other than i (``others_present``),
+    and one cue follows it: ``o_im = 0``, nobody else holds m.
+
     Args:
         dim: n, space dimension.
         n_kinds: K.
@@ -96,12 +116,14 @@ class PairEncoder(nn.Module):
         out_dim: int,
         coverage: bool = False,
         rank: bool = False,
+        presence: bool = False,
     ) -> None:
         super().__init__()
         K, c = n_kinds, int(coverage)
-        self.coverage, self.rank = coverage, rank
-        extra = RANK_CUES if rank else 0
-        self.pair_in = nn.Linear(dim + 3 + K * (1 + c) + extra, hidden)  # [ctx, q, spare, rank]
+        self.coverage, self.rank, self.presence = coverage, rank, presence
+        extra = (RANK_CUES if rank else 0) + int(presence)
+        # [ctx, q, spare, rank, log1p(others)]
+        self.pair_in = nn.Linear(dim + 3 + K * (1 + c) + extra, hidden)
         self.agent_in = nn.Linear(K, hidden, bias=False)  # so_i
         self.consumer_in = nn.Linear(2 * K * (1 + c), hidden, bias=False)  # [de, mode, de0, sp]
         self.out = nn.Linear(hidden, out_dim)
@@ -117,6 +139,7 @@ class PairEncoder(nn.Module):
         coverage: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
         view: torch.Tensor | None = None,
         rank: torch.Tensor | None = None,
+        presence: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``[B,N,n], [B,N,K], [B,M,n], [B,M], [B,M,K], [K]`` and, with ``coverage``,
         ``(de0 [B,M,K], sp [B,M,K], active [B,N])`` -> ``(P [B, N, M, G],
@@ -125,7 +148,8 @@ class PairEncoder(nn.Module):
         ``view [B, N, k]`` (``ModelConfig.consumer_topk``): the pairs of agent i and the
         consumers ``view[b, i]`` only, so every output has ``k`` in place of ``M`` (the
         consumer part of the first layer is still evaluated once per consumer). ``rank``:
-        ``carrier_rank`` on the same pairs, ``[B, N, M or k, 2]`` (``rank_features``)."""
+        ``carrier_rank`` on the same pairs, ``[B, N, M or k, 2]`` (``rank_features``).
+        ``presence``: ``(n [B, M], active [B, N])`` (``presence_features``)."""
         per = viewer(view)  # [B, M, ...] -> [B, 1, M, ...] or [B, N, k, ...]
         rel = per(consumer_pos) - agent_pos.unsqueeze(2)  # [B, N, M, n]
         dist = torch.linalg.vector_norm(rel, dim=-1, keepdim=True)  # [B, N, M, 1]
@@ -150,6 +174,16 @@ class PairEncoder(nn.Module):
                     "the per-agent deploy runtime does not compute it"
                 )
             pair = [*pair, rank]
+        others = None
+        if self.presence:
+            if presence is None:
+                raise ValueError(
+                    "presence_features=True needs the consumers' presence count in the "
+                    "observation (EnvConfig.observe_presence=True)"
+                )
+            others = others_present(presence[0], dist.squeeze(-1), consumer_radius,
+                                    presence[1], view).unsqueeze(-1)  # fmt: skip
+            pair = [*pair, torch.log1p(others.clamp_min(0.0))]
         h = self.pair_in(torch.cat(pair, dim=-1))  # [B, N, M, H]
         h = h + self.agent_in(agent_supply).unsqueeze(2)
         h = h + per(self.consumer_in(torch.cat(cons, -1)))
@@ -160,6 +194,8 @@ class PairEncoder(nn.Module):
             cues += [(spare > 0).any(-1, keepdim=True).to(P.dtype), spare.sum(-1, keepdim=True)]
         if self.rank:
             cues.append(rank)
+        if others is not None:
+            cues.append((others <= 0).to(P.dtype))
         return P, rel, torch.cat(cues, -1)
 
 

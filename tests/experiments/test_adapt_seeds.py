@@ -1,0 +1,47 @@
+"""``benchmarks/adapt_seeds.py``: merging suite summaries of the same episodes, and the targets
+over seeds."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+_PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "adapt_seeds.py"
+_spec = importlib.util.spec_from_file_location("adapt_seeds", _PATH)
+seeds = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(seeds)
+
+
+def _m(rate: float, median: float | None, demand: float, wall: float = 1.0) -> dict:
+    return {"recover_rate": rate, "recover_median_s": median, "recover_served_rate": rate,
+            "demand_after_over_expert": demand, "wall_s": wall, "cpu_s": wall}  # fmt: skip
+
+
+def _summary(methods: dict, args: dict | None = None) -> dict:
+    return {"args": args or {"episodes": 100}, "scenarios": {"loss": methods}}
+
+
+def test_merge_keeps_every_method_and_checks_the_expert():
+    expert = _m(1.0, 0.25, 1.0)
+    a = _summary({"expert": expert, "r-s0": _m(0.9, 0.5, 0.95)})
+    b = _summary({"expert": {**expert, "wall_s": 9.0}, "r-s1": _m(0.97, 0.4, 0.92)})
+    merged = seeds.merge([a, b])
+    assert set(merged["scenarios"]["loss"]) == {"expert", "r-s0", "r-s1"}  # timings may differ
+    res = seeds.by_recipe(merged)
+    assert res["r"]["loss"]["seeds"] == 2
+    assert res["r"]["loss"]["recover_rate"] == {"mean": pytest.approx(0.935), "worst": 0.9}
+    assert res["r"]["targets"] == {"recover_rate_ge_0.95": False, "median_le_3s": True,
+                                   "demand_after_ge_0.9": True}  # fmt: skip
+    with pytest.raises(ValueError, match="'expert' has two different results"):
+        seeds.merge([a, _summary({"expert": _m(0.99, 0.25, 1.0)})])
+    with pytest.raises(ValueError, match="different suites"):
+        seeds.merge([a, _summary({"expert": expert}, {"episodes": 50})])
+
+
+def test_a_seed_never_re_covering_fails_the_median_target():
+    s = _summary({"r-s0": _m(0.96, 0.5, 0.95), "r-s1": _m(0.4, None, 0.95)})
+    row = seeds.by_recipe(s)["r"]
+    assert row["loss"]["recover_median_s"] == {"worst": None, "never_seeds": 1}
+    assert not row["targets"]["median_le_3s"] and not row["targets"]["recover_rate_ge_0.95"]
