@@ -209,27 +209,14 @@ class ModelConfig:
 
     def _check_relative_options(self) -> None:
         """The options of the 'relative' encoder (``__post_init__``)."""
-        _require(
-            isinstance(self.rank_features, bool)
-            and not (self.rank_features and self.encoder != "relative"),
-            "rank_features",
-            "True or False (True only with encoder='relative')",
-            self.rank_features,
-        )
-        _require(
-            isinstance(self.coverage_features, bool)
-            and not (self.coverage_features and self.encoder != "relative"),
-            "coverage_features",
-            "True or False (True only with encoder='relative')",
-            self.coverage_features,
-        )
-        _require(
-            isinstance(self.presence_features, bool)
-            and not (self.presence_features and self.encoder != "relative"),
-            "presence_features",
-            "True or False (True only with encoder='relative')",
-            self.presence_features,
-        )
+        for name in ("rank_features", "coverage_features", "presence_features"):
+            v = getattr(self, name)
+            _require(
+                isinstance(v, bool) and not (v and self.encoder != "relative"),
+                name,
+                "True or False (True only with encoder='relative')",
+                v,
+            )
         _require(
             self.consumer_topk is None
             or (_is_int(self.consumer_topk) and self.consumer_topk >= 1 and self.relative),
