@@ -8,7 +8,7 @@ import torch
 
 from lgtc.env import EnvConfig, ResourceEnv
 from lgtc.models import LGTCNet, ModelConfig
-from lgtc.models.relative import others_present
+from lgtc.models.relative import others_present, pair_at
 
 
 def test_others_present_leaves_the_agent_itself_out():
@@ -18,11 +18,12 @@ def test_others_present_leaves_the_agent_itself_out():
     active = torch.tensor([[True, True, True, False]])  # agent 3 is disabled
     dist = torch.linalg.vector_norm(cons.unsqueeze(1) - p.unsqueeze(2), dim=-1)  # [1, 4, 2]
     present = torch.tensor([[2.0, 0.0]])  # what the env counts: agents 0 and 1 at consumer 0
-    o = others_present(present, dist, radius, active)[0]
+    o = others_present(present, pair_at(dist, radius, active))[0]
     # each of the two at consumer 0 sees one other there; the agent between sees both
     assert o.tolist() == [[1.0, 0.0], [1.0, 0.0], [2.0, 0.0], [2.0, 0.0]]
     view = torch.tensor([[[1, 0], [0, 1], [1, 0], [0, 1]]])  # each agent's consumer view
-    ov = others_present(present, torch.gather(dist, 2, view), radius, active, view)[0]
+    at_v = pair_at(torch.gather(dist, 2, view), radius, active, view)
+    ov = others_present(present, at_v, view)[0]
     assert ov.tolist() == [[0.0, 1.0], [1.0, 0.0], [0.0, 2.0], [2.0, 0.0]]
 
 

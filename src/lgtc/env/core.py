@@ -412,21 +412,23 @@ class ResourceEnv:
                 self.pos, self.cfg.comm_radius, self.active, pair_dist, self.cfg.comm_max_neighbors
             ),
             active=self.active.clone(),
-            **(self._coverage_obs() if self.cfg.observe_coverage else {}),
-            **(self._presence_obs() if self.cfg.observe_presence else {}),
+            **self._consumer_obs(),
         )
 
-    def _coverage_obs(self) -> dict[str, torch.Tensor]:
-        """``EnvConfig.observe_coverage``: each consumer's initial demand and the persistent
-        supply of the active agents at it (the same ``at_consumer`` rule as the delivery)."""
+    def _consumer_obs(self) -> dict[str, torch.Tensor]:
+        """The optional consumer broadcasts, from one ``at_consumer`` (the delivery's rule):
+        ``observe_coverage``, each consumer's initial demand and the persistent supply of the
+        active agents at it; ``observe_presence``, how many active agents are at it."""
+        c, out = self.cfg, {}
+        if not (c.observe_coverage or c.observe_presence):
+            return out
         at = at_consumer(self._dist(), self.radius, self.active).to(self.dtype)  # [B, N, M]
-        present = torch.einsum("bnm,bnk->bmk", at, self.supply * self._pers)
-        return {"consumer_demand0": self.demand0.clone(), "consumer_supply": present}
-
-    def _presence_obs(self) -> dict[str, torch.Tensor]:
-        """``EnvConfig.observe_presence``: the number of active agents at each consumer."""
-        at = at_consumer(self._dist(), self.radius, self.active)  # [B, N, M]
-        return {"consumer_present": at.sum(1).to(self.dtype)}
+        if c.observe_coverage:
+            present = torch.einsum("bnm,bnk->bmk", at, self.supply * self._pers)
+            out.update(consumer_demand0=self.demand0.clone(), consumer_supply=present)
+        if c.observe_presence:
+            out["consumer_present"] = at.sum(1)  # [B, M]
+        return out
 
     def _check_actions(self, actions: torch.Tensor) -> torch.Tensor:
         c = self.cfg

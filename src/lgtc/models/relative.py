@@ -42,18 +42,21 @@ RANK_CUES = 2
 PRESENCE_CUES = 1
 
 
+def pair_at(
+    dist: torch.Tensor, radius: torch.Tensor, active: torch.Tensor, view: torch.Tensor | None = None
+) -> torch.Tensor:
+    """``at_im`` ``[B, N, M]`` (bool), the env's rule (``lgtc.env.delivery.at_consumer``), which
+    agent i evaluates from its own position: from ``|p_i - d_m| [B, N, M]``, ``R [B, M]`` and
+    ``active [B, N]``; with ``view [B, N, k]``, ``dist`` and the result are ``[B, N, k]``."""
+    return at_consumer(dist, radius if view is None else viewer(view)(radius), active)
+
+
 def others_present(
-    present: torch.Tensor, dist: torch.Tensor, radius: torch.Tensor, active: torch.Tensor,
-    view: torch.Tensor | None = None,
-) -> torch.Tensor:  # fmt: skip
-    """``n_m - at_im`` ``[B, N, M]``: the active agents at consumer m other than i, from the
-    count ``present [B, M]`` (``Obs.consumer_present``), ``|p_i - d_m| [B, N, M]``, ``R [B, M]``
-    and ``active [B, N]``; ``at_im`` is the env's rule, which i evaluates from its own position.
-    With ``view [B, N, k]``, ``dist`` and the result are ``[B, N, k]``."""
-    per = viewer(view)
-    R = radius if view is None else per(radius)
-    at = at_consumer(dist, R, active).to(present.dtype)  # [B, N, M]
-    return per(present) - at
+    present: torch.Tensor, at: torch.Tensor, view: torch.Tensor | None = None
+) -> torch.Tensor:
+    """``n_m - at_im`` ``[B, N, M (or k)]``: the active agents at consumer m other than i, from
+    the count ``present [B, M]`` (``Obs.consumer_present``) and ``pair_at``'s ``at``."""
+    return viewer(view)(present) - at.to(present.dtype)
 
 
 def carrier_rank(
@@ -157,6 +160,7 @@ class PairEncoder(nn.Module):
         q = torch.minimum(agent_supply.unsqueeze(2), per(consumer_demand))  # [B,N,M,K]
         mode = kind_mode.to(consumer_demand.dtype).expand_as(consumer_demand)  # [B, M, K]
         pair, cons = [rel, dist, dist - R, R, q], [consumer_demand, mode]
+        at = None  # [B, N, M or k] pair_at, once for the coverage and the presence features
         if self.coverage:
             if coverage is None:
                 raise ValueError(
@@ -164,8 +168,9 @@ class PairEncoder(nn.Module):
                     "(EnvConfig.observe_coverage=True)"
                 )
             demand0, present, active = coverage
+            at = pair_at(dist.squeeze(-1), consumer_radius, active, view)
             spare = spare_delivery(agent_supply, dist.squeeze(-1), consumer_radius, active,
-                                   demand0, present, mode[:, :1], view)  # fmt: skip
+                                   demand0, present, mode[:, :1], view, at)  # fmt: skip
             pair, cons = [*pair, spare], [*cons, demand0, present]
         if self.rank:
             if rank is None:
@@ -181,8 +186,9 @@ class PairEncoder(nn.Module):
                     "presence_features=True needs the consumers' presence count in the "
                     "observation (EnvConfig.observe_presence=True)"
                 )
-            others = others_present(presence[0], dist.squeeze(-1), consumer_radius,
-                                    presence[1], view).unsqueeze(-1)  # fmt: skip
+            if at is None:
+                at = pair_at(dist.squeeze(-1), consumer_radius, presence[1], view)
+            others = others_present(presence[0], at, view).unsqueeze(-1)
             pair = [*pair, torch.log1p(others.clamp_min(0.0))]
         h = self.pair_in(torch.cat(pair, dim=-1))  # [B, N, M, H]
         h = h + self.agent_in(agent_supply).unsqueeze(2)
@@ -325,16 +331,18 @@ def spare_delivery(
     present: torch.Tensor,
     pers: torch.Tensor,
     view: torch.Tensor | None = None,
+    at: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """``spare_im = min(so_i, (de0_m - (sp_m - at_im so_i))^+)`` on persistent kinds (0 on the
     others), ``[B, N, M, K]``, from ``so [B,N,K]``, ``|p_i - d_m| [B,N,M]``, ``R [B,M]``,
     ``active [B,N]``, ``de0, sp [B,M,K]`` and ``pers [B|1, 1, K]`` (1 on persistent kinds).
     ``at_im`` is the env's rule (``lgtc.env.delivery.at_consumer``), which agent i evaluates
     from its own position and the consumers' areas. With ``view [B, N, k]`` (the agents'
-    consumer views) ``dist`` is ``[B, N, k]`` and so is the result's third dim."""
+    consumer views) ``dist`` is ``[B, N, k]`` and so is the result's third dim. ``at``:
+    ``pair_at(dist, radius, active, view)`` if the caller has it."""
     per = viewer(view)
-    R = radius if view is None else per(radius)  # at_consumer broadcasts [B, M] itself
-    at = at_consumer(dist, R, active).unsqueeze(-1).to(supply.dtype)  # [B, N, M, 1]
+    at = pair_at(dist, radius, active, view) if at is None else at
+    at = at.unsqueeze(-1).to(supply.dtype)  # [B, N, M, 1]
     so = (supply * pers).unsqueeze(2)  # [B, N, 1, K]
     others = per(present) - at * so  # [B, N, M, K] supply at m without i's
     need = (per(demand0 * pers) - others).clamp_min(0.0)
