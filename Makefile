@@ -40,6 +40,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/env_throughput.py
 	$(BIN)/python benchmarks/assign_speed.py
 	$(BIN)/python benchmarks/model_latency.py
+	$(BIN)/python benchmarks/expert_labels.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info src/*.egg-info

@@ -76,6 +76,12 @@ def test_guided_presence_preset_is_guided_adapt_with_every_episode_an_event_and_
     assert a.env.event_prob == 0.5 and not a.env.observe_presence
 
 
+def test_guided_presence_ippo_preset_is_guided_presence_without_the_consensus_state():
+    p, q = preset("guided-presence"), preset("guided-presence-ippo")
+    assert q.algo == "ippo" and q.model_config.variant == "ippo" and not q.model_config.has_state
+    assert replace(q, algo="lgtc-ippo") == p
+
+
 def test_cli_preset_is_the_base_that_flags_override(monkeypatch):
     seen = []
     monkeypatch.setattr(runner, "train", lambda cfg, **kw: seen.append(cfg) or _Done())
@@ -168,3 +174,11 @@ def test_dotted_overrides_are_parsed_as_their_field_and_validated():
         ValueError, match=r"model\.nope: 'ModelConfig' object has no attribute 'nope'"
     ):
         override(cfg, "model.nope", "1")
+
+
+def test_train_help_names_every_preset():
+    from lgtc.algos.presets import PRESETS
+    from lgtc.cli import _TRAIN_DOC
+
+    missing = [name for name in PRESETS if f"``{name}``" not in _TRAIN_DOC]
+    assert missing == []

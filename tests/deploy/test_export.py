@@ -164,6 +164,9 @@ def test_bad_export_input_is_refused(tmp_path):
         export_policy(LGTCNet(ModelConfig(n_kinds=2)), EnvConfig(), tmp_path)
     with pytest.raises(FileNotFoundError, match=r"manifest\.json"):
         load_manifest(tmp_path)
+    for switch in ("presence_features", "claim_features"):  # inputs the protocol lacks
+        with pytest.raises(ValueError, match=switch):
+            export_policy(LGTCNet(ModelConfig(**{switch: True})), EnvConfig(), tmp_path)
 
 
 def test_export_command_with_check(tmp_path, tiny_config, capsys):

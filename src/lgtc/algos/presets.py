@@ -23,6 +23,10 @@
   (``event_prob = 1``) and each consumer's count of the agents inside it observed
   (``EnvConfig.observe_presence``) and read by the encoder (``ModelConfig.presence_features``):
   the best re-cover rates after losses of docs/design.md ("Adaptation, fourth round").
+- ``"guided-presence-ippo"``: ``"guided-presence"`` with the consensus-free IPPO network
+  (``algo="ippo"``): level with it after drains, losses, joins and demand changes, better in
+  the paper's discharge scene, and cheaper to train (docs/design.md, "Adaptation, fifth
+  round": the consensus state carries nothing the adaptation uses).
 
 ``lgtc train --preset paper`` starts from a preset; any other flag then overrides it.
 """
@@ -75,12 +79,17 @@ GUIDED_PRESENCE = replace(
     model=replace(GUIDED_ADAPT.model, presence_features=True),
 )
 
+#: ``GUIDED_PRESENCE`` with the consensus-free network (docs/design.md, "Adaptation, fifth
+#: round": runs gp-ippo-s0/1/2).
+GUIDED_PRESENCE_IPPO = replace(GUIDED_PRESENCE, algo="ippo")
+
 PRESETS: dict[str, TrainConfig] = {
     "default": TrainConfig(),
     "guided": GUIDED,
     "guided-events": GUIDED_EVENTS,
     "guided-adapt": GUIDED_ADAPT,
     "guided-presence": GUIDED_PRESENCE,
+    "guided-presence-ippo": GUIDED_PRESENCE_IPPO,
     "paper": PAPER,
 }
 

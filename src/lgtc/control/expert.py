@@ -226,8 +226,7 @@ class Expert:
         if self.avoid:
             pos = env.pos.detach().cpu().double().numpy()
             act = env.active.cpu().numpy()
-            for b in range(u.shape[0]):
-                u[b] = self.qp.solve(pos[b], u[b], act[b])
+            u = self.qp.solve_batch(pos, u, act)  # JointQP.solve of each env, bit for bit
         u = _saturate(u, self.env_cfg.v_max) * env.active.cpu().numpy()[..., None]
         return torch.from_numpy(u).to(device=env.device, dtype=env.dtype)
 

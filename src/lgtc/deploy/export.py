@@ -277,6 +277,37 @@ class ExportResult:
     manifest: dict
 
 
+#: ``ModelConfig`` switches whose inputs the deploy protocol does not carry (the consumers'
+#: coverage and presence broadcasts, the neighbours' supplies, a second message round).
+_OFF_PROTOCOL = ("coverage_features", "presence_features", "rank_features", "claim_features")
+
+
+def _check_exportable(net: LGTCNet, env_cfg: EnvConfig) -> None:
+    """``export_policy``'s refusals: a head, task or network that the graphs cannot serve."""
+    if net.head != "policy":
+        raise ValueError(f"export needs a 'policy' network, got head={net.head!r}")
+    if env_cfg.n_kinds != net.cfg.n_kinds or env_cfg.dim != net.cfg.dim:
+        raise ValueError(
+            f"env_cfg has K={env_cfg.n_kinds}, n={env_cfg.dim}; the network was built for "
+            f"n_kinds={net.cfg.n_kinds}, dim={net.cfg.dim}"
+        )
+    extra = [f for f in _OFF_PROTOCOL if getattr(net.cfg, f)]
+    if extra:
+        raise ValueError(
+            f"the network reads what the deploy protocol does not carry ({', '.join(extra)}): "
+            "its step takes the agent's position, supply and state, the consumers' position, "
+            "outstanding demand and radius, and one message round of the neighbours' "
+            "positions (and states); export a network with these switches False"
+        )
+    k = net.cfg.consumer_topk
+    if k is not None and env_cfg.n_consumers < k:
+        raise ValueError(
+            f"the network has consumer_topk={k}: export it with n_consumers >= {k}, got "
+            f"{env_cfg.n_consumers} (the graphs' top-k is traced with k = min(k, M), so they "
+            f"would keep {env_cfg.n_consumers} consumers of any M; they run for M >= k)"
+        )
+
+
 def export_policy(
     net: LGTCNet,
     env_cfg: EnvConfig,
@@ -298,20 +329,7 @@ def export_policy(
     """
     import warnings
 
-    if net.head != "policy":
-        raise ValueError(f"export needs a 'policy' network, got head={net.head!r}")
-    if env_cfg.n_kinds != net.cfg.n_kinds or env_cfg.dim != net.cfg.dim:
-        raise ValueError(
-            f"env_cfg has K={env_cfg.n_kinds}, n={env_cfg.dim}; the network was built for "
-            f"n_kinds={net.cfg.n_kinds}, dim={net.cfg.dim}"
-        )
-    k = net.cfg.consumer_topk
-    if k is not None and env_cfg.n_consumers < k:
-        raise ValueError(
-            f"the network has consumer_topk={k}: export it with n_consumers >= {k}, got "
-            f"{env_cfg.n_consumers} (the graphs' top-k is traced with k = min(k, M), so they "
-            f"would keep {env_cfg.n_consumers} consumers of any M; they run for M >= k)"
-        )
+    _check_exportable(net, env_cfg)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     c = net.cfg

@@ -236,7 +236,8 @@ def demo_command(
         minutes: wall-clock training budget (training stops after the iteration crossing it).
         total_steps: training budget in environment transitions (whichever comes first;
             default: the recipe's, 921,600 steps for 'guided', about 8 minutes of one core).
-        recipe: the preset trained ('guided', 'default' or 'paper').
+        recipe: the preset trained (a name of ``lgtc.algos.presets.PRESETS``: 'guided',
+            'default', 'paper', the adaptation recipes...).
         episodes: evaluation episodes per method.
         seed: training seed.
         threads: torch threads (1: on small shared machines more threads stall, see
@@ -257,7 +258,7 @@ def demo_command(
         run=replace(base.run, total_steps=steps),
     )  # fmt: skip
     print(
-        f"[demo] training LGTC-IPPO ({recipe!r} recipe) for up to {minutes} min / {steps} steps "
+        f"[demo] training {cfg.spec.label} ({recipe!r} recipe) for up to {minutes} min / {steps} steps "
         f"-> {folder / 'run'}"
     )
     t0 = time.perf_counter()

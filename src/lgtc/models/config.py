@@ -110,6 +110,14 @@ class ModelConfig:
     env's ``observe_presence``; ``relative.others_present``), as a pair feature and an
     attention cue 'nobody else holds m' (docs/design.md, adaptation, fourth round). False:
     the encoder of the default recipe."""
+    claim_features: bool = False
+    """'relative' encoder: one more message round per step, a claim. Each agent bids for
+    every consumer (a learned linear bid on its pair features, its best pair feature over the
+    consumers and its attention cues, zero at start) and sends its bids to its neighbours; it
+    then reads, per consumer, whether a neighbour outbids it and by how much
+    (``relative.neighbour_best_bid``, ``claim_cues``), as two attention-prior cues and an
+    added pair feature: which of two free neighbours goes (docs/design.md, adaptation, fifth
+    round). Not in the deploy protocol (one message round). False: the default encoder."""
     consumer_topk: int | None = None
     """'relative' encoder: each agent's consumer view holds at most k consumers, its k nearest
     (``relative.nearest_consumers``: by ``|d_m - p_i|``, ``min(k, M)`` of them). Its pair
@@ -209,7 +217,7 @@ class ModelConfig:
 
     def _check_relative_options(self) -> None:
         """The options of the 'relative' encoder (``__post_init__``)."""
-        for name in ("rank_features", "coverage_features", "presence_features"):
+        for name in ("rank_features", "coverage_features", "presence_features", "claim_features"):
             v = getattr(self, name)
             _require(
                 isinstance(v, bool) and not (v and self.encoder != "relative"),

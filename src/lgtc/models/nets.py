@@ -49,6 +49,7 @@ from lgtc.models.graph import (
 from lgtc.models.lgtc_cell import LGTCCell, attention_logits
 from lgtc.models.regularizer import contraction_penalty, contraction_rate
 from lgtc.models.relative import (
+    CLAIM_CUES,
     COVERAGE_CUES,
     PRESENCE_CUES,
     PRIOR_CUES,
@@ -57,8 +58,10 @@ from lgtc.models.relative import (
     NeighborEncoder,
     PairEncoder,
     carrier_rank,
+    claim_cues,
     gather_consumers,
     nearest_consumers,
+    neighbour_best_bid,
     scatter_consumers,
 )
 
@@ -231,6 +234,12 @@ class LGTCNet(nn.Module):
             cues = PRIOR_CUES + (COVERAGE_CUES if cfg.coverage_features else 0)
             cues += RANK_CUES if cfg.rank_features else 0
             cues += PRESENCE_CUES if cfg.presence_features else 0
+            self.bid = self.claim_in = None
+            if cfg.claim_features:  # the claim round: bids from [P_im, max_m' P_im', cues_im]
+                self.bid = nn.Linear(2 * G + cues, 1, bias=False)
+                nn.init.zeros_(self.bid.weight)  # learned from zero, as the prior
+                self.claim_in = nn.Linear(CLAIM_CUES, G, bias=False)
+                cues += CLAIM_CUES
             self.prior = nn.Linear(cues, 1, bias=False) if cfg.attention_prior else None
             if self.prior is not None:
                 nn.init.zeros_(self.prior.weight)  # learned from zero: no rule hand-coded
@@ -367,9 +376,27 @@ class LGTCNet(nn.Module):
             obs.agent_pos, obs.agent_supply, obs.consumer_pos, obs.consumer_radius,
             obs.consumer_demand, mode, cov, view=view, rank=rank, presence=pres,
         )  # fmt: skip
+        if self.bid is not None:
+            pair, cues = self._claim(pair, cues, graph, view, obs.consumer_pos.shape[1])
         bias = None if self.prior is None else self.prior(cues).squeeze(-1)  # [B, N, M]
         nbr = None if self.nbr_enc is None else self.nbr_enc(obs.agent_pos, graph)
         return enc._replace(pair=pair, rel=rel, bias=bias, nbr=nbr, view=view)
+
+    def _claim(
+        self,
+        pair: torch.Tensor,
+        cues: torch.Tensor,
+        graph: torch.Tensor | Neighbors,
+        view: torch.Tensor | None,
+        M: int,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The claim round (``ModelConfig.claim_features``): bids ``[B, N, M or k]`` sent to
+        the neighbours; ``(P + W_c claim, [cues, claim])`` with the ``claim_cues``."""
+        best_p = pair.amax(-2, keepdim=True).expand_as(pair)  # [B, N, M, G] i's best pair
+        bid = self.bid(torch.cat([pair, best_p, cues], -1)).squeeze(-1)  # [B, N, M]
+        best, heard = neighbour_best_bid(bid, graph, view, M)
+        claim = claim_cues(bid, best, heard)  # [B, N, M, 2]
+        return pair + self.claim_in(claim), torch.cat([cues, claim], -1)
 
     @staticmethod
     def consumer_space(enc: Encoded, xi: torch.Tensor) -> torch.Tensor:

@@ -40,6 +40,8 @@ COVERAGE_CUES = 2
 RANK_CUES = 2
 #: Cues added with ``ModelConfig.presence_features`` (nobody but i is at m).
 PRESENCE_CUES = 1
+#: Cues added with ``ModelConfig.claim_features`` (``claim_cues``: lead, outbid).
+CLAIM_CUES = 2
 
 
 def pair_at(
@@ -57,6 +59,52 @@ def others_present(
     """``n_m - at_im`` ``[B, N, M (or k)]``: the active agents at consumer m other than i, from
     the count ``present [B, M]`` (``Obs.consumer_present``) and ``pair_at``'s ``at``."""
     return viewer(view)(present) - at.to(present.dtype)
+
+
+def neighbour_best_bid(
+    bid: torch.Tensor,
+    graph: torch.Tensor | Neighbors,
+    view: torch.Tensor | None = None,
+    n_consumers: int | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The best bid that agent i hears from its neighbours for each consumer: ``(best, heard)``,
+    ``[B, N, M (or k)]`` each, from the agents' bids ``bid [B, N, M]`` (or ``[B, N, k]`` on
+    their consumer views ``view``: each agent sends the bids of its view, on the global
+    consumer indices; ``n_consumers`` M is then needed) and the masked support (dense ``S [B, N, N]``, neighbours ``S_ij > 0``,
+    or its ``Neighbors``). ``heard`` is False where no neighbour sent a bid for m; ``best`` is
+    then 0 (one message per neighbour, one hop; ``ModelConfig.claim_features``)."""
+    if view is not None:  # the bids on the global indices, unsent off each sender's view
+        if n_consumers is None:
+            raise ValueError("neighbour_best_bid with a consumer view needs n_consumers")
+        M = n_consumers
+        sent = torch.zeros(*bid.shape[:-1], M, dtype=torch.bool, device=bid.device)
+        sent = sent.scatter(-1, view, True)
+        bid = bid.new_zeros(*bid.shape[:-1], M).scatter(-1, view, bid)
+    else:
+        sent = torch.ones_like(bid, dtype=torch.bool)
+    if isinstance(graph, Neighbors):
+        nb = gather_rows(bid, graph.idx)  # [B, N, k, M]: neighbour c's bids
+        ok = gather_rows(sent.to(bid.dtype), graph.idx) > 0
+        ok = ok & (graph.mask & (graph.w > 0)).unsqueeze(-1)
+    else:
+        nb = bid.unsqueeze(1).expand(-1, bid.shape[1], -1, -1)  # [B, i, j, M] j's bids
+        ok = sent.unsqueeze(1) & (graph > 0).unsqueeze(-1)
+    heard = ok.any(2)  # [B, N, M]
+    low = torch.finfo(bid.dtype).min
+    best = nb.masked_fill(~ok, low).amax(2)
+    best = torch.where(heard, best, torch.zeros_like(best))
+    if view is not None:  # back on each receiver's view
+        best, heard = best.gather(-1, view), heard.gather(-1, view)
+    return best, heard
+
+
+def claim_cues(bid: torch.Tensor, best: torch.Tensor, heard: torch.Tensor) -> torch.Tensor:
+    """``[lead_im, outbid_im]`` ``[B, N, M, 2]``: ``lead = tanh(bid_im - best_im)`` (1 where no
+    neighbour bids for m) and ``outbid = 1`` where a neighbour's bid for m beats i's (a
+    one-round auction on learned bids; ``neighbour_best_bid``)."""
+    lead = torch.where(heard, torch.tanh(bid - best), torch.ones_like(bid))
+    outbid = (heard & (best > bid)).to(bid.dtype)
+    return torch.stack([lead, outbid], dim=-1)
 
 
 def carrier_rank(

@@ -1,0 +1,111 @@
+"""Cost of the teacher's velocity labels (issue 21: the training CPU-minutes of the adaptation
+recipes): the expert's joint collision-avoidance QP (``lgtc.control.joint_qp.JointQP``) on
+the states a student visits in training.
+
+The states are recorded once: a checkpoint's policy (its training task, events included) run
+for ``--steps`` steps on ``--envs`` environments, one training iteration by default, with the
+expert's nominal command ``u_ref`` at every state. Then, on those same states, side by side in
+one run: the per-environment loop through ``qpsolvers`` (``JointQP.solve`` before issue 21's
+fifth round) and ``JointQP.solve_batch`` with the direct daqp call. The commands must agree
+bit for bit; printed are the CPU seconds of each, their ratio and the share of states that
+needed a QP. The last line is one JSON object.
+
+    python benchmarks/expert_labels.py [CHECKPOINT] [--steps 192] [--envs 32] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import numpy as np
+import qpsolvers
+import torch
+
+from lgtc.control import Expert
+from lgtc.env import ResourceEnv
+from lgtc.eval.policy import load_networks
+from lgtc.threads import set_threads
+
+CHECKPOINT = "docs/results/checkpoints/lgtc-ippo-guided-presence-s2"
+
+
+def record(checkpoint: str, steps: int, envs: int, seed: int):
+    """``(expert, [(pos, u_ref, active)] per step)`` on the policy's own states."""
+    nets = load_networks(checkpoint)
+    env_cfg = nets.cfg.env
+    env = ResourceEnv(env_cfg, batch_size=envs, seed=seed)
+    policy, expert = nets.net_policy(), Expert(env_cfg)
+    obs, states = env.observe(), []
+    with torch.no_grad():
+        for _ in range(steps):
+            pos = env.pos.detach().double().numpy().copy()
+            states.append((pos, expert.reference(env), env.active.numpy().copy()))
+            obs = env.step(policy(env, obs))[0]
+    return expert, states
+
+
+def per_env_qpsolvers(qp, states) -> list[np.ndarray]:
+    """The loop of ``Expert.act`` before this change: ``solve`` per environment, each QP
+    through ``qpsolvers.solve_qp``."""
+    direct = qp._solve
+    qp._solve = lambda P, q, G, h, lb, ub: qpsolvers.solve_qp(
+        P, q, G, h, lb=lb, ub=ub, solver=qp.solver
+    )
+    try:
+        return [np.stack([qp.solve(p[b], u[b], a[b]) for b in range(len(p))]) for p, u, a in states]
+    finally:
+        qp._solve = direct
+
+
+def batched(qp, states) -> list[np.ndarray]:
+    return [qp.solve_batch(p, u, a) for p, u, a in states]
+
+
+def _cpu(fn, repeats: int):
+    best, out = float("inf"), None
+    for _ in range(repeats):
+        t = time.process_time()
+        out = fn()
+        best = min(best, time.process_time() - t)
+    return best, out
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("checkpoint", nargs="?", default=CHECKPOINT)
+    ap.add_argument("--steps", type=int, default=192)
+    ap.add_argument("--envs", type=int, default=32)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    set_threads(1)
+    expert, states = record(a.checkpoint, a.steps, a.envs, a.seed)
+    qp = expert.qp
+    n0 = qp.n_qp
+    t_old, old = _cpu(lambda: per_env_qpsolvers(qp, states), a.repeats)
+    qp_share = (qp.n_qp - n0) / a.repeats / (a.steps * a.envs)
+    t_new, new = _cpu(lambda: batched(qp, states), a.repeats)
+    same = all(x.tobytes() == y.tobytes() for x, y in zip(old, new, strict=True))
+    res = {
+        "benchmark": "expert_labels", "checkpoint": a.checkpoint, "steps": a.steps,
+        "envs": a.envs, "states_with_qp": round(qp_share, 4),
+        "per_env_qpsolvers_cpu_s": round(t_old, 3), "batched_direct_cpu_s": round(t_new, 3),
+        "speedup": round(t_old / t_new, 2), "bit_for_bit": same,
+        "machine": platform.processor() or platform.machine(),
+    }  # fmt: skip
+    print(
+        f"{a.steps} steps x {a.envs} envs, {qp_share:.0%} of the states need a QP: per-env + "
+        f"qpsolvers {t_old:.2f} CPU-s, batched + direct daqp {t_new:.2f} CPU-s "
+        f"({t_old / t_new:.2f}x); same commands bit for bit: {same}"
+    )
+    print(json.dumps(res))
+    if not same:
+        raise SystemExit("the batched commands differ from the per-environment ones")
+    return res
+
+
+if __name__ == "__main__":
+    main()
