@@ -5,8 +5,9 @@ the states a student visits in training.
 The states are recorded once: a checkpoint's policy (its training task, events included) run
 for ``--steps`` steps on ``--envs`` environments, one training iteration by default, with the
 expert's nominal command ``u_ref`` at every state. Then, on those same states, side by side in
-one run: the per-environment loop through ``qpsolvers`` (``JointQP.solve`` before issue 21's
-fifth round) and ``JointQP.solve_batch`` with the direct daqp call. The commands must agree
+one run: one environment per call with each QP through ``qpsolvers`` (how ``Expert.act``
+labelled before issue 21's fifth round) and the whole batch per call
+(``JointQP.solve_batch``) with the direct daqp call. The commands must agree
 bit for bit; printed are the CPU seconds of each, their ratio and the share of states that
 needed a QP. The last line is one JSON object.
 
@@ -48,8 +49,8 @@ def record(checkpoint: str, steps: int, envs: int, seed: int):
 
 
 def per_env_qpsolvers(qp, states) -> list[np.ndarray]:
-    """The loop of ``Expert.act`` before this change: ``solve`` per environment, each QP
-    through ``qpsolvers.solve_qp``."""
+    """One environment per call (``solve``), each QP through ``qpsolvers.solve_qp``: the loop
+    of ``Expert.act`` before this change."""
     direct = qp._solve
     qp._solve = lambda P, q, G, h, lb, ub: qpsolvers.solve_qp(
         P, q, G, h, lb=lb, ub=ub, solver=qp.solver

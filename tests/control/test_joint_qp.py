@@ -1,5 +1,6 @@
-"""``JointQP``: the batched path and the direct daqp call give the per-environment
-``solve``'s commands through ``qpsolvers``, bit for bit (the expert's labels in training)."""
+"""``JointQP``: an environment's commands do not depend on the batch it is solved in, and
+the direct daqp call gives ``qpsolvers``' solution bit for bit (the expert's labels in
+training)."""
 
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ def _crowded(seed: int, B: int = 40, N: int = 10):
     return pos, u, active
 
 
-def test_batched_solve_is_each_environments_solve_bit_for_bit():
+def test_each_environment_gets_the_same_commands_alone_and_in_a_batch():
     qp = _qp()
     for seed in range(3):
         pos, u, active = _crowded(seed)

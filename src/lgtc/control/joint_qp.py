@@ -48,43 +48,21 @@ class JointQP:
         self.n_qp = 0  # QPs actually solved (for profiling)
         self.n_slack = 0  # of which needed the slack fallback
 
-    def pairs(self, pos: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Index arrays ``(i, j)``, ``i < j``, of active pairs closer than the pruning radius."""
-        d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
-        close = np.triu(d < self.r_prune, k=1) & active[:, None] & active[None, :]
-        return np.nonzero(close)
-
     def solve(self, pos: np.ndarray, u_ref: np.ndarray, active: np.ndarray) -> np.ndarray:
-        """Safe commands ``[N, n]`` for ``pos``, ``u_ref`` ``[N, n]``, ``active [N]`` (bool).
-
-        Inactive agents are ignored (they left the game) and get zero.
-        """
-        u = np.where(active[:, None], u_ref, 0.0)
-        i, j = self.pairs(pos, active)
-        if len(i) == 0:
-            return u
-        dp = pos[i] - pos[j]  # [E, n]
-        h = (dp * dp).sum(-1) - self.ds2
-        lhs = 2 * (dp * (u[i] - u[j])).sum(-1)
-        walls_ok = (np.abs(pos + self.dt * u) <= self.arena).all()
-        if (lhs >= -self.gamma * h).all() and walls_ok:
-            return u
-        agents = np.unique(np.concatenate([i, j]))
-        loc = -np.ones(len(pos), dtype=np.int64)
-        loc[agents] = np.arange(len(agents))
-        x = self._qp(pos[agents], u[agents], loc[i], loc[j], dp, h)
-        u[agents] = x
-        return u
+        """Safe commands ``[N, n]`` for one environment: ``pos, u_ref [N, n]``, ``active [N]``
+        (``solve_batch`` of a batch of one)."""
+        return self.solve_batch(pos[None], u_ref[None], active[None])[0]
 
     def solve_batch(self, pos: np.ndarray, u_ref: np.ndarray, active: np.ndarray) -> np.ndarray:
-        """``solve`` for every environment at once: ``pos, u_ref [B, N, n]``, ``active [B, N]``
-        -> ``[B, N, n]``, the same commands bit for bit. The close pairs and the test that
-        ``u_ref`` already satisfies them are computed for the whole batch; a QP is solved only
-        in the environments that fail it (the expert's per-step cost in training)."""
+        """Safe commands ``[B, N, n]`` for every environment at once: ``pos, u_ref [B, N, n]``,
+        ``active [B, N]`` (bool; inactive agents left the game: they are ignored and get 0).
+        The close pairs and the test that ``u_ref`` already satisfies them (and the walls) are
+        computed for the whole batch; a QP is solved only in the environments that fail it,
+        each on its own (the expert's per-step cost in training)."""
         u = np.where(active[..., None], u_ref, 0.0)
         d = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)  # [B, N, N]
         close = np.triu(d < self.r_prune, k=1) & active[:, :, None] & active[:, None, :]
-        b, i, j = np.nonzero(close)  # row-major: env b's pairs in solve's order
+        b, i, j = np.nonzero(close)  # row-major: each env's pairs together, in row order
         if len(b) == 0:
             return u
         dp = pos[b, i] - pos[b, j]  # [E, n]
@@ -93,7 +71,7 @@ class JointQP:
         bad = np.zeros(len(pos), dtype=bool)
         bad[b[~(lhs >= -self.gamma * h)]] = True  # a pair constraint fails
         walls = ~(np.abs(pos + self.dt * u) <= self.arena).all(axis=(1, 2))
-        bad |= walls & np.isin(np.arange(len(pos)), b)  # walls count only with a close pair
+        bad |= walls & (np.bincount(b, minlength=len(pos)) > 0)  # walls only with a close pair
         start = np.searchsorted(b, np.arange(len(pos) + 1))  # env e's pairs: start[e]:start[e+1]
         for e in np.flatnonzero(bad):
             s = slice(start[e], start[e + 1])
