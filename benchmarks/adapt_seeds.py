@@ -12,11 +12,16 @@ expert figures must agree, and a label found in two of them must carry the same 
 
     python benchmarks/adapt_seeds.py docs/results/adapt_seeds.json --into docs/results/adapt.json
     python benchmarks/adapt_seeds.py A.json B.json C.json --into docs/results/adapt.json
+
+``--training LABEL=RUN/progress.csv`` (repeatable) also records a training run's CPU and wall
+minutes (its last row's ``cpu_s`` / ``wall_s``) under ``"training"``, against the issue's
+15 CPU-minutes per seed.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import re
 import statistics
@@ -26,6 +31,7 @@ from pathlib import Path
 from lgtc.checkpoint import atomic_write_text
 
 TARGETS = {"recover_rate": 0.95, "recover_median_s": 3.0, "demand_after_over_expert": 0.9}
+TRAIN_CPU_MIN = 15.0
 
 
 def by_recipe(summary: dict) -> dict:
@@ -81,11 +87,30 @@ def merge(summaries: list[dict]) -> dict:
     return out
 
 
+def training(spec: str) -> tuple[str, dict]:
+    """``LABEL=PATH`` of a run's ``progress.csv``: its CPU and wall minutes at the last row."""
+    label, sep, path = spec.partition("=")
+    if not sep or not label or not path:
+        raise SystemExit(f"--training {spec!r} is invalid: accepted values are LABEL=PATH")
+    rows = list(csv.DictReader(Path(path).read_text().splitlines()))
+    if not rows:
+        raise SystemExit(f"--training {spec!r}: {path} has no iteration")
+    last = rows[-1]
+    cpu = float(last["cpu_s"]) / 60
+    return label, {
+        "source": path, "iterations": int(float(last["iteration"])),
+        "env_steps": int(float(last["env_steps"])), "cpu_min": round(cpu, 2),
+        "wall_min": round(float(last["wall_s"]) / 60, 2), f"le_{TRAIN_CPU_MIN:g}_cpu_min": cpu <= TRAIN_CPU_MIN,
+    }  # fmt: skip
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("summary", nargs="+")
     p.add_argument("--into", default=None)
+    p.add_argument("--training", action="append", default=[], metavar="LABEL=PROGRESS_CSV")
     a = p.parse_args()
+    runs = dict(training(t) for t in a.training)
     res = by_recipe(merge([json.loads(Path(f).read_text()) for f in a.summary]))
     for recipe, scenarios in res.items():
         for scenario, r in scenarios.items():
@@ -103,6 +128,10 @@ def main() -> None:
     doc = json.loads(into.read_text()) if into.exists() else {}
     source = a.summary[0] if len(a.summary) == 1 else a.summary
     doc["seeds"] = {"source": source, "targets": TARGETS, "recipes": res}
+    if runs:
+        doc["training"] = {"target_cpu_min": TRAIN_CPU_MIN, "runs": runs}
+        for label, r in runs.items():
+            print(f"training {label}: {r['cpu_min']:.1f} CPU-min ({r['wall_min']:.1f} wall)")
     atomic_write_text(into, json.dumps(doc, indent=1) + "\n")
     print(json.dumps({k: v["targets"] for k, v in res.items()}))
 

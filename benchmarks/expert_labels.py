@@ -5,11 +5,17 @@ the states a student visits in training.
 The states are recorded once: a checkpoint's policy (its training task, events included) run
 for ``--steps`` steps on ``--envs`` environments, one training iteration by default, with the
 expert's nominal command ``u_ref`` at every state. Then, on those same states, side by side in
-one run: one environment per call with each QP through ``qpsolvers`` (how ``Expert.act``
-labelled before issue 21's fifth round) and the whole batch per call
-(``JointQP.solve_batch``) with the direct daqp call. The commands must agree
-bit for bit; printed are the CPU seconds of each, their ratio and the share of states that
-needed a QP. The last line is one JSON object.
+one run:
+
+- one environment per call with each QP through ``qpsolvers`` (how ``Expert.act`` labelled
+  before issue 21's fifth round);
+- the whole batch per call, each failing environment's constraint matrix built for that QP
+  alone, daqp called directly (the fifth round);
+- ``JointQP.solve_batch`` today: the pair rows of the whole batch built at once, the
+  polytope rows built once per team size, a QP's matrix one concatenation.
+
+The commands must agree bit for bit; printed are the CPU seconds of each, their ratios and
+the share of states that needed a QP. The last line is one JSON object.
 
     python benchmarks/expert_labels.py [CHECKPOINT] [--steps 192] [--envs 32] [--repeats 3]
 """
@@ -61,6 +67,46 @@ def per_env_qpsolvers(qp, states) -> list[np.ndarray]:
         qp._solve = direct
 
 
+def _one_qp(qp, pos, u_ref, li, lj, dp, h):
+    """One environment's QP with its matrix built for that QP alone (``JointQP._qp`` of
+    issue 21's fifth round): the pair rows, the polytope rows and the bounds per call."""
+    q, n = pos.shape
+    nv, E, L = q * n, len(li), len(qp.dirs)
+    G = np.zeros((E + q * L, nv))
+    rows, k = np.arange(E)[:, None], np.arange(n)
+    G[rows, li[:, None] * n + k] = -2 * dp
+    G[rows, lj[:, None] * n + k] = 2 * dp
+    speed = G[E:].reshape(q, L, q, n)
+    speed[np.arange(q), :, np.arange(q), :] = qp.dirs
+    h_all = np.full(E + q * L, qp.bound)
+    h_all[:E] = qp.gamma * h
+    lo = np.minimum(np.maximum((-qp.arena - pos) / qp.dt, -qp.v_max), 0.0)
+    hi = np.maximum(np.minimum((qp.arena - pos) / qp.dt, qp.v_max), 0.0)
+    x = qp._qp(G, h_all, u_ref, lo, hi)  # the solve and its slack fallback are today's
+    return x
+
+
+def per_qp_build(qp, states) -> list[np.ndarray]:
+    """The batch's pairs and safety test at once, each failing environment's matrix built on
+    its own (issue 21's fifth round)."""
+    out = []
+    for pos, u_ref, active in states:
+        u = np.where(active[..., None], u_ref, 0.0)
+        b, i, j, dp, h, bad = qp.close_pairs(pos, u, active)
+        start = np.searchsorted(b, np.arange(len(pos) + 1))
+        for e in np.flatnonzero(bad):
+            s = slice(start[e], start[e + 1])
+            ie, je = i[s], j[s]
+            mark = np.zeros(pos.shape[1], dtype=bool)
+            mark[ie], mark[je] = True, True
+            agents = np.flatnonzero(mark)
+            loc = -np.ones(pos.shape[1], dtype=np.int64)
+            loc[agents] = np.arange(len(agents))
+            u[e, agents] = _one_qp(qp, pos[e, agents], u[e, agents], loc[ie], loc[je], dp[s], h[s])
+        out.append(u)
+    return out
+
+
 def batched(qp, states) -> list[np.ndarray]:
     return [qp.solve_batch(p, u, a) for p, u, a in states]
 
@@ -88,19 +134,24 @@ def main(argv: list[str] | None = None) -> dict:
     n0 = qp.n_qp
     t_old, old = _cpu(lambda: per_env_qpsolvers(qp, states), a.repeats)
     qp_share = (qp.n_qp - n0) / a.repeats / (a.steps * a.envs)
+    t_mid, mid = _cpu(lambda: per_qp_build(qp, states), a.repeats)
     t_new, new = _cpu(lambda: batched(qp, states), a.repeats)
-    same = all(x.tobytes() == y.tobytes() for x, y in zip(old, new, strict=True))
+    same = all(
+        x.tobytes() == y.tobytes() == z.tobytes() for x, y, z in zip(old, mid, new, strict=True)
+    )
     res = {
         "benchmark": "expert_labels", "checkpoint": a.checkpoint, "steps": a.steps,
         "envs": a.envs, "states_with_qp": round(qp_share, 4),
-        "per_env_qpsolvers_cpu_s": round(t_old, 3), "batched_direct_cpu_s": round(t_new, 3),
-        "speedup": round(t_old / t_new, 2), "bit_for_bit": same,
+        "per_env_qpsolvers_cpu_s": round(t_old, 3), "per_qp_build_cpu_s": round(t_mid, 3),
+        "batched_direct_cpu_s": round(t_new, 3), "speedup": round(t_old / t_new, 2),
+        "speedup_over_per_qp_build": round(t_mid / t_new, 2), "bit_for_bit": same,
         "machine": platform.processor() or platform.machine(),
     }  # fmt: skip
     print(
         f"{a.steps} steps x {a.envs} envs, {qp_share:.0%} of the states need a QP: per-env + "
-        f"qpsolvers {t_old:.2f} CPU-s, batched + direct daqp {t_new:.2f} CPU-s "
-        f"({t_old / t_new:.2f}x); same commands bit for bit: {same}"
+        f"qpsolvers {t_old:.2f} CPU-s, batched with each QP's matrix built alone {t_mid:.2f}, "
+        f"batched with the pair rows built for the batch (today) {t_new:.2f} CPU-s "
+        f"({t_old / t_new:.2f}x, {t_mid / t_new:.2f}x); same commands bit for bit: {same}"
     )
     print(json.dumps(res))
     if not same:

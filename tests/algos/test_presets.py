@@ -82,6 +82,13 @@ def test_guided_presence_ippo_preset_is_guided_presence_without_the_consensus_st
     assert replace(q, algo="lgtc-ippo") == p
 
 
+def test_guided_curriculum_preset_switches_to_the_agent_loss_events_at_half_the_run():
+    p, q = preset("guided-presence-ippo"), preset("guided-curriculum")
+    assert replace(q, late_event_kinds=()) == replace(p, late_events_at=460_800)
+    assert q.event_kinds_at(460_799) == p.env.event_kinds
+    assert q.event_kinds_at(q.run.total_steps // 2) == ("drain", "loss", "loss2")
+
+
 def test_cli_preset_is_the_base_that_flags_override(monkeypatch):
     seen = []
     monkeypatch.setattr(runner, "train", lambda cfg, **kw: seen.append(cfg) or _Done())

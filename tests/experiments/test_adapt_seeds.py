@@ -45,3 +45,15 @@ def test_a_seed_never_re_covering_fails_the_median_target():
     row = seeds.by_recipe(s)["r"]
     assert row["loss"]["recover_median_s"] == {"worst": None, "never_seeds": 1}
     assert not row["targets"]["median_le_3s"] and not row["targets"]["recover_rate_ge_0.95"]
+
+
+def test_a_training_run_is_read_at_its_last_row_against_15_cpu_minutes(tmp_path):
+    f = tmp_path / "progress.csv"
+    f.write_text("iteration,env_steps,wall_s,cpu_s\n1,6144,10.0,9.0\n2,12288,960.0,906.0\n")
+    label, r = seeds.training(f"gp-s0={f}")
+    assert label == "gp-s0" and (r["iterations"], r["env_steps"]) == (2, 12288)
+    assert (r["cpu_min"], r["wall_min"], r["le_15_cpu_min"]) == (15.1, 16.0, False)
+    f.write_text("iteration,env_steps,wall_s,cpu_s\n1,6144,10.0,900.0\n")
+    assert seeds.training(f"x={f}")[1]["le_15_cpu_min"]  # 15.0 CPU-min holds
+    with pytest.raises(SystemExit, match="LABEL=PATH"):
+        seeds.training(str(f))

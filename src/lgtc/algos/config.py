@@ -84,6 +84,14 @@ class TrainConfig:
     updates on it alone, iteration ``k`` taking size ``k mod (1 + len)``, the task's first;
     it collapsed once the imitation weight was low, docs/design.md; what configs stored with
     mixed sizes before this field existed read as)."""
+    late_event_kinds: tuple[str, ...] = ()
+    """An event curriculum (PPO methods; issue 21): from ``late_events_at`` environment steps
+    on, each episode that starts draws its event's kind from this tuple instead of
+    ``env.event_kinds`` (the same rules: a kind listed twice is drawn twice as often; the
+    episodes under way keep theirs); mixed sizes included. (): the task's events throughout."""
+    late_events_at: int = 0
+    """With ``late_event_kinds``: the environment steps (``run.total_steps`` counts the same
+    steps) from which the late kinds are drawn, counted at the start of each iteration."""
     seed: int = 0
     """Seed of parameters, environments and action sampling."""
     run_dir: str = "runs/lgtc-ippo"
@@ -181,6 +189,7 @@ class TrainConfig:
             f"None, or one of {TEACHERS} for the ppo methods",
             self.teacher,
         )
+        self._check_curriculum()
         if self.spec.trainer == "ppo":  # BPTT chunks tile each environment's rollout
             _require_train(
                 self.run.steps_per_env % self.ppo.chunk_len == 0,
@@ -188,6 +197,35 @@ class TrainConfig:
                 f"a divisor of run.iteration_steps / run.num_envs = {self.run.steps_per_env}",
                 self.ppo.chunk_len,
             )
+
+    def _check_curriculum(self) -> None:
+        late = self.late_event_kinds
+        _require_train(
+            isinstance(late, tuple)
+            and (not late or (self.env.event_kinds and self.spec.trainer == "ppo")),
+            "late_event_kinds",
+            "a tuple of event kinds (lgtc.env.events.EVENT_KINDS), non-empty only for the ppo "
+            "methods on a task with events (env.event_kinds)",
+            late,
+        )
+        _require_train(
+            _is_int(self.late_events_at) and self.late_events_at >= 0,
+            "late_events_at",
+            "integers >= 0 (environment steps)",
+            self.late_events_at,
+        )
+        for env in self.team_envs if late else ():  # the late kinds must suit every size
+            try:
+                replace(env, event_kinds=late)
+            except ValueError as e:
+                raise ValueError(f"TrainConfig.late_event_kinds: {late} is invalid: {e}") from e
+
+    def event_kinds_at(self, env_steps: int) -> tuple[str, ...]:
+        """The kinds that the episodes starting in an iteration that begins after
+        ``env_steps`` environment steps draw from (``late_event_kinds``)."""
+        if self.late_event_kinds and env_steps >= self.late_events_at:
+            return self.late_event_kinds
+        return self.env.event_kinds
 
     @property
     def algo(self) -> str:

@@ -194,6 +194,10 @@ class PPOTrainer:
     def _collect(self, team: Team, T: int) -> Rollout:
         """``T`` steps of every environment of ``team``, labelled by the teacher while its
         weight lasts."""
+        if self.cfg.late_event_kinds:  # the event curriculum (TrainConfig.late_event_kinds)
+            team.env.set_event_kinds(
+                self.cfg.event_kinds_at(self.iteration * self.cfg.run.iteration_steps)
+            )
         label = None
         if self.teacher is not None and self.imitation_coef() > 0:
             label = self.teacher.labeller(team.env.cfg)

@@ -26,7 +26,13 @@
 - ``"guided-presence-ippo"``: ``"guided-presence"`` with the consensus-free IPPO network
   (``algo="ippo"``): level with it after drains, losses, joins and demand changes, better in
   the paper's discharge scene, and cheaper to train (docs/design.md, "Adaptation, fifth
-  round": the consensus state carries nothing the adaptation uses).
+  round": the consensus state carries nothing the adaptation uses). ``lgtc demo``'s recipe
+  (13.3 CPU-minutes alone on a 2-core machine, "Adaptation, sixth round").
+- ``"guided-curriculum"``: ``"guided-presence-ippo"`` with a curriculum on the events: from
+  half the run on (460,800 steps) every new episode's event is a drain, a loss or a double
+  loss (``TrainConfig.late_event_kinds``), the kinds it re-covered least after. Higher
+  re-cover rates after drains and losses on every seed, the default task 0.005 lower
+  ("Adaptation, sixth round").
 
 ``lgtc train --preset paper`` starts from a preset; any other flag then overrides it.
 """
@@ -83,6 +89,12 @@ GUIDED_PRESENCE = replace(
 #: round": runs gp-ippo-s0/1/2).
 GUIDED_PRESENCE_IPPO = replace(GUIDED_PRESENCE, algo="ippo")
 
+#: ``GUIDED_PRESENCE_IPPO`` whose second half draws only the events that take an agent away
+#: (docs/design.md, "Adaptation, sixth round": runs l1-late-s0/1/2).
+GUIDED_CURRICULUM = replace(
+    GUIDED_PRESENCE_IPPO, late_event_kinds=("drain", "loss", "loss2"), late_events_at=460_800
+)
+
 PRESETS: dict[str, TrainConfig] = {
     "default": TrainConfig(),
     "guided": GUIDED,
@@ -90,6 +102,7 @@ PRESETS: dict[str, TrainConfig] = {
     "guided-adapt": GUIDED_ADAPT,
     "guided-presence": GUIDED_PRESENCE,
     "guided-presence-ippo": GUIDED_PRESENCE_IPPO,
+    "guided-curriculum": GUIDED_CURRICULUM,
     "paper": PAPER,
 }
 

@@ -47,71 +47,89 @@ class JointQP:
         self.dirs, self.bound, self.arena = poly_dirs, poly_bound, arena
         self.n_qp = 0  # QPs actually solved (for profiling)
         self.n_slack = 0  # of which needed the slack fallback
+        self._speed: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # _speed_rows by q
 
     def solve(self, pos: np.ndarray, u_ref: np.ndarray, active: np.ndarray) -> np.ndarray:
         """Safe commands ``[N, n]`` for one environment: ``pos, u_ref [N, n]``, ``active [N]``
         (``solve_batch`` of a batch of one)."""
         return self.solve_batch(pos[None], u_ref[None], active[None])[0]
 
-    def solve_batch(self, pos: np.ndarray, u_ref: np.ndarray, active: np.ndarray) -> np.ndarray:
-        """Safe commands ``[B, N, n]`` for every environment at once: ``pos, u_ref [B, N, n]``,
-        ``active [B, N]`` (bool; inactive agents left the game: they are ignored and get 0).
-        The close pairs and the test that ``u_ref`` already satisfies them (and the walls) are
-        computed for the whole batch; a QP is solved only in the environments that fail it,
-        each on its own (the expert's per-step cost in training)."""
-        u = np.where(active[..., None], u_ref, 0.0)
+    def close_pairs(self, pos: np.ndarray, u: np.ndarray, active: np.ndarray):
+        """The batch's pairs closer than ``r_prune`` and whether ``u`` is already safe:
+        ``(b, i, j, dp, h, bad)`` with each pair's env and agents ``[E]`` (row-major: each
+        env's pairs together), ``dp = p_i - p_j [E, n]``, ``h_ij [E]`` and ``bad [B]``: a pair
+        constraint fails, or a command leaves the arena in an env with a close pair."""
         d = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)  # [B, N, N]
         close = np.triu(d < self.r_prune, k=1) & active[:, :, None] & active[:, None, :]
-        b, i, j = np.nonzero(close)  # row-major: each env's pairs together, in row order
-        if len(b) == 0:
-            return u
+        b, i, j = np.nonzero(close)
         dp = pos[b, i] - pos[b, j]  # [E, n]
         h = (dp * dp).sum(-1) - self.ds2
         lhs = 2 * (dp * (u[b, i] - u[b, j])).sum(-1)
         bad = np.zeros(len(pos), dtype=bool)
-        bad[b[~(lhs >= -self.gamma * h)]] = True  # a pair constraint fails
+        bad[b[~(lhs >= -self.gamma * h)]] = True
         walls = ~(np.abs(pos + self.dt * u) <= self.arena).all(axis=(1, 2))
-        bad |= walls & (np.bincount(b, minlength=len(pos)) > 0)  # walls only with a close pair
+        bad |= walls & (np.bincount(b, minlength=len(pos)) > 0)
+        return b, i, j, dp, h, bad
+
+    def solve_batch(self, pos: np.ndarray, u_ref: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """Safe commands ``[B, N, n]`` for every environment at once: ``pos, u_ref [B, N, n]``,
+        ``active [B, N]`` (bool; inactive agents left the game: they are ignored and get 0).
+        The close pairs and the test that ``u_ref`` already satisfies them (and the walls) are
+        computed for the whole batch (``close_pairs``), and so are the QPs' pair rows and
+        bounds; a QP is solved only in the environments that fail the test, each on its own
+        (the expert's per-step cost in training)."""
+        u = np.where(active[..., None], u_ref, 0.0)
+        b, i, j, dp, h, bad = self.close_pairs(pos, u, active)
+        if len(b) == 0:
+            return u
         start = np.searchsorted(b, np.arange(len(pos) + 1))  # env e's pairs: start[e]:start[e+1]
-        for e in np.flatnonzero(bad):
-            s = slice(start[e], start[e + 1])
-            ie, je = i[s], j[s]
-            mark = np.zeros(pos.shape[1], dtype=bool)
-            mark[ie], mark[je] = True, True
-            agents = np.flatnonzero(mark)  # np.unique of the pairs' agents
-            loc = -np.ones(pos.shape[1], dtype=np.int64)
-            loc[agents] = np.arange(len(agents))
-            u[e, agents] = self._qp(pos[e, agents], u[e, agents], loc[ie], loc[je], dp[s], h[s])
+        mark = np.zeros(active.shape, dtype=bool)  # [B, N] the agents in a close pair
+        mark[b, i], mark[b, j] = True, True
+        loc = np.cumsum(mark, axis=1) - 1  # an agent's index among its env's marked agents
+        n = pos.shape[-1]
+        rows, k = np.arange(len(b))[:, None], np.arange(n)
+        pair_rows = np.zeros((len(b), pos.shape[1] * n))  # [E, N n] on the local variables
+        pair_rows[rows, loc[b, i][:, None] * n + k] = -2 * dp
+        pair_rows[rows, loc[b, j][:, None] * n + k] = 2 * dp
+        g_h = self.gamma * h
+        lo = np.minimum(np.maximum((-self.arena - pos) / self.dt, -self.v_max), 0.0)
+        hi = np.maximum(np.minimum((self.arena - pos) / self.dt, self.v_max), 0.0)
+        for e in np.flatnonzero(bad):  # u = 0 is always inside [lo, hi]
+            s, agents = slice(start[e], start[e + 1]), np.flatnonzero(mark[e])
+            q = len(agents)
+            speed, bound = self._speed_rows(q)
+            G = np.concatenate([pair_rows[s, : q * n], speed])  # [pair rows; speed rows]
+            x = self._qp(
+                G, np.concatenate([g_h[s], bound]), u[e, agents], lo[e, agents], hi[e, agents]
+            )
+            u[e, agents] = x
         return u
 
+    def _speed_rows(self, q: int) -> tuple[np.ndarray, np.ndarray]:
+        """The polytope rows ``[q L, q n]`` of ``q`` agents (agent a's rows on its velocity)
+        and their bounds ``[q L]`` (built once per ``q``)."""
+        if q not in self._speed:
+            L, n = self.dirs.shape
+            rows = np.zeros((q, L, q, n))
+            rows[np.arange(q), :, np.arange(q), :] = self.dirs
+            self._speed[q] = (rows.reshape(q * L, q * n), np.full(q * L, self.bound))
+        return self._speed[q]
+
     def _qp(
-        self,
-        pos: np.ndarray,
-        u_ref: np.ndarray,
-        li: np.ndarray,
-        lj: np.ndarray,
-        dp: np.ndarray,
-        h: np.ndarray,
+        self, G: np.ndarray, h_all: np.ndarray, u_ref: np.ndarray, lo: np.ndarray, hi: np.ndarray
     ) -> np.ndarray:
-        q, n = pos.shape
-        nv, E, L = q * n, len(li), len(self.dirs)
-        G = np.zeros((E + q * L, nv))  # [pair rows; speed rows]
-        rows, k = np.arange(E)[:, None], np.arange(n)
-        G[rows, li[:, None] * n + k] = -2 * dp
-        G[rows, lj[:, None] * n + k] = 2 * dp
-        speed = G[E:].reshape(q, L, q, n)  # a view: agent a's polytope rows on its velocity
-        speed[np.arange(q), :, np.arange(q), :] = self.dirs
-        h_all = np.full(E + q * L, self.bound)
-        h_all[:E] = self.gamma * h
-        lo = np.maximum((-self.arena - pos) / self.dt, -self.v_max).reshape(-1)
-        hi = np.minimum((self.arena - pos) / self.dt, self.v_max).reshape(-1)
-        lo, hi = np.minimum(lo, 0.0), np.maximum(hi, 0.0)  # u = 0 always admissible
+        """One environment's QP on its ``q`` agents in close pairs: ``G [E + q L, q n]`` and
+        ``h_all`` its rows and bounds, ``u_ref, lo, hi [q, n]``; the commands ``[q, n]``."""
+        q, n = u_ref.shape
+        nv = q * n
+        E = len(G) - q * len(self.dirs)
+        lo, hi = lo.reshape(-1), hi.reshape(-1)
         self.n_qp += 1
         x = self._solve(np.eye(nv), -u_ref.reshape(-1), G, h_all, lo, hi)
         if x is None:  # infeasible: soften the pair constraints with penalized slacks
             self.n_slack += 1
             P = np.diag(np.concatenate([np.ones(nv), np.full(E, self.slack_weight)]))
-            Gs = np.block([[G[:E], -np.eye(E)], [G[E:], np.zeros((q * L, E))]])
+            Gs = np.block([[G[:E], -np.eye(E)], [G[E:], np.zeros((len(G) - E, E))]])
             x = self._solve(
                 P,
                 np.concatenate([-u_ref.reshape(-1), np.zeros(E)]),

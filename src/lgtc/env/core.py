@@ -16,6 +16,7 @@ Outstanding demand ``de(t)``: ``rem`` on instantaneous kinds; on persistent kind
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import torch
@@ -146,6 +147,20 @@ class ResourceEnv:
         self.drain_step = torch.full((B,), -1, dtype=torch.long, device=self.device)  # random
         self.drain_agent = torch.zeros(B, dtype=torch.long, device=self.device)
         alloc_events(self)  # mid-episode events (lgtc.env.events)
+
+    def set_event_kinds(self, kinds: tuple[str, ...]) -> None:
+        """Draw the events of the episodes that start from now on from ``kinds`` (a training
+        curriculum, ``TrainConfig.late_event_kinds``); the episodes under way keep the events
+        they drew. Checked as ``EnvConfig.event_kinds``, and only between tasks with events:
+        the default task's random stream never changes."""
+        if kinds == self.cfg.event_kinds:
+            return
+        if not kinds or not self.cfg.event_kinds:
+            raise ValueError(
+                f"event kinds {kinds!r} are invalid here: accepted values are non-empty tuples "
+                f"of event kinds, on a task with events (event_kinds={self.cfg.event_kinds!r})"
+            )
+        self.cfg = replace(self.cfg, event_kinds=kinds)
 
     def reset(self, seed: int | None = None, env_index: int | None = None) -> Obs:
         """Reset all environments, or only ``env_index``; ``seed`` reseeds the generator first.

@@ -220,24 +220,27 @@ def demo_command(
     out: str = "out",
     minutes: float = 15.0,
     total_steps: int | None = None,
-    recipe: str = "guided",
+    recipe: str = "guided-presence-ippo",
     episodes: int = 50,
     seed: int = 0,
     threads: int = 1,
 ) -> Path:
-    """Train LGTC-IPPO with the best recipe (``lgtc.algos.presets``: 'guided', taught by the
-    centralized expert while the imitation weight decays to 0) on the default task (N=10,
-    M=4, 2 kinds per consumer) within a CPU budget, evaluate it against the expert and the
-    heuristic on the same episodes, and write the learning curve, a bar chart of demand
-    satisfied, an animation and the figures as JSON into one new folder under ``out``.
+    """Train the best recipe (``lgtc.algos.presets``: 'guided-presence-ippo', taught by the
+    centralized expert on episodes with one team or demand event each; docs/design.md,
+    adaptation) within a CPU budget, evaluate it against the expert and the heuristic on the
+    same episodes of the default task (N=10, M=4, 2 kinds per consumer; without the training
+    events), and write the learning curve, a bar chart of demand satisfied, an animation and
+    the figures as JSON into one new folder under ``out``.
 
     Args:
         out: parent folder; the demo writes ``out/demo-<time>/``.
         minutes: wall-clock training budget (training stops after the iteration crossing it).
         total_steps: training budget in environment transitions (whichever comes first;
-            default: the recipe's, 921,600 steps for 'guided', about 8 minutes of one core).
-        recipe: the preset trained (a name of ``lgtc.algos.presets.PRESETS``: 'guided',
-            'default', 'paper', the adaptation recipes...).
+            default: the recipe's, 921,600 steps, about 14 minutes of one core for
+            'guided-presence-ippo' and 8 for 'guided').
+        recipe: the preset trained (a name of ``lgtc.algos.presets.PRESETS``:
+            'guided-presence-ippo', 'guided' (the paper's LGTC-IPPO network on the static
+            task), 'default', 'paper', the other adaptation recipes...).
         episodes: evaluation episodes per method.
         seed: training seed.
         threads: torch threads (1: on small shared machines more threads stall, see
@@ -267,14 +270,14 @@ def demo_command(
     print(
         f"[demo] trained {tr.env_steps} steps in {train_min:.1f} min; evaluating on {episodes} episodes"
     )
-    policy = NetPolicy(tr.policy)
-    res = compare(cfg.env, {cfg.algo: policy, **_baselines(cfg.env)}, episodes, 10_000 + seed, 25)
+    policy, task = NetPolicy(tr.policy), replace(cfg.env, event_kinds=())  # the default task
+    res = compare(task, {cfg.algo: policy, **_baselines(task)}, episodes, 10_000 + seed, 25)
     _print_table(res)
     learning_curve({cfg.spec.label: folder / "run" / "progress.csv"}, folder / "learning_curve.png",
                    reference={"expert": res["expert"]["demand_satisfied"], "heuristic": res["heuristic"]["demand_satisfied"]})  # fmt: skip
     bar_chart({k: v["demand_satisfied"] for k, v in res.items()}, {k: v["demand_satisfied_std"] for k, v in res.items()},
               folder / "demand_satisfied.png", title=f"Default task, {episodes} episodes")  # fmt: skip
-    record_episode(cfg.env, NetPolicy(tr.policy), 10_000 + seed, folder / "episode.gif")
+    record_episode(task, NetPolicy(tr.policy), 10_000 + seed, folder / "episode.gif")
     summary = {"train_minutes": train_min, "env_steps": tr.env_steps, "results": res}
     atomic_write_text(folder / "results.json", json.dumps(summary, indent=1))
     print(
