@@ -36,7 +36,7 @@ train sac --algo NAME --sac.*``). Every config field is a flag (``--env.n-agents
 ``--run.total-steps``, ``--model.unfolds``...).
 
 Rules: ``--preset NAME`` must come first (``default``, ``guided``, ``guided-events``, ``guided-adapt``,
-``guided-presence``, ``guided-presence-ippo``, ``guided-curriculum`` or ``paper``: the recipe every other flag overrides; ``paper`` is the paper's network with Table I's settings). The
+``guided-presence``, ``guided-presence-ippo``, ``guided-curriculum``, ``guided-sizes`` or ``paper``: the recipe every other flag overrides; ``paper`` is the paper's network with Table I's settings). The
 algorithm section is a union, so a flag of the other section cannot parse (``--ppo.lr`` after
 ``sac``); the ppo section's flags may be given without naming ``ppo``. ``--resume RUN_DIR``
 refuses a flag that changes the config.

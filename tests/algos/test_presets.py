@@ -89,6 +89,12 @@ def test_guided_curriculum_preset_switches_to_the_agent_loss_events_at_half_the_
     assert q.event_kinds_at(q.run.total_steps // 2) == ("drain", "loss", "loss2")
 
 
+def test_guided_sizes_preset_trains_the_discharge_team_beside_the_task():
+    p, q = preset("guided-presence-ippo"), preset("guided-sizes")
+    assert replace(q, mixed_sizes=()) == p and q.mixed_update == "joint"
+    assert [(e.n_agents, e.n_consumers) for e in q.team_envs] == [(10, 4), (5, 3)]
+
+
 def test_cli_preset_is_the_base_that_flags_override(monkeypatch):
     seen = []
     monkeypatch.setattr(runner, "train", lambda cfg, **kw: seen.append(cfg) or _Done())

@@ -33,6 +33,10 @@
   loss (``TrainConfig.late_event_kinds``), the kinds it re-covered least after. Higher
   re-cover rates after drains and losses on every seed, the default task 0.005 lower
   ("Adaptation, sixth round").
+- ``"guided-sizes"``: ``"guided-presence-ippo"`` trained jointly on the paper's discharge team
+  size (5 agents, 3 consumers) beside the task's (``mixed_sizes``, every size in every
+  update): the highest re-cover rates after losses of docs/design.md ("Adaptation, sixth
+  round").
 
 ``lgtc train --preset paper`` starts from a preset; any other flag then overrides it.
 """
@@ -95,6 +99,10 @@ GUIDED_CURRICULUM = replace(
     GUIDED_PRESENCE_IPPO, late_event_kinds=("drain", "loss", "loss2"), late_events_at=460_800
 )
 
+#: ``GUIDED_PRESENCE_IPPO`` with the discharge scene's team size trained beside the task's
+#: (docs/design.md, "Adaptation, sixth round": runs n1-sizes-s0/1/2).
+GUIDED_SIZES = replace(GUIDED_PRESENCE_IPPO, mixed_sizes=((5, 3),))
+
 PRESETS: dict[str, TrainConfig] = {
     "default": TrainConfig(),
     "guided": GUIDED,
@@ -103,6 +111,7 @@ PRESETS: dict[str, TrainConfig] = {
     "guided-presence": GUIDED_PRESENCE,
     "guided-presence-ippo": GUIDED_PRESENCE_IPPO,
     "guided-curriculum": GUIDED_CURRICULUM,
+    "guided-sizes": GUIDED_SIZES,
     "paper": PAPER,
 }
 
