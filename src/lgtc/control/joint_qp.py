@@ -61,14 +61,14 @@ class JointQP:
         constraint fails, or a command leaves the arena in an env with a close pair."""
         d = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)  # [B, N, N]
         close = np.triu(d < self.r_prune, k=1) & active[:, :, None] & active[:, None, :]
-        b, i, j = np.nonzero(close)
+        b, i, j = np.nonzero(close)  # row-major: each env's pairs together, in row order
         dp = pos[b, i] - pos[b, j]  # [E, n]
         h = (dp * dp).sum(-1) - self.ds2
         lhs = 2 * (dp * (u[b, i] - u[b, j])).sum(-1)
         bad = np.zeros(len(pos), dtype=bool)
-        bad[b[~(lhs >= -self.gamma * h)]] = True
+        bad[b[~(lhs >= -self.gamma * h)]] = True  # a pair constraint fails
         walls = ~(np.abs(pos + self.dt * u) <= self.arena).all(axis=(1, 2))
-        bad |= walls & (np.bincount(b, minlength=len(pos)) > 0)
+        bad |= walls & (np.bincount(b, minlength=len(pos)) > 0)  # walls only with a close pair
         return b, i, j, dp, h, bad
 
     def solve_batch(self, pos: np.ndarray, u_ref: np.ndarray, active: np.ndarray) -> np.ndarray:
@@ -99,10 +99,8 @@ class JointQP:
             q = len(agents)
             speed, bound = self._speed_rows(q)
             G = np.concatenate([pair_rows[s, : q * n], speed])  # [pair rows; speed rows]
-            x = self._qp(
-                G, np.concatenate([g_h[s], bound]), u[e, agents], lo[e, agents], hi[e, agents]
-            )
-            u[e, agents] = x
+            h_all = np.concatenate([g_h[s], bound])
+            u[e, agents] = self._qp(G, h_all, u[e, agents], lo[e, agents], hi[e, agents])
         return u
 
     def _speed_rows(self, q: int) -> tuple[np.ndarray, np.ndarray]:
