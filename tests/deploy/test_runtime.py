@@ -232,10 +232,11 @@ def test_stalled_agent_is_landed_then_rejoins(checkpoint, tmp_path):
 
 
 def test_restarted_agent_rejoins_the_team(checkpoint, tmp_path):
-    """rejoin: the agent's process is replaced by a fresh one, which comes up (imports, graph
-    loading) while the agent is landed, then rejoins."""
+    """rejoin with a downtime: the agent's process is killed, and 1 s later (longer than the
+    0.3 s set-point timeout, so it is landed) a fresh one (the supervisor's spare) loads the
+    graphs while the agent is landed, then rejoins."""
     out = tmp_path / "rejoin"
-    cfg = DeployConfig(checkpoint, out=str(out), steps=600, fault=("rejoin:1@0.5s",),
+    cfg = DeployConfig(checkpoint, out=str(out), steps=600, fault=("rejoin:1@0.5s+1s",),
                        setpoint_timeout_s=0.3, gif=False, seed=5)  # fmt: skip
     r = run_deploy(cfg)["runtime"]
     _clean_exit(r)
@@ -244,10 +245,21 @@ def test_restarted_agent_rejoins_the_team(checkpoint, tmp_path):
     assert (f["fault"], f["agent"], f["tick"]) == ("rejoin", 1, 10)
     assert r["disabled_by_timeout"] == [[1]]
     ((agent, tick),) = r["rejoined"][0]
-    assert agent == 1 and 10 < tick <= f["back_tick"] < 600
+    assert agent == 1 and 10 + 1 / 0.05 <= tick <= f["back_tick"] < 600
     ticks = [x["tick"] for x in _records(out, 1)]
     assert max(ticks) == 599 and not [t for t in ticks if 10 < t < tick]  # the new process
     assert _sim(out)[-1]["active"] == 4
+
+
+def test_a_spare_not_used_exits_with_the_run(checkpoint, tmp_path):
+    """A rejoin fault after the episode's end: its spare process never starts the agent, and
+    the run still ends with every process gone (exit 0)."""
+    out = tmp_path / "spare"
+    cfg = DeployConfig(checkpoint, out=str(out), steps=20, fault=("rejoin:1@30s",), gif=False, seed=7)  # fmt: skip
+    r = run_deploy(cfg)["runtime"]
+    _clean_exit(r)
+    assert r["restarted"] == 0 and r["faults"] == [] and r["disabled_by_timeout"] == [[]]
+    assert (out / "agents" / "agent_1.stderr").read_text() == ""
 
 
 def test_bursty_loss(checkpoint, tmp_path):
@@ -272,7 +284,7 @@ def test_bad_config_is_refused():
     with pytest.raises(ValueError, match="dynamics"):
         DeployConfig("x", dynamics="boat")
     for bad in ("three", "kill:1", "kill:a@2s", "stall:1@2s", "stall:1@2s+0s", "loss:1.0",
-                "loss:0.5,burst=0.5", "jam:1@2s"):  # fmt: skip
+                "loss:0.5,burst=0.5", "jam:1@2s", "rejoin:1@2s+", "rejoin:1@2s+s"):  # fmt: skip
         with pytest.raises(ValueError, match=r"fault=.*accepted values are kill:A@Ts"):
             DeployConfig("x", fault=(bad,))
     with pytest.raises(ValueError, match="episodes"):
@@ -283,6 +295,9 @@ def test_bad_config_is_refused():
         DeployConfig("x", fault=("loss:0.2", "loss:0.1"))
     assert parse_fault("kill:3@50s") == Kill(3, 50.0) and parse_fault("rejoin:0@1.5") == Rejoin(0, 1.5)  # fmt: skip
     assert parse_fault("stall:1@8s+0.3s") == Stall(1, 8.0, 0.3)
+    assert parse_fault("rejoin:3@12s+2s") == Rejoin(3, 12.0, 2.0)
+    assert Rejoin(3, 12.0, 2.0).actions() == [(12.0, "kill"), (14.0, "start")]
+    assert Rejoin(3, 12.0).actions() == [(12.0, "restart")]
     assert parse_fault("loss:0.3,burst=5") == Loss(0.3, 5.0) and parse_fault("loss:0.3") == Loss(
         0.3
     )

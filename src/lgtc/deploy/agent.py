@@ -1,4 +1,6 @@
-"""One agent's process of the decentralized runtime: ``python -m lgtc.deploy.agent AGENT_JSON I``.
+"""One agent's process of the decentralized runtime: ``python -m lgtc.deploy.agent AGENT_JSON I``
+(``--standby``: import the libraries, then wait for a line ``go`` on stdin before starting; the
+supervisor's spare for a ``rejoin`` fault).
 
 Per tick (docs/deploy.md): read the tick, the pose and the supply; for each of the ``U``
 rounds, compute the message with the exported message graph and publish it, gather the
@@ -449,12 +451,31 @@ def _die_with_parent() -> None:
         libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
+def _preload() -> None:
+    """Import what ``run_agent`` imports. ``import torch`` alone is seconds of CPU time; a spare
+    process does it before the run, so that its start at a ``rejoin`` fault does not take that
+    time from the running agents, which share the CPU here (robots have a computer each)."""
+    import onnxruntime  # noqa: F401
+    import torch  # noqa: F401
+    import zenoh  # noqa: F401
+
+    import lgtc.control.cbf
+    import lgtc.deploy.export
+    import lgtc.deploy.robot  # noqa: F401
+
+
 def main(argv: list[str] | None = None) -> None:
     args = sys.argv[1:] if argv is None else argv
+    standby = "--standby" in args
+    args = [a for a in args if a != "--standby"]
     if len(args) != 2:
-        raise SystemExit("usage: python -m lgtc.deploy.agent AGENT_JSON AGENT_INDEX")
+        raise SystemExit("usage: python -m lgtc.deploy.agent AGENT_JSON AGENT_INDEX [--standby]")
     _die_with_parent()
     spec = AgentSpec.load(args[0])
+    if standby:
+        _preload()
+        if sys.stdin.readline().strip() != "go":  # the supervisor closed the pipe: not needed
+            os._exit(0)
     code = run_agent(spec, int(args[1]))
     # the log is closed and the session too: skip the interpreter's finalization, where the
     # native libraries' teardown (Zenoh's runtime) can block for seconds on a loaded machine

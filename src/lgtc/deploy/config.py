@@ -50,9 +50,9 @@ class DeployConfig:
     """Emulated one-way latency of the agent-to-agent messages (ms)."""
     fault: Annotated[tuple[str, ...], tyro.conf.UseAppendAction] = ()
     """Faults, repeatable: kill:A@Ts (SIGKILL agent A's process at T s), stall:A@Ts+Ds
-    (SIGSTOP at T, SIGCONT at T + D), rejoin:A@Ts (restart A's process at T), loss:P[,burst=L]
-    (message loss P, in bursts of mean length L messages). A landed agent whose process is
-    back rejoins the team."""
+    (SIGSTOP at T, SIGCONT at T + D), rejoin:A@Ts[+Ds] (restart A's process at T; with +Ds
+    the fresh one starts D s after the kill), loss:P[,burst=L] (message loss P, in bursts of
+    mean length L messages). A landed agent whose process is back rejoins the team."""
     cbf: bool = True
     """Filter each agent's command with the local CBF (own and neighbours' positions; with
     quadrotor dynamics their stopping points, docs/deploy.md §4)."""

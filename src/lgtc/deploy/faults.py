@@ -6,8 +6,9 @@
   later ``rejoin:A`` restarts it);
 - ``stall:A@Ts+Ds``: SIGSTOP agent A's process at T, SIGCONT at T + D (the process freezes,
   Zenoh threads included, as a robot whose radio or computer hangs);
-- ``rejoin:A@Ts``: restart agent A's process at T (SIGKILL if it still runs, then a fresh one:
-  no state, no messages);
+- ``rejoin:A@Ts`` or ``rejoin:A@Ts+Ds``: restart agent A's process at T (SIGKILL if it still
+  runs, then a fresh one: no state, no messages); with ``+Ds`` the fresh one starts D seconds
+  after the kill (a reboot's downtime);
 - ``loss:P`` or ``loss:P,burst=L``: every agent-to-agent message is lost with probability P,
   independently (``loss:P``) or in bursts of mean length L messages (a two-state
   Gilbert-Elliott chain per link, ``GilbertElliott``).
@@ -24,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-ACCEPTED = "kill:A@Ts, stall:A@Ts+Ds, rejoin:A@Ts or loss:P[,burst=L]"
+ACCEPTED = "kill:A@Ts, stall:A@Ts+Ds, rejoin:A@Ts[+Ds] or loss:P[,burst=L]"
 _NUM = r"(\d+(?:\.\d*)?|\.\d+)"
 _AT = re.compile(rf"^(\d+)@{_NUM}s?$")
 _STALL = re.compile(rf"^(\d+)@{_NUM}s?\+{_NUM}s?$")
@@ -39,7 +40,8 @@ class ProcessFault:
     at_s: float
 
     def actions(self) -> list[tuple[float, str]]:
-        """``(seconds, action)`` with action in ``kill``, ``stop``, ``cont``, ``restart``."""
+        """``(seconds, action)``: ``kill``, ``stop`` or ``restart`` starts the fault; ``cont``
+        and ``start`` (a fresh process after a kill) bring the process back."""
         raise NotImplementedError
 
     @property
@@ -72,12 +74,17 @@ class Stall(ProcessFault):
 
 @dataclass(frozen=True)
 class Rejoin(ProcessFault):
+    down_s: float = 0.0
+    """Seconds between the kill and the fresh process's start."""
+
     def actions(self) -> list[tuple[float, str]]:
-        return [(self.at_s, "restart")]
+        if self.down_s == 0:
+            return [(self.at_s, "restart")]
+        return [(self.at_s, "kill"), (self.at_s + self.down_s, "start")]
 
     @property
     def end_s(self) -> float | None:
-        return self.at_s
+        return self.at_s + self.down_s
 
 
 @dataclass(frozen=True)
@@ -102,12 +109,17 @@ def parse_fault(spec: str) -> Fault:
     if not isinstance(spec, str) or ":" not in spec:
         raise _bad(spec)
     kind, arg = spec.split(":", 1)
-    if kind in ("kill", "rejoin"):
+    if kind == "kill" or (kind == "rejoin" and "+" not in arg):
         m = _AT.match(arg)
         if not m:
             raise _bad(spec)
         cls = Kill if kind == "kill" else Rejoin
         return cls(int(m[1]), float(m[2]))
+    if kind == "rejoin":
+        m = _STALL.match(arg)
+        if not m:
+            raise _bad(spec)
+        return Rejoin(int(m[1]), float(m[2]), float(m[3]))
     if kind == "stall":
         m = _STALL.match(arg)
         if not m:

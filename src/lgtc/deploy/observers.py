@@ -141,8 +141,11 @@ class FaultInjector(Observer):
         while sim.ep == 0 and self.todo and tick * sim.dt >= self.todo[0][0]:
             _, action, f = self.todo.pop(0)
             i = f.agent
-            if action == "cont":
-                self.procs.signal(i, signal.SIGCONT)
+            if action in ("cont", "start"):  # the process is back (its fault began earlier)
+                if action == "cont":
+                    self.procs.signal(i, signal.SIGCONT)
+                else:
+                    self.procs.restart(i)
                 self.window[i] = True
                 continue
             if action == "kill":

@@ -35,6 +35,7 @@ import numpy as np
 
 from lgtc.checkpoint import atomic_write_text
 from lgtc.deploy.config import DeployConfig, deploy_task
+from lgtc.deploy.faults import Rejoin
 from lgtc.threads import set_threads
 from lgtc.validation import requirer
 
@@ -53,13 +54,20 @@ def _preexec(pgid: int) -> Callable[[], None]:
 
 
 class AgentProcesses:
-    """The agent processes of a run, in one process group; ``close`` leaves none running."""
+    """The agent processes of a run, in one process group; ``close`` leaves none running.
 
-    def __init__(self, spec_path: Path, n: int, log_dir: Path) -> None:
+    ``spares[i]`` standby processes are started for agent ``i`` with the others (one per
+    ``rejoin`` fault of ``i``): each imports the libraries, then waits; ``restart`` starts a
+    spare instead of a new interpreter, so the libraries' import (seconds of CPU) does not land
+    in the episode, where the running agents share this CPU with it."""
+
+    def __init__(self, spec_path: Path, n: int, log_dir: Path, spares: dict[int, int] | None = None) -> None:  # fmt: skip
         self.spec_path, self.log_dir = spec_path, log_dir
         self.procs: list[subprocess.Popen] = []
         self.retired: list[subprocess.Popen] = []
         """Processes replaced by a restart."""
+        self.spares: dict[int, list[subprocess.Popen]] = {}
+        """Agent -> its standby processes not used yet."""
         self.pgid = 0
         self.stopped: set[int] = set()
         self.env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
@@ -70,17 +78,21 @@ class AgentProcesses:
                 if i == 0:
                     self.pgid = p.pid
                 self.procs.append(p)
+            for i, k in sorted((spares or {}).items()):
+                self.spares[i] = [self._spawn(i, "a", standby=True) for _ in range(k)]
         except BaseException:
             self.close(0.0)
             raise
 
-    def _spawn(self, i: int, mode: str) -> subprocess.Popen:
+    def _spawn(self, i: int, mode: str, standby: bool = False) -> subprocess.Popen:
         err = open(self.log_dir / f"agent_{i}.stderr", mode)  # noqa: SIM115 (closed below)
         try:
             return subprocess.Popen(
-                [sys.executable, "-m", "lgtc.deploy.agent", str(self.spec_path), str(i)],
-                stdin=subprocess.DEVNULL, stdout=err, stderr=subprocess.STDOUT, env=self.env,
-                preexec_fn=_preexec(self.pgid), close_fds=True,
+                [sys.executable, "-m", "lgtc.deploy.agent", str(self.spec_path), str(i)]
+                + (["--standby"] if standby else []),
+                stdin=subprocess.PIPE if standby else subprocess.DEVNULL, stdout=err,
+                stderr=subprocess.STDOUT, env=self.env, preexec_fn=_preexec(self.pgid),
+                close_fds=True,
             )  # fmt: skip
         finally:
             err.close()
@@ -103,13 +115,30 @@ class AgentProcesses:
         self.signal(i, signal.SIGKILL)
 
     def restart(self, i: int) -> None:
-        """A fresh process for agent ``i`` (the old one SIGKILLed first if it still runs)."""
+        """A fresh process for agent ``i`` (the old one SIGKILLed first if it still runs): a
+        spare of ``i`` told to go, or a new interpreter if none is left alive."""
         old = self.procs[i]
         self.kill(i)
         with contextlib.suppress(subprocess.TimeoutExpired):
             old.wait(5.0)
         self.retired.append(old)
+        while self.spares.get(i):
+            spare = self.spares[i].pop(0)
+            with contextlib.suppress(BrokenPipeError, OSError):
+                spare.stdin.write(b"go\n")  # type: ignore[union-attr]
+                spare.stdin.close()  # type: ignore[union-attr]
+                self.procs[i] = spare
+                return
+            self.retired.append(spare)  # it died waiting
         self.procs[i] = self._spawn(i, "a")
+
+    def _unused_spares(self) -> list[subprocess.Popen]:
+        """The spares never told to go, their pipes closed (so they exit 0)."""
+        out = [p for ps in self.spares.values() for p in ps]
+        for p in out:
+            with contextlib.suppress(BrokenPipeError, OSError):
+                p.stdin.close()  # type: ignore[union-attr]
+        return out
 
     def dead(self) -> list[int]:
         """Agents whose process exited (killed ones included)."""
@@ -118,7 +147,7 @@ class AgentProcesses:
     def close(self, grace_s: float = 5.0) -> list[int | None]:
         """Wait ``grace_s`` for the processes to exit, then SIGTERM and SIGKILL the group.
         Returns the exit codes (of each agent's last process)."""
-        every = self.procs + self.retired
+        every = self.procs + self.retired + self._unused_spares()
         for i in sorted(self.stopped):  # a stalled process cannot exit
             self.signal(i, signal.SIGCONT)
         end = time.monotonic() + grace_s
@@ -294,7 +323,11 @@ def run_deploy(cfg: DeployConfig, on_running: Callable[[list[int]], None] | None
     if threading.current_thread() is threading.main_thread():  # SIGTERM: clean up, then exit
         old_term = signal.signal(signal.SIGTERM, _raise_exit)
     try:
-        procs = AgentProcesses(spec_path, N, log_dir)
+        spares: dict[int, int] = {}
+        for f in cfg.process_faults:
+            if isinstance(f, Rejoin):
+                spares[f.agent] = spares.get(f.agent, 0) + 1
+        procs = AgentProcesses(spec_path, N, log_dir, spares)
         if on_running is not None:
             threading.Thread(target=_call_when_ready, args=(on_running, procs, log_dir, N), daemon=True).start()  # fmt: skip
         metrics, snaps, faults = simulate(cfg, env_cfg, scene, session, spec.run, procs, out)
