@@ -262,6 +262,35 @@ def test_a_spare_not_used_exits_with_the_run(checkpoint, tmp_path):
     assert (out / "agents" / "agent_1.stderr").read_text() == ""
 
 
+def test_a_restart_whose_spare_died_starts_a_new_interpreter(tmp_path):
+    """A spare that exited before its restart (here: its spec file is missing, so it fails at
+    once) is not used and not counted as a restart: the restart spawns a new process."""
+    import subprocess
+    import time
+
+    from lgtc.deploy.supervisor import AgentProcesses
+
+    procs = AgentProcesses(tmp_path / "missing.json", 1, tmp_path / "agents", spares={0: 1})
+    # a process that keeps the group alive once the agent's processes are gone (a restart joins
+    # the group, as in a run where the other agents keep it)
+    keeper = subprocess.Popen(["sleep", "60"], preexec_fn=lambda: os.setpgid(0, procs.pgid))
+    try:
+        (spare,) = procs.spares[0]
+        end = time.monotonic() + 60
+        while spare.poll() is None and time.monotonic() < end:
+            time.sleep(0.05)
+        assert spare.returncode not in (None, 0)  # it died waiting
+        first = procs.procs[0]
+        procs.restart(0)
+        assert procs.procs[0] is not spare and procs.procs[0] is not first
+        assert procs.retired == [first] and procs.spares[0] == []
+    finally:
+        procs.close(0.0)
+        keeper.kill()
+        keeper.wait()
+    assert not group_alive(procs.pgid)
+
+
 def test_bursty_loss(checkpoint, tmp_path):
     """loss:0.3,burst=4: about 30 % of the messages lost, in runs (a burst longer than
     max_stale_ticks drops the sender from S for the rest of it)."""

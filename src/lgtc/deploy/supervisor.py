@@ -129,7 +129,7 @@ class AgentProcesses:
                 spare.stdin.close()  # type: ignore[union-attr]
                 self.procs[i] = spare
                 return
-            self.retired.append(spare)  # it died waiting
+            spare.poll()  # it died waiting (reaped; not a restart)
         self.procs[i] = self._spawn(i, "a")
 
     def _unused_spares(self) -> list[subprocess.Popen]:
