@@ -124,19 +124,21 @@ class AgentProcesses:
         self.retired.append(old)
         while self.spares.get(i):
             spare = self.spares[i].pop(0)
-            with contextlib.suppress(BrokenPipeError, OSError):
+            try:
                 spare.stdin.write(b"go\n")  # type: ignore[union-attr]
                 spare.stdin.close()  # type: ignore[union-attr]
-                self.procs[i] = spare
-                return
-            spare.poll()  # it died waiting (reaped; not a restart)
+            except OSError:  # a broken pipe: it died waiting (reaped here; not a restart)
+                spare.poll()
+                continue
+            self.procs[i] = spare
+            return
         self.procs[i] = self._spawn(i, "a")
 
     def _unused_spares(self) -> list[subprocess.Popen]:
         """The spares never told to go, their pipes closed (so they exit 0)."""
         out = [p for ps in self.spares.values() for p in ps]
         for p in out:
-            with contextlib.suppress(BrokenPipeError, OSError):
+            with contextlib.suppress(OSError):
                 p.stdin.close()  # type: ignore[union-attr]
         return out
 
