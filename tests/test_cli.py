@@ -7,13 +7,14 @@ from __future__ import annotations
 import errno
 import json
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
-from lgtc.algos import PPOConfig, TrainConfig
+from lgtc.algos import TrainConfig
+from lgtc.algos.presets import preset
 from lgtc.cli import UserError, main, parse_train
-from lgtc.env import EnvConfig
 
 
 @pytest.fixture
@@ -29,7 +30,7 @@ def tiny(tiny_flags) -> list[str]:
         (["--sac.alpha", "0.1"], "Unrecognized or misplaced options: --sac.alpha"),
         (["--algo", "vdn-sac"], "invalid choice 'vdn-sac' for argument '--algo'"),
         (["--resume", "runs/a", "--ppo.lr", "2e-3"], "--ppo.lr cannot be given with --resume"),
-        (["--resume=runs/a", "--algo", "ippo"], "--algo cannot be given with --resume"),
+        (["--resume=runs/a", "--algo", "momappo"], "--algo cannot be given with --resume"),
         (["--resume", "runs/a", "sac"], "--algo cannot be given with --resume"),
         (["--extend-to", "100"], "--extend-to extends a finished run: give it with --resume"),
         (["--seed", "1", "--preset", "paper"], "--preset NAME must be the first flag"),
@@ -50,9 +51,13 @@ def test_the_flags_a_method_reads_are_accepted():
     assert (a.cfg.algo, a.cfg.sac.lr, a.cfg.run.total_steps) == ("vdn-sac", 1e-3, 64)
     a, _ = parse_train(["--ppo.lr", "2e-3", "--env.n-agents", "5"])  # ppo: named or not
     b, _ = parse_train(["ppo", "--ppo.lr", "2e-3", "--env.n-agents", "5"])
-    assert a == b and a.cfg == TrainConfig(ppo=PPOConfig(lr=2e-3), env=EnvConfig(n_agents=5))
+    d = preset("default")  # without --preset, a ppo method starts from it
+    want = replace(d, ppo=replace(d.ppo, lr=2e-3), env=replace(d.env, n_agents=5))
+    assert a == b and a.cfg == want
     a, _ = parse_train(["--resume", "runs/a", "--extend-to", "128", "--seed", "0"])  # unchanged
-    assert (a.resume, a.extend_to, a.cfg) == ("runs/a", 128, TrainConfig())
+    assert (a.resume, a.extend_to, a.cfg) == ("runs/a", 128, d)
+    a, _ = parse_train(["sac", "--algo", "vdn-sac"])  # a sac method starts from TrainConfig()
+    assert a.cfg == replace(TrainConfig(), algo="vdn-sac")
 
 
 def test_train_help_states_the_rules_and_table_one_names(capsys):

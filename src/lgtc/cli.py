@@ -22,7 +22,7 @@ from typing import Annotated, Any
 
 import tyro
 
-from lgtc.algos.config import TrainConfig
+from lgtc.algos.config import SACMethod, TrainConfig
 from lgtc.configio import to_dict
 
 #: Seed of the evaluation episodes of ``lgtc train`` (the same at every checkpoint).
@@ -30,13 +30,17 @@ TRAIN_EVAL_SEED = 10_000
 
 _TRAIN_DOC = "\n\n".join(
     " ".join(p.split())
-    for p in """Train any method: lgtc-ippo (the default), ippo or momappo (the ppo section,
+    for p in """Train any method: ippo (the ``default`` preset's network), lgtc-ippo or momappo (the ppo section,
 ``lgtc train [ppo] --algo NAME --ppo.*``), vdn-sac or qmix-sac (the sac section, ``lgtc
 train sac --algo NAME --sac.*``). Every config field is a flag (``--env.n-agents``,
 ``--run.total-steps``, ``--model.unfolds``...).
 
-Rules: ``--preset NAME`` must come first (``default``, ``guided``, ``guided-events``, ``guided-adapt``,
-``guided-presence``, ``guided-presence-ippo``, ``guided-curriculum``, ``guided-sizes`` or ``paper``: the recipe every other flag overrides; ``paper`` is the paper's network with Table I's settings). The
+Rules: ``--preset NAME`` must come first (``default``, ``lgtc`` or ``paper``: the recipe every
+other flag overrides; without it, ``default``). ``default`` is the recommended recipe (the IPPO
+network, the centralized expert as a teacher for the whole run, an event in every episode, the
+consumers' presence count, the discharge team trained beside the task); ``lgtc`` is the same
+recipe with the paper's LGTC-IPPO network; ``paper`` is the paper's network with Table I's
+settings (docs/experiments/recipes.md: the recipes tried, as flags). The
 algorithm section is a union, so a flag of the other section cannot parse (``--ppo.lr`` after
 ``sac``); the ppo section's flags may be given without naming ``ppo``. ``--resume RUN_DIR``
 refuses a flag that changes the config.
@@ -143,10 +147,13 @@ def run_group(prog: str, commands: dict[str, Callable], args: list[str], **kw: A
     return thunk()
 
 
-def pop_preset(args: list[str]) -> tuple[str | None, TrainConfig, list[str]]:
+def pop_preset(
+    args: list[str], fallback: str | None = "default"
+) -> tuple[str | None, TrainConfig, list[str]]:
     """``--preset NAME`` (or ``--preset=NAME``), which must come first, taken out of the
-    arguments: its name (None when not given), its config (the default without it) and the
-    remaining arguments."""
+    arguments: its name (None when not given), its config (without it, the preset
+    ``fallback``, or ``TrainConfig()`` when ``fallback`` is None) and the remaining
+    arguments."""
     from lgtc.algos.presets import PRESETS, preset
 
     name, rest = None, list(args)
@@ -159,7 +166,9 @@ def pop_preset(args: list[str]) -> tuple[str | None, TrainConfig, list[str]]:
     if any(a == "--preset" or a.startswith("--preset=") for a in rest):
         raise UserError("--preset NAME must be the first flag (every other flag overrides it)")
     try:
-        return name, preset(name or "default"), rest
+        if name is None and fallback is None:
+            return None, TrainConfig(), rest
+        return name, preset(name or fallback), rest
     except ValueError as e:
         raise UserError(str(e)) from None
 
@@ -182,21 +191,13 @@ def changed_flag(default: Any, parsed: Any) -> str | None:
 
 def parse_train(args: list[str], prog: str = "lgtc train") -> tuple[TrainArgs, str | None]:
     """The ``TrainArgs`` of ``lgtc train ARGS`` (nothing runs) and the preset named; the
-    rules of ``--resume`` checked."""
-    name, base, rest = pop_preset(args)
-    default = TrainArgs(cfg=base)
-    cascade = (tyro.conf.CascadeSubcommandArgs,)
-    try:
-        a = parse(TrainArgs, rest, prog, default=default, description=_TRAIN_DOC, config=cascade)
-    except UserError as e:
-        section = "Unrecognized" in str(e) and ("--ppo." in str(e) or "--sac." in str(e))
-        if section or "for argument '--algo'" in str(e):
-            why = str(e).removesuffix(" (see --help)").rstrip(".")
-            raise UserError(
-                f"{why}; --ppo.* are flags of the ppo methods (lgtc-ippo, ippo, momappo), --sac.* "
-                "of the sac methods, which take `sac` first (lgtc train sac --algo vdn-sac ..)"
-            ) from None
-        raise
+    rules of ``--resume`` checked. Without ``--preset`` a ppo method starts from the preset
+    ``default`` and a sac method from ``TrainConfig()`` (``default``'s teacher and mixed team
+    sizes are ppo fields)."""
+    name, base, rest = pop_preset(args, fallback=None)
+    if name is None and not _names_a_sac_method(rest, prog):
+        base = pop_preset([])[1]
+    a = _parse_train_from(base, rest, prog)
     if a.resume is not None:
         if name is not None:
             raise UserError(
@@ -212,6 +213,34 @@ def parse_train(args: list[str], prog: str = "lgtc train") -> tuple[TrainArgs, s
     elif a.extend_to is not None:
         raise UserError("--extend-to extends a finished run: give it with --resume RUN_DIR")
     return a, name
+
+
+def _names_a_sac_method(rest: list[str], prog: str) -> bool:
+    """Whether ``lgtc train REST`` parsed from ``TrainConfig()`` is a sac method (False when
+    it does not parse, or asks for ``--help``: the parse from ``default`` reports it)."""
+    if "--help" in rest or "-h" in rest:
+        return False
+    try:
+        return isinstance(_parse_train_from(TrainConfig(), rest, prog).cfg.method, SACMethod)
+    except (UserError, ValueError):
+        return False
+
+
+def _parse_train_from(base: TrainConfig, rest: list[str], prog: str) -> TrainArgs:
+    """``rest`` parsed with ``base`` as the config every flag overrides."""
+    cascade = (tyro.conf.CascadeSubcommandArgs,)
+    default = TrainArgs(cfg=base)
+    try:
+        return parse(TrainArgs, rest, prog, default=default, description=_TRAIN_DOC, config=cascade)
+    except UserError as e:
+        section = "Unrecognized" in str(e) and ("--ppo." in str(e) or "--sac." in str(e))
+        if section or "for argument '--algo'" in str(e):
+            why = str(e).removesuffix(" (see --help)").rstrip(".")
+            raise UserError(
+                f"{why}; --ppo.* are flags of the ppo methods (lgtc-ippo, ippo, momappo), --sac.* "
+                "of the sac methods, which take `sac` first (lgtc train sac --algo vdn-sac ..)"
+            ) from None
+        raise
 
 
 def train_main(args: list[str]) -> None:
@@ -259,11 +288,12 @@ def compare_args(argv: list[str]):
 
 
 def compare_default(argv: list[str]):
-    """``experiment compare``'s default ``CompareArgs`` (from ``--preset NAME``, first) and
-    the remaining arguments (``--ray`` alone: ``--ray local``)."""
+    """``experiment compare``'s default ``CompareArgs`` (from ``--preset NAME``, first; without
+    it ``TrainConfig()``, the paper's five methods in pure RL) and the remaining arguments
+    (``--ray`` alone: ``--ray local``)."""
     from lgtc.experiments.compare import CompareArgs
 
-    _, base, rest = pop_preset(optional_value(argv, "--ray", "local"))
+    _, base, rest = pop_preset(optional_value(argv, "--ray", "local"), fallback=None)
     return CompareArgs.from_preset(base), rest
 
 

@@ -1,17 +1,23 @@
-"""Named recipes: the paper's literal Table I settings are kept as the preset 'paper', the
-default recipe is ``TrainConfig()``; ``lgtc train --preset NAME`` starts from one; the
-learning-rate schedule."""
+"""Named recipes: ``default`` (the recommended recipe, pinned field by field), ``lgtc`` (the
+same with the paper's network) and ``paper`` (Table I); ``lgtc train --preset NAME`` starts
+from one, ``default`` without it; the recipes that were presets before reproduce from the flags
+docs/experiments/recipes.md gives; the learning-rate schedule."""
 
 from __future__ import annotations
 
+import json
+import re
+import shlex
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
 import lgtc.algos.runner as runner
 from lgtc.algos import TrainConfig
+from lgtc.algos.config import PPOConfig, RunConfig, load_train_config
 from lgtc.algos.ppo import PPOTrainer
-from lgtc.algos.presets import preset
+from lgtc.algos.presets import PRESETS, preset
 from lgtc.cli import UserError, main, parse_train, pop_preset
 
 
@@ -27,72 +33,102 @@ def test_paper_preset_is_table_one_with_the_papers_network():
     assert p.env == TrainConfig().env  # the same task and the paper's reward terms
 
 
-def test_default_preset_is_the_default_config_and_unknown_names_are_refused():
-    assert preset("default") == TrainConfig()
+#: The recipes that were presets before the three of today, as they were defined (literals:
+#: docs/experiments/recipes.md writes each as flags, and the test below parses them).
+_PURE_RL = TrainConfig()
+_GUIDED = TrainConfig(
+    teacher="expert",
+    run=RunConfig(total_steps=921_600),
+    ppo=PPOConfig(imitation_target="both", imitation_steps=921_600),
+)
+_KINDS = ("drain", "loss", "loss2", "join", "demand")
+_GUIDED_EVENTS = replace(
+    _GUIDED,
+    env=replace(_GUIDED.env, event_kinds=_KINDS, event_prob=0.5, observe_coverage=True),
+    model=replace(_GUIDED.model, coverage_features=True),
+)
+_GUIDED_ADAPT = replace(_GUIDED_EVENTS, ppo=replace(_GUIDED_EVENTS.ppo, imitation_steps=10**8))
+_GUIDED_PRESENCE = replace(
+    _GUIDED_ADAPT,
+    env=replace(_GUIDED_ADAPT.env, event_prob=1.0, observe_presence=True),
+    model=replace(_GUIDED_ADAPT.model, presence_features=True),
+)
+_GUIDED_PRESENCE_IPPO = replace(_GUIDED_PRESENCE, algo="ippo")
+_GUIDED_CURRICULUM = replace(
+    _GUIDED_PRESENCE_IPPO, late_event_kinds=("drain", "loss", "loss2"), late_events_at=460_800
+)
+_GUIDED_SIZES = replace(_GUIDED_PRESENCE_IPPO, mixed_sizes=((5, 3),))
+OLD = {
+    "TrainConfig(),": _PURE_RL,
+    "guided": _GUIDED,
+    "guided-events": _GUIDED_EVENTS,
+    "guided-adapt": _GUIDED_ADAPT,
+    "guided-presence": _GUIDED_PRESENCE,
+    "guided-presence-ippo": _GUIDED_PRESENCE_IPPO,
+    "guided-curriculum": _GUIDED_CURRICULUM,
+    "guided-sizes": _GUIDED_SIZES,
+}
+RECIPES = Path(__file__).parents[2] / "docs" / "experiments" / "recipes.md"
+STORED = Path(__file__).parents[2] / "docs" / "results" / "checkpoints" / "ippo-guided-presence-s2"
+
+
+def test_default_preset_is_the_recommended_recipe_field_by_field():
+    d, base = preset("default"), TrainConfig()
+    assert d == TrainConfig(
+        algo="ippo",
+        teacher="expert",
+        mixed_sizes=((5, 3),),
+        env=replace(base.env, event_kinds=_KINDS, event_prob=1.0, observe_coverage=True,
+                    observe_presence=True),
+        model=replace(base.model, coverage_features=True, presence_features=True),
+        run=RunConfig(total_steps=921_600),
+        ppo=PPOConfig(imitation_target="both", imitation_steps=100_000_000),
+    )  # fmt: skip
+    assert d == _GUIDED_SIZES
+    assert d.model_config.variant == "ippo" and not d.model_config.has_state
+    assert [(e.n_agents, e.n_consumers) for e in d.team_envs] == [(10, 4), (5, 3)]
+    assert d.ppo.imitation_coef * (1.0 - d.run.total_steps / d.ppo.imitation_steps) > 0.99
+    # the stored config of the committed run of this recipe without the discharge team
+    stored = load_train_config(json.loads((STORED / "config.json").read_text()))
+    same = dict(seed=d.seed, run_dir=d.run_dir, threads=d.threads, progress=d.progress)
+    assert replace(stored, mixed_sizes=((5, 3),), **same) == d
+
+
+def test_lgtc_preset_is_the_recipe_with_the_papers_network_and_unknown_names_are_refused():
+    q = preset("lgtc")
+    assert q.algo == "lgtc-ippo" and q.model_config.has_state
+    assert replace(q, algo="ippo") == preset("default")
+    assert tuple(PRESETS) == ("default", "lgtc", "paper")
     with pytest.raises(ValueError, match="preset='table1' is invalid: accepted values are"):
         preset("table1")
 
 
-def test_guided_preset_is_the_default_recipe_with_the_expert_as_teacher():
-    g, d = preset("guided"), TrainConfig()
-    assert g.teacher == "expert" and g.ppo.imitation_target == "both"
-    assert replace(g, teacher=None, ppo=d.ppo, run=d.run) == d  # the same task and network
-    assert (
-        replace(g.ppo, imitation_target="consumer", imitation_steps=d.ppo.imitation_steps) == d.ppo
-    )
-    assert replace(g.run, total_steps=d.run.total_steps) == d.run
-    assert g.ppo.imitation_coef > 0 and g.ppo.imitation_steps == g.run.total_steps  # 0 at the end
+@pytest.mark.parametrize("old", ["guided", "guided-sizes", "guided-presence-ippo"])
+def test_a_removed_preset_fails_naming_the_accepted_ones(old, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["train", "--preset", old, "--run-dir", "/nonexistent"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert f"preset={old!r} is invalid: accepted values are ('default', 'lgtc', 'paper')" in err
 
 
-def test_guided_events_preset_is_guided_with_events_and_coverage():
-    g, e = preset("guided"), preset("guided-events")
-    assert e.env.event_kinds == ("drain", "loss", "loss2", "join", "demand")
-    assert e.env.event_prob == 0.5 and e.env.observe_coverage and e.model.coverage_features
-    back = replace(
-        e,
-        env=replace(e.env, event_kinds=(), event_prob=1.0, observe_coverage=False),
-        model=replace(e.model, coverage_features=False),
-    )
-    assert back == g
+def test_the_documented_flags_reproduce_every_removed_preset():
+    lines = re.findall(r"^lgtc train (.*?)\s+# was: (\S+)", RECIPES.read_text(), flags=re.M)
+    assert sorted(name for _, name in lines) == sorted(OLD)
+    for flags, name in lines:
+        a, given = parse_train(shlex.split(flags))
+        assert given is None  # no preset: the flags are relative to ``default``
+        assert replace(a.cfg, run_dir=OLD[name].run_dir) == OLD[name], name
+    assert preset("default") == _GUIDED_SIZES and preset("default") != _PURE_RL
 
 
-def test_guided_adapt_preset_keeps_the_teacher_on():
-    e, a = preset("guided-events"), preset("guided-adapt")
-    assert replace(a, ppo=replace(a.ppo, imitation_steps=e.ppo.imitation_steps)) == e
-    tr_coef = 1.0 - a.run.total_steps / a.ppo.imitation_steps  # the weight at the end
-    assert a.ppo.imitation_coef * tr_coef > 0.99
+def test_train_without_a_preset_starts_from_default_and_compare_from_train_config():
+    a, name = parse_train(["--seed", "3"])
+    assert name is None and a.cfg == replace(preset("default"), seed=3)
+    from lgtc.cli import compare_default
+    from lgtc.experiments.compare import CompareArgs
 
-
-def test_guided_presence_preset_is_guided_adapt_with_every_episode_an_event_and_presence():
-    a, p = preset("guided-adapt"), preset("guided-presence")
-    assert p.env.event_prob == 1.0 and p.env.observe_presence and p.model.presence_features
-    back = replace(
-        p,
-        env=replace(p.env, event_prob=a.env.event_prob, observe_presence=False),
-        model=replace(p.model, presence_features=False),
-    )
-    assert back == a
-    # the run's own config.json (what P2 of docs/design.md stored) is this preset
-    assert a.env.event_prob == 0.5 and not a.env.observe_presence
-
-
-def test_guided_presence_ippo_preset_is_guided_presence_without_the_consensus_state():
-    p, q = preset("guided-presence"), preset("guided-presence-ippo")
-    assert q.algo == "ippo" and q.model_config.variant == "ippo" and not q.model_config.has_state
-    assert replace(q, algo="lgtc-ippo") == p
-
-
-def test_guided_curriculum_preset_switches_to_the_agent_loss_events_at_half_the_run():
-    p, q = preset("guided-presence-ippo"), preset("guided-curriculum")
-    assert replace(q, late_event_kinds=()) == replace(p, late_events_at=460_800)
-    assert q.event_kinds_at(460_799) == p.env.event_kinds
-    assert q.event_kinds_at(q.run.total_steps // 2) == ("drain", "loss", "loss2")
-
-
-def test_guided_sizes_preset_trains_the_discharge_team_beside_the_task():
-    p, q = preset("guided-presence-ippo"), preset("guided-sizes")
-    assert replace(q, mixed_sizes=()) == p and q.mixed_update == "joint"
-    assert [(e.n_agents, e.n_consumers) for e in q.team_envs] == [(10, 4), (5, 3)]
+    assert compare_default([])[0] == CompareArgs.from_preset(TrainConfig())
 
 
 def test_cli_preset_is_the_base_that_flags_override(monkeypatch):
@@ -101,8 +137,8 @@ def test_cli_preset_is_the_base_that_flags_override(monkeypatch):
     main(["train", "--preset", "paper", "--ppo.epochs", "3", "--run-dir", "/nonexistent"])
     cfg = seen[0]
     assert cfg.model.encoder == "paper" and cfg.ppo.lr == 2e-4 and cfg.ppo.epochs == 3
-    name, base, rest = pop_preset(["--preset=default", "--seed", "2"])
-    assert (name, base, rest) == ("default", TrainConfig(), ["--seed", "2"])
+    name, base, rest = pop_preset(["--preset=lgtc", "--seed", "2"])
+    assert (name, base, rest) == ("lgtc", preset("lgtc"), ["--seed", "2"])
     with pytest.raises(UserError, match="preset='nope' is invalid"):
         pop_preset(["--preset", "nope"])
 

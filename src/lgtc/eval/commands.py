@@ -220,27 +220,26 @@ def demo_command(
     out: str = "out",
     minutes: float = 15.0,
     total_steps: int | None = None,
-    recipe: str = "guided-presence-ippo",
+    recipe: str = "default",
     episodes: int = 50,
     seed: int = 0,
     threads: int = 1,
 ) -> Path:
-    """Train the best recipe (``lgtc.algos.presets``: 'guided-presence-ippo', taught by the
-    centralized expert on episodes with one team or demand event each; docs/design.md,
-    adaptation) within a CPU budget, evaluate it against the expert and the heuristic on the
-    same episodes of the default task (N=10, M=4, 2 kinds per consumer; without the training
-    events), and write the learning curve, a bar chart of demand satisfied, an animation and
-    the figures as JSON into one new folder under ``out``.
+    """Train a recipe (``lgtc.algos.presets``; ``default``, the recommended one: the IPPO
+    network taught by the centralized expert on episodes with one team or demand event each,
+    docs/experiments/recipes.md) within a CPU budget, evaluate it against the expert and the
+    heuristic on the same episodes of the default task (N=10, M=4, 2 kinds per consumer;
+    without the training events), and write the learning curve, a bar chart of demand
+    satisfied, an animation and the figures as JSON into one new folder under ``out``.
 
     Args:
         out: parent folder; the demo writes ``out/demo-<time>/``.
         minutes: wall-clock training budget (training stops after the iteration crossing it).
         total_steps: training budget in environment transitions (whichever comes first;
-            default: the recipe's, 921,600 steps, about 14 minutes of one core for
-            'guided-presence-ippo' and 8 for 'guided').
-        recipe: the preset trained (a name of ``lgtc.algos.presets.PRESETS``:
-            'guided-presence-ippo', 'guided' (the paper's LGTC-IPPO network on the static
-            task), 'default', 'paper', the other adaptation recipes...).
+            default: the recipe's, 921,600 steps for 'default' and 'lgtc', about 13 minutes
+            of one core).
+        recipe: the preset trained: 'default' (the recommended recipe), 'lgtc' (the same
+            with the paper's LGTC-IPPO network) or 'paper' (the paper's network and Table I).
         episodes: evaluation episodes per method.
         seed: training seed.
         threads: torch threads (1: on small shared machines more threads stall, see

@@ -217,7 +217,8 @@ def compare_command_for(default: CompareArgs, on_parse: Callable[[dict], None] |
         """Paper Fig. 4: train every method for every seed on one task, evaluate periodically,
         and draw the learning curves (every field of the arguments is a flag: ``--seeds``,
         ``--run.total-steps``, ``--ppo.lr``, ``--sac.lr``...; ``--preset NAME``, first, makes a
-        named recipe the base config of every run). Rerunning resumes. ``--ray
+        named recipe the base config of every run; without it the base is ``TrainConfig()``,
+        pure RL on the static task). Rerunning resumes. ``--ray
         [ADDRESS]`` runs each (method, seed) as a Ray task.
 
         Args:
