@@ -85,7 +85,8 @@ class TrainConfig:
     it collapsed once the imitation weight was low, docs/design.md; what configs stored with
     mixed sizes before this field existed read as)."""
     late_event_kinds: tuple[str, ...] = ()
-    """An event curriculum (PPO methods; issue 21): from ``late_events_at`` environment steps
+    """An event curriculum (PPO methods; docs/design.md, "Events and the adaptation suite"): from
+    ``late_events_at`` environment steps
     on, each episode that starts draws its event's kind from this tuple instead of
     ``env.event_kinds`` (the same rules: a kind listed twice is drawn twice as often; the
     episodes under way keep theirs); mixed sizes included. (): the task's events throughout."""
@@ -305,11 +306,12 @@ _OLD_RUN_FIELDS = {
 def upgrade_config_dict(d: dict[str, Any]) -> dict[str, Any]:
     """A stored ``TrainConfig`` dict in the current layout (a copy; the input is unchanged).
 
-    Configs written before ``RunConfig`` (issue 11) kept the run length in the PPO section:
+    Configs written before ``RunConfig`` kept the run length in the PPO section:
     ``ppo.total_steps``, ``ppo.num_envs`` and ``ppo.rollout`` become ``run.total_steps``,
     ``run.num_envs`` and ``run.iteration_steps``. Configs written before
     ``ModelConfig.encoder`` existed used the paper's encoder: ``model.encoder = "paper"``.
-    Configs written before the method section (issue 20) held both ``ppo`` and ``sac``: the
+    Configs written before the method section (docs/semantics.md §6) held both ``ppo`` and
+    ``sac``: the
     one the method does not read is dropped. Configs written before
     ``TrainConfig.mixed_update`` trained mixed sizes in turns: ``mixed_update = "turns"`` where
     they have ``mixed_sizes`` (without them the field changes nothing and takes its default).

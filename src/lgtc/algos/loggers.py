@@ -45,7 +45,7 @@ def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 def _rewrite_csv(path: Path, keep_up_to: int, fieldnames: tuple[str, ...] | None) -> None:
     """Drop the rows of ``path`` logged after iteration ``keep_up_to`` (they will be redone);
-    a log written before issue 11 numbers its rows by ``update``."""
+    a log written before ``RunConfig`` numbers its rows by ``update``."""
     if not path.exists():
         return
     reader = csv.DictReader(path.open())

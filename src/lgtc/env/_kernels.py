@@ -1,4 +1,5 @@
-"""Numba kernels of the env's per-step geometry on the CPU (issue 22), each giving the torch
+"""Numba kernels of the env's per-step geometry on the CPU (docs/design.md, "Swarm scale"), each
+giving the torch
 rule it replaces bit for bit (``tests/env/test_graph_kernel.py``):
 
 - ``pair_dist``: ``graph.pairwise_dist`` with the arithmetic of torch's CPU vector norm of
@@ -157,7 +158,8 @@ def nearest_inside(dist, radius, active, out) -> None:
             out[b, i] = bm if ins and active[b, i] else -1
 
 
-# ----- the uniform grid of cells (issue 22): the capped graph and the close pairs without the
+# ----- the uniform grid of cells (design.md "Swarm scale"): the capped graph and the close
+# pairs without the
 # [B, N, N] distances. Per candidate pair the distance is ``pair_dist``'s (the same operations
 # in the same order), so every comparison sees the dense rule's value.
 

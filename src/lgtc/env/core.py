@@ -591,7 +591,7 @@ class ResourceEnv:
         the ``rewarded [B, N]`` agents ('sparse' delivery). Where the capped graph is found on
         the grid of cells (``graph.grid_applies``), the pairs come from the grid too and the
         distances are not formed (None: ``observe`` builds ``S`` on the grid); the same lists
-        and values (issue 22)."""
+        and values (docs/design.md, "Swarm scale")."""
         c = self.cfg
         if sparse and grid_applies(pos, c.comm_radius, self.active, c.comm_max_neighbors):
             return None, ClosePairs.near(pos, rewarded, reach)

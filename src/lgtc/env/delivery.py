@@ -35,7 +35,7 @@ def ordered_release(offer: torch.Tensor, need: torch.Tensor) -> torch.Tensor:
     return torch.minimum(offer, room)
 
 
-# ----- the same rules on per-agent tensors (``ResourceEnv.delivery``, issue 22) ---------------
+# ----- the same rules on per-agent tensors (``ResourceEnv.delivery``; design.md "Swarm scale")
 # An agent is at one consumer at most, so the [B, N, M, K] offers above hold at most K
 # non-zeros per agent. The functions below keep that consumer's index and the agent's [B, N, K]
 # quantities instead: O(N K) after the distances, with the same values (see each one).
@@ -43,7 +43,8 @@ def ordered_release(offer: torch.Tensor, need: torch.Tensor) -> torch.Tensor:
 
 def consumer_index(dist: torch.Tensor, radius: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
     """``[B, N]`` long: the consumer agent i is at (``at_consumer``'s rule), -1 for none. On
-    the CPU by the one-pass kernel ``_kernels.nearest_inside`` (the same indices; issue 22)."""
+    the CPU by the one-pass kernel ``_kernels.nearest_inside`` (the same indices; docs/design.md,
+    "Swarm scale")."""
     kernel = dist.device.type == "cpu" and dist.dtype in (torch.float32, torch.float64)
     if kernel and radius.dtype == dist.dtype and dist.dim() == 3 and dist.shape[-1] > 0:
         from lgtc.env._kernels import nearest_inside  # numba: loaded on first use

@@ -1,4 +1,5 @@
-"""Team and demand events in the middle of an episode (issue 21; the paper's Figs. 6-7 and its
+"""Team and demand events in the middle of an episode (docs/design.md, "Events and the adaptation
+suite"; the paper's Figs. 6-7 and its
 claim that clustering "facilitates agent reallocation when required by changes in consumer
 demand or team dynamics").
 

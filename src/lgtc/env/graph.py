@@ -10,7 +10,7 @@ import torch
 #: From this many agents, on the CPU, a capped graph (``max_neighbors``) and the close pairs
 #: are found on a uniform grid of cells (``grid_applies``: ``_kernels.grid_nearest_k`` and
 #: ``grid_close_pairs``, the dense rules' values bit for bit) instead of from the ``[B, N, N]``
-#: distances. Measured in ``docs/design.md`` (issue 22's grid).
+#: distances. Measured in ``docs/design.md`` (docs/design.md, "Swarm scale": the grid).
 GRID_MIN_AGENTS = 256
 
 
@@ -20,7 +20,8 @@ def pairwise_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     Computed from differences (not the ``|a|^2 + |b|^2 - 2ab`` trick) so that zero distances
     are exact and thresholds are reproducible. On the CPU (contiguous float32 / float64, 2 or 3
     coordinates, no autograd) by the kernel ``_kernels.pair_dist``, the same values bit
-    for bit where ``_kernel_is_norm`` found it to reproduce torch's norm (issue 22).
+    for bit where ``_kernel_is_norm`` found it to reproduce torch's norm (docs/design.md, "Swarm
+    scale").
     """
     if _kernel_applies(a, b):
         from lgtc.env._kernels import pair_dist  # numba: loaded on first use
@@ -88,7 +89,8 @@ def adjacency(
     only its ``k`` nearest such ``j`` (ties to the lower index), as a radio that tracks at
     most ``k`` peers (``EnvConfig.comm_max_neighbors``); ``A`` is then not symmetric. On the
     CPU the k nearest come from one pass per row (``_kernels.nearest_k``: the same ``A``
-    bit for bit, faster at every N measured, 10 to 3000; issue 22); elsewhere from ``topk``.
+    bit for bit, faster at every N measured, 10 to 3000; docs/design.md, "Swarm scale"); elsewhere
+    from ``topk``.
     Without ``dist``, where ``grid_applies``, on a grid of cells without the distances."""
     if dist is None and grid_applies(pos, radius, active, max_neighbors):
         return _grid_nearest(pos, radius, active, max_neighbors, normalize=False)

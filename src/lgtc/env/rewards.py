@@ -33,7 +33,8 @@ class ClosePairs(NamedTuple):
     @staticmethod
     def of(pair_dist: torch.Tensor, active: torch.Tensor, eps: float) -> ClosePairs:
         """From the distances ``[B, N, N]`` and the ``active [B, N]`` agents (on the CPU by
-        the one-pass kernel ``_kernels.close_pairs``: the same lists; issue 22)."""
+        the one-pass kernel ``_kernels.close_pairs``: the same lists; docs/design.md, "Swarm
+        scale")."""
         kernel = pair_dist.device.type == "cpu" and not pair_dist.requires_grad
         kernel = kernel and pair_dist.dim() == 3 and pair_dist.shape[1] == pair_dist.shape[2]
         if kernel and pair_dist.dtype in (torch.float32, torch.float64):
@@ -136,7 +137,7 @@ class Transition:
         """``[B, N]`` long: the instantaneous demands completed on this step that each agent
         contributed to: ``sum_{(m, k) completed} contributed[:, :, m, k]``; in the 'sparse'
         step read at the few completed demands only (not the whole ``[B, N, M, K]``; the same
-        counts, issue 22)."""
+        counts, docs/design.md, "Swarm scale")."""
         if self.consumer is None:  # (the dense step: no host synchronization)
             return (self.contributed & self.completed.unsqueeze(1)).sum(dim=(2, 3))
         out = torch.zeros(self.active.shape, dtype=torch.long, device=self.active.device)

@@ -1,4 +1,5 @@
-"""The adaptation suite (issue 21): episodes with one event at a random time, the learned
+"""The adaptation suite (docs/design.md, "Events and the adaptation suite"): episodes with one
+event at a random time, the learned
 policies, the expert and the heuristic on the same episodes.
 
 Scenarios (``lgtc.env.events``): ``drain``, ``loss``, ``loss2``, ``join`` and ``demand`` on the
@@ -330,7 +331,8 @@ def adapt_command(
     out: str = "docs/results/adapt",
     summary: str | None = None,
 ) -> Path:
-    """The adaptation suite (issue 21): one event per episode (drain, loss, loss2, join,
+    """The adaptation suite (docs/design.md, "Events and the adaptation suite"): one event per
+    episode (drain, loss, loss2, join,
     demand, the paper's discharge scene), the checkpoints' policies, the expert and the
     heuristic on the same held-out episodes. Writes ``out/results.json`` (every event's
     re-cover time), ``out/table.md``, ``out/recover_times.png`` (the distributions beside the

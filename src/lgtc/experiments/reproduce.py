@@ -1,5 +1,6 @@
 """One command for the paper's evaluation (docs/semantics.md §7): scaling, clustering, discharging,
-the adaptation suite (issue 21), and the learning comparison if its results exist; then a
+the adaptation suite (docs/design.md, "Events and the adaptation suite"), and the learning
+comparison if its results exist; then a
 single Markdown report.
 
 Layout of ``out``: ``scaling/``, ``clustering/``, ``discharge/``, ``adapt/`` (each
@@ -251,7 +252,7 @@ def write_report(root: str | Path) -> Path:
 def _adapt_section(root: Path) -> str:
     """The report's section of the adaptation suite (its table and figure), or a note."""
     table = root / "adapt" / "table.md"
-    head = "\n## Adaptation: one event per episode (issue 21; the paper's Figs. 6-7 claim)\n\n"
+    head = "\n## Adaptation: one event per episode (the paper's Figs. 6-7 claim)\n\n"
     if not table.is_file():
         return head + "Not included: no adaptation results (`adapt/table.md`).\n"
     return (

@@ -7,7 +7,8 @@ task's ``EnvConfig`` with only ``n_agents`` / ``n_consumers`` replaced. By defau
 stays exact: the env's 'exact' Eq. QP solver is used and the fraction of (episode, step) pairs
 whose assignment was proven optimal is recorded (``assign_optimal_fraction``; 1.0 expected).
 
-Large teams (issue 22.5; the defaults above are unchanged): ``consumers_per_agent`` makes the
+Large teams (docs/design.md, "Swarm scale"; the defaults above are unchanged):
+``consumers_per_agent`` makes the
 N sweep's M grow with N (0.25: M = N / 4), ``assign_solver='auto'`` keeps the exact solver up
 to ``EnvConfig.assign_exact_max_agents`` agents and the bounded one above it, and every row
 then says how far from proven optimal its assignments were (``assign_optimal_fraction``,

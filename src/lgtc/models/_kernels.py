@@ -1,4 +1,5 @@
-"""Numba kernels of the policy's per-tick graph and consumer views on the CPU (issue 22), each
+"""Numba kernels of the policy's per-tick graph and consumer views on the CPU (docs/design.md,
+"Swarm scale"), each
 giving the torch rule it replaces bit for bit (``tests/models/test_view_kernels.py``):
 
 - ``masked_support``: ``graph.mask_support``'s ``S_ij a_i a_j`` (the same two products, in

@@ -104,7 +104,7 @@ class ModelConfig:
     """'relative' encoder: also read each consumer's initial demand and the persistent supply
     present at it (the env's ``observe_coverage``), and the pair cue ``spare_im``: what agent
     i's persistent supply delivers at m beyond the others there (``relative.PairEncoder``;
-    issue 21). False: the encoder of the default recipe."""
+    docs/design.md, "Events and the adaptation suite"). False: the encoder of the default recipe."""
     presence_features: bool = False
     """'relative' encoder: also read how many agents other than i are at each consumer (the
     env's ``observe_presence``; ``relative.others_present``), as a pair feature and an
@@ -126,13 +126,13 @@ class ModelConfig:
     (Phi, the pooled Delta, the gate table) stays O(M), and what the losses read in consumer
     space (``Aux.xi``, ``Aux.selected``, the vector value) is scattered back to the global
     consumer indices (zero outside the view). None: every agent attends to all M consumers,
-    the paper's network (issue 22)."""
+    the paper's network (docs/design.md, "Swarm scale")."""
 
     rank_features: bool = False
     """'relative' encoder: also read, per consumer, how many of the agent's neighbours carry a
     kind it still wants and are closer to it (``relative.carrier_rank``: whether the agent is
     the nearest such carrier it knows of, a one-round auction over the neighbours' messages;
-    issue 21). False: the encoder of the default recipe."""
+    docs/design.md, "Events and the adaptation suite"). False: the encoder of the default recipe."""
 
     def __post_init__(self) -> None:
         pos_ints = (

@@ -79,7 +79,8 @@ def support_view(
     ``N >= SPARSE_MIN_AGENTS``) on contiguous CPU float32 / float64 tensors without autograd,
     by the kernels ``_kernels.masked_support`` (the products and the row counts of non-zeros
     in one pass: no ``[B, N, N]`` bool or int64 copies) and ``_kernels.neighbor_lists``
-    (issue 22); elsewhere by the torch functions. The masked support is still made in full:
+    (docs/design.md, "Swarm scale"); elsewhere by the torch functions. The masked support is still
+    made in full:
     ``Encoded.S`` / ``Aux.S`` return it, and ``Aux.degree`` (the regularizer's rate in
     training) and ``relative.carrier_rank`` read it."""
     if mode not in GRAPH_MODES:
