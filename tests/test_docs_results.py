@@ -11,7 +11,8 @@ The rule, both ways:
 - Every citation exists (a file or a folder; a glob matches at least one file).
 - Every file under ``docs/results`` is cited, itself or through a folder above it: citing a
   run folder (``docs/results/checkpoints/lgtc-ippo-guided-s2``) covers every file in it, the
-  way a run directory is named on a command line.
+  way a run directory is named on a command line; naming ``docs/results`` itself covers
+  nothing.
 
 What is only history leaves ``docs/results`` (git keeps it); a page that mentions such a run
 names it without the ``docs/results/`` prefix.
@@ -60,7 +61,7 @@ def test_every_cited_results_path_exists():
 
 def test_every_results_file_is_cited_itself_or_by_a_folder_above_it():
     cited = set()
-    for c in _citations():
+    for c in set(_citations()) - {"docs/results"}:
         cited |= {str(p.relative_to(ROOT)) for p in ROOT.glob(c)} if "*" in c else {c}
     uncited = []
     for f in sorted(p for p in RESULTS.rglob("*") if p.is_file()):
