@@ -1,6 +1,8 @@
-"""The README's commands and snippets: each comparison command is the one that produced its
-folder (``docs/results/compare``, ``docs/results/compare_paper``), and the PettingZoo and
-TorchRL snippets run as written."""
+"""The README: a user's page of at most 150 lines above its development section; its results
+table's figures for the recommended recipe are those of the files it cites; every preset it
+names exists; each comparison command is the one that produced its folder
+(``docs/results/compare``, ``docs/results/compare_paper``), and the PettingZoo and TorchRL
+snippets run as written."""
 
 from __future__ import annotations
 
@@ -40,6 +42,57 @@ def test_each_readme_compare_command_produced_its_folder(monkeypatch, line):
         cfg = args.train_config(rec["algo"], rec["seed"], Path(out) / "train" / path.stem)
         assert same_settings(record_header(cfg, args), rec) == [], path.name
         assert rec["total_steps"] == args.run.total_steps and rec["complete"]
+
+
+def test_the_users_part_is_short_and_names_only_the_presets_that_exist():
+    from lgtc.algos.presets import PRESETS
+
+    user = README.split("\n## Development\n")[0]
+    assert "\n## Development\n" in README and len(user.splitlines()) <= 150
+    named = set(re.findall(r"--(?:preset|recipe)[ =]([a-z-]+)", README))
+    assert named and named <= set(PRESETS)
+    assert "make demo" in user and "make test" in user
+
+
+def _row(label: str) -> list[str]:
+    line = next(ln for ln in README.splitlines() if ln.startswith(f"| {label}"))
+    return [c.strip() for c in line.strip("|").split("|")]
+
+
+def _span(xs: list[float], digits: int) -> str:
+    lo, hi = f"{min(xs):.{digits}f}", f"{max(xs):.{digits}f}"
+    return lo if lo == hi else f"{lo}-{hi}"
+
+
+def test_the_recommended_rows_figures_are_those_of_its_files():
+    """The ``default`` row: the default task (demand over the expert's) and the collisions
+    from each seed's ``default_task.json``, the suite's worst seed per scenario from each
+    ``summary.json``, the sizes from ``mixed_sizes``, the CPU-minutes from the solo run."""
+    import csv
+
+    res = ROOT / "docs" / "results"
+    runs = [f"n1-sizes-s{s}" for s in range(3)]
+    task = [json.loads((res / "adapt_recipe" / r / "default_task.json").read_text()) for r in runs]
+    ratio = [t["ippo"]["demand_satisfied"] / t["expert"]["demand_satisfied"] for t in task]
+    coll = [t["ippo"]["collisions"] for t in task]
+    scen = ("drain", "loss", "loss2", "join", "demand", "discharge")
+    suite = [json.loads((res / "adapt_recipe" / r / "summary.json").read_text()) for r in runs]
+    worst = [min(s["scenarios"][k][r]["recover_rate"] for s, r in zip(suite, runs)) for k in scen]
+
+    def size(name: str) -> str:
+        d = [json.loads((res / "mixed_sizes" / r / f"{name}.json").read_text()) for r in runs]
+        return _span(
+            [x["ippo"]["demand_satisfied"] / x["expert"]["demand_satisfied"] for x in d], 2
+        )
+
+    with (res / "adapt_recipe" / "gs-alone-s0" / "progress.csv").open() as f:
+        cpu_min = float(list(csv.DictReader(f))[-1]["cpu_s"]) / 60
+    row = _row("**`default`**")
+    assert row[1] == _span(ratio, 3)
+    assert row[2] == " / ".join(f"{w:.2f}" for w in worst)
+    assert row[3] == " / ".join(size(n) for n in ("n40", "n80", "m10"))
+    assert row[4] == f"{round(min(coll))}-{round(max(coll))}"
+    assert row[5] == f"{cpu_min:.1f}"
 
 
 def _snippet(marker: str) -> str:
