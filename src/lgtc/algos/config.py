@@ -82,7 +82,8 @@ class TrainConfig:
     gradient step averages one minibatch of each size, so no update pulls towards one size
     alone); 'turns' (each iteration collects ``run.num_envs`` environments of one size and
     updates on it alone, iteration ``k`` taking size ``k mod (1 + len)``, the task's first;
-    it collapsed once the imitation weight was low, docs/design.md; what configs stored with
+    it collapsed once the imitation weight was low, docs/experiments/adaptation.md; what
+    configs stored with
     mixed sizes before this field existed read as)."""
     late_event_kinds: tuple[str, ...] = ()
     """An event curriculum (PPO methods; docs/design.md, "Events and the adaptation suite"): from

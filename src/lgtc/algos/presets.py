@@ -4,11 +4,12 @@ then overrides it; ``lgtc train`` without ``--preset`` starts from ``default``).
 - ``"default"``: the recommended recipe (docs/experiments/recipes.md). The consensus-free IPPO
   network with the agent-relative encoder; the centralized expert as a teacher for the whole
   run (the imitation weight stays near 1: the student also imitates the expert's consumer and
-  velocity in the states it visits, docs/design.md "Teacher"); a mid-episode event (drain,
-  loss, loss2, join, demand; ``lgtc.env.events``) in every training episode; each consumer's
-  initial demand, present supply and count of the agents inside it observed and read by the
-  encoder; and the paper's discharge team (5 agents, 3 consumers) trained beside the task's
-  (``mixed_sizes``, every size in every update). 921,600 steps.
+  velocity in the states it visits, docs/design.md "Teacher-student training"); a
+  mid-episode event (drain, loss, loss2, join, demand; ``lgtc.env.events``) in every
+  training episode; each consumer's initial demand, present supply and count of the agents
+  inside it observed and read by the encoder; and the paper's discharge team (5 agents, 3
+  consumers) trained beside the task's (``mixed_sizes``, every size in every update).
+  921,600 steps.
 - ``"lgtc"``: ``"default"`` with the paper's LGTC-IPPO network (``algo="lgtc-ippo"``, the
   consensus state): the paper's method trained with this project's recipe, and the other
   side of the comparison of docs/experiments/consensus.md.

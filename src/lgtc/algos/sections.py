@@ -89,7 +89,8 @@ class RunConfig:
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """IPPO hyper-parameters. Defaults are the default recipe (docs/design.md); Table I's values
+    """IPPO hyper-parameters. Defaults are ``TrainConfig()``'s (docs/experiments/recipes.md);
+    Table I's values
     are noted per field and are ``lgtc.algos.presets.PAPER``'s. The rollout
     of an update is ``RunConfig.iteration_steps`` transitions."""
 

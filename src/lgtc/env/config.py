@@ -38,7 +38,8 @@ class RewardConfig:
     for each neighbour closer than ``e = collision_eps (1 + margin)``; the collisions counted
     stay those closer than ``collision_eps``. 0: the paper's term (at the threshold it is 0,
     so the count's pairs just inside it cost almost nothing); > 0 makes a counted collision
-    cost ``g (e^2 - eps^2)`` at least (docs/design.md, one checkpoint across sizes)."""
+    cost ``g (e^2 - eps^2)`` at least (docs/experiments/adaptation.md, one checkpoint across
+    sizes)."""
     g_release: float = 1.0
     """rw_im: gain times the instantaneous quantity the agent released this step."""
     g_complete: float = 0.5
@@ -65,7 +66,7 @@ class RewardConfig:
     'squared' (sum_{m,l} (de_ml(t-1)^2 - de_ml(t)^2) / de0_ml: the same total once a demand is
     met, front-loaded on the first units a consumer receives, so serving an unserved consumer
     pays more than topping up a partly served one, as Eq. QP's squared relative shortfall
-    does; docs/design.md, adaptation). 'squared' needs ``global_share='team'``."""
+    does; docs/experiments/adaptation.md). 'squared' needs ``global_share='team'``."""
 
     sync_rule: str = "all_releasing"
     """rw_s: 'all_releasing' (the paper: g_sync to every agent on a step when every consumer with
@@ -75,8 +76,8 @@ class RewardConfig:
     'split_present' (the same coverage credited to the agents that hold it: each consumer with
     outstanding demand pays g_sync per step, split evenly among the active agents inside its
     area; an agent alone at such a consumer gets g_sync, one of n gets g_sync / n, so a
-    redundant or empty agent gains by moving to a consumer nobody holds; docs/design.md,
-    adaptation, fourth round)."""
+    redundant or empty agent gains by moving to a consumer nobody holds; docs/experiments/
+    adaptation.md, fourth round)."""
 
     def __post_init__(self) -> None:
         _require(
@@ -224,7 +225,7 @@ class EnvConfig:
     """Each consumer also broadcasts how many active agents are inside its area
     (``Obs.consumer_present``, the env's ``at_consumer`` rule): whether a consumer is held at
     all, which its outstanding demand does not tell when the agents inside carry nothing it
-    wants or release instantaneous kinds (docs/design.md, adaptation, fourth round). False:
+    wants or release instantaneous kinds (docs/experiments/adaptation.md, fourth round). False:
     the field is None; the task is unchanged."""
 
     def __post_init__(self) -> None:

@@ -3,7 +3,7 @@ paper §III.B).
 
 Every field has a docstring; derived sizes are properties. ``ModelConfig()`` is this project's
 default network: the agent-relative encoder, ``G = F = 32``, final MLP ``[128, 128]`` (it learns
-the default task faster per CPU-minute; docs/design.md). The paper's network is
+the default task faster per CPU-minute; docs/experiments/recipes.md). The paper's network is
 ``ModelConfig(encoder="paper", feat_dim=64, state_dim=64, encoder_hidden=64,
 hidden=(256, 256))``, the model of ``lgtc.algos.presets.PAPER``.
 """
@@ -71,8 +71,8 @@ class ModelConfig:
     gate: str = "argmax"
     """'lgtc': how the attention picks the gate f of Eq. 6. 'argmax' (the paper): the gate row
     of the consumer with the largest attention; an input then moves the state only when that
-    selection flips, and no gradient reaches the attention through f (docs/design.md, "Does
-    the cluster consensus carry information?"). 'soft': ``f = sum_m Xi_im relu(W Phi_m + b)``,
+    selection flips, and no gradient reaches the attention through f (docs/experiments/
+    consensus.md). 'soft': ``f = sum_m Xi_im relu(W Phi_m + b)``,
     the same non-negative gate (Theorem 1's conditions unchanged), continuous in the input."""
     hidden: tuple[int, ...] = (128, 128)
     """Widths of the final MLP applied to the output y (paper: [256, 256])."""
@@ -108,7 +108,7 @@ class ModelConfig:
     presence_features: bool = False
     """'relative' encoder: also read how many agents other than i are at each consumer (the
     env's ``observe_presence``; ``relative.others_present``), as a pair feature and an
-    attention cue 'nobody else holds m' (docs/design.md, adaptation, fourth round). False:
+    attention cue 'nobody else holds m' (docs/experiments/adaptation.md, fourth round). False:
     the encoder of the default recipe."""
     claim_features: bool = False
     """'relative' encoder: one more message round per step, a claim. Each agent bids for
@@ -116,8 +116,8 @@ class ModelConfig:
     consumers and its attention cues, zero at start) and sends its bids to its neighbours; it
     then reads, per consumer, whether a neighbour outbids it and by how much
     (``relative.neighbour_best_bid``, ``claim_cues``), as two attention-prior cues and an
-    added pair feature: which of two free neighbours goes (docs/design.md, adaptation, fifth
-    round). Not in the deploy protocol (one message round). False: the default encoder."""
+    added pair feature: which of two free neighbours goes (docs/experiments/adaptation.md,
+    fifth round). Not in the deploy protocol (one message round). False: the default encoder."""
     consumer_topk: int | None = None
     """'relative' encoder: each agent's consumer view holds at most k consumers, its k nearest
     (``relative.nearest_consumers``: by ``|d_m - p_i|``, ``min(k, M)`` of them). Its pair
