@@ -231,3 +231,14 @@ def test_train_help_names_every_preset():
 
     missing = [name for name in PRESETS if f"``{name}``" not in _TRAIN_DOC]
     assert missing == []
+
+
+def test_demo_trains_the_default_recipe_and_refuses_a_removed_one(tmp_path):
+    import inspect
+
+    from lgtc.eval.commands import demo_command
+
+    assert inspect.signature(demo_command).parameters["recipe"].default == "default"
+    with pytest.raises(ValueError, match="preset='guided-presence-ippo' is invalid: accepted"):
+        demo_command(out=str(tmp_path), recipe="guided-presence-ippo")
+    assert list(tmp_path.iterdir()) == []  # nothing written
