@@ -3,9 +3,9 @@
 Trains, over ``--seeds`` seeds on the default task (N = 10, M = 4), one torch thread per run,
 ``--workers`` runs at once:
 
-- ``lgtc-ippo``: LGTC-IPPO with the default recipe (``lgtc.algos.presets``, docs/design.md);
+- ``lgtc-ippo``: LGTC-IPPO in pure RL (``TrainConfig()``, docs/experiments/recipes.md);
 - ``guided``: the same, taught by the centralized expert while the imitation weight decays
-  (preset ``guided``: ``--teacher expert``); its final policies are also run zero-shot at
+  (the recipe ``guided``: ``--teacher expert``); its final policies are also run zero-shot at
   ``N = 40`` and at ``M = 10`` (``lgtc experiment scaling``, 10 trials, beside the expert) and
   in the discharging scenario (``lgtc experiment discharge``: the reallocation time);
 - ``ippo``: the consensus-free network with the same encoder and recipe (does the consensus
@@ -43,16 +43,27 @@ from dataclasses import replace
 from pathlib import Path
 
 METHODS = ("lgtc-ippo", "guided", "ippo", "paper")
-#: The preset of each method (``lgtc.algos.presets``).
-PRESET = {"lgtc-ippo": "default", "guided": "guided", "ippo": "default", "paper": "paper"}
+
+
+def _base(method: str):
+    """The base config of each method: ``TrainConfig()`` (pure RL) for lgtc-ippo and ippo, the
+    ``guided`` recipe (its flags: docs/experiments/recipes.md) and the preset ``paper``."""
+    from lgtc.algos.config import PPOConfig, RunConfig, TrainConfig
+    from lgtc.algos.presets import preset
+
+    if method == "paper":
+        return preset("paper")
+    if method == "guided":
+        ppo = PPOConfig(imitation_target="both", imitation_steps=921_600)
+        return TrainConfig(teacher="expert", run=RunConfig(total_steps=921_600), ppo=ppo)
+    return TrainConfig()
 
 
 def _args(method: str, steps: int, eval_every: int, episodes: int, eval_seed: int):
     """The comparison arguments of one method (its network, run length and PPO settings)."""
-    from lgtc.algos.presets import preset
     from lgtc.experiments.compare import CompareArgs
 
-    base = preset(PRESET[method])
+    base = _base(method)
     algo = "ippo" if method == "ippo" else "lgtc-ippo"
     return algo, base.teacher, CompareArgs(
         algos=(algo,), eval_every=eval_every, eval_episodes=episodes, eval_seed=eval_seed,

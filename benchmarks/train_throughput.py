@@ -27,6 +27,7 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=1, help="untimed iterations per configuration")
     a = ap.parse_args()
 
+    from lgtc.algos.config import TrainConfig
     from lgtc.algos.presets import preset
     from lgtc.algos.runner import make_trainer
     from lgtc.threads import set_threads
@@ -34,7 +35,7 @@ def main() -> None:
     set_threads(1)
     trainers = {}
     for name, key in (("table1", "paper"), ("default", "default")):
-        cfg = preset(key)
+        cfg = preset(key) if key == "paper" else TrainConfig()  # "default": pure RL
         cfg = replace(cfg, progress=False, tensorboard=False, threads=1)
         trainers[name] = make_trainer(cfg)
     for tr in trainers.values():
