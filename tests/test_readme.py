@@ -95,6 +95,42 @@ def test_the_recommended_rows_figures_are_those_of_its_files():
     assert row[5] == f"{cpu_min:.1f}"
 
 
+def test_the_other_rows_figures_are_those_of_their_files():
+    """The paper's network (the guided LGTC-IPPO), the expert and the heuristic: the default
+    task, collisions and CPU-minutes from ``learning.json``, the suite from ``adapt.json``,
+    the sizes from ``mixed_sizes/guided-s2``."""
+    res = ROOT / "docs" / "results"
+    learn = json.loads((res / "learning.json").read_text())
+    adapt = json.loads((res / "adapt.json").read_text())["scenarios"]
+    scen = ("drain", "loss", "loss2", "join", "demand", "discharge")
+    sizes = {n: json.loads((res / "mixed_sizes" / "guided-s2" / f"{n}.json").read_text())
+             for n in ("n40", "n80", "m10")}  # fmt: skip
+
+    def over(method: str) -> str:
+        return " / ".join(
+            f"{d[method]['demand_satisfied'] / d['expert']['demand_satisfied']:.2f}"
+            for d in sizes.values()
+        )
+
+    def suite(method: str) -> str:
+        return " / ".join(f"{adapt[k][method]['recover_rate']:.2f}" for k in scen)
+
+    lgtc = _row("the paper's LGTC-IPPO")
+    assert lgtc[1:] == [
+        f"{learn['guided_over_expert']:.3f}", suite("lgtc-ippo-guided-s2"), over("lgtc-ippo"),
+        f"{learn['guided_collisions_per_episode']:.1f}", f"{learn['guided_train_cpu_minutes']:.1f}",
+    ]  # fmt: skip
+    expert = _row("centralized expert")
+    assert expert[1] == f"1 ({learn['expert_demand_satisfied']:.3f})"
+    assert {adapt[k]["expert"]["recover_rate"] for k in scen} == {1.0}
+    assert expert[4] == f"{learn['expert_collisions_per_episode']:.0f}"
+    heur = _row("greedy heuristic")
+    assert heur[1:5] == [
+        f"{learn['heuristic_over_expert']:.3f}", suite("heuristic"), over("heuristic"),
+        f"{learn['heuristic_collisions_per_episode']:.0f}",
+    ]  # fmt: skip
+
+
 def _snippet(marker: str) -> str:
     blocks = re.findall(r"```python\n(.*?)```", README, flags=re.S)
     return next(b for b in blocks if marker in b)
