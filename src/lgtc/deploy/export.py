@@ -34,7 +34,7 @@ import torch
 
 from lgtc.checkpoint import atomic_write_text
 from lgtc.configio import to_dict
-from lgtc.deploy.graphs import AgentMessage, AgentStep, TeamTick, message_dim
+from lgtc.deploy.graphs import AgentMessage, AgentStep, TeamTick, broadcast_inputs, message_dim
 from lgtc.env import EnvConfig, Obs
 from lgtc.models import LGTCNet
 from lgtc.models.graph import mask_support
@@ -50,7 +50,8 @@ PROTOCOL = (
     "receive the messages m_j of this tick and round from the neighbours j (|p_j - p_i| <= C, "
     "both active), nbr_weight_j = 1 / (number of neighbours) (the row of S = D^-1 A); "
     "(action_i, x_i) = agent_step(pos_i, supply_i, consumer_pos, consumer_demand, "
-    "consumer_radius, kind_mode, nbr_msg, nbr_weight, x_i). The action of the last round is "
+    "consumer_radius, kind_mode, nbr_msg, nbr_weight, x_i, the consumers' broadcasts of "
+    "manifest['broadcasts'] if any: their latest beacon). The action of the last round is "
     "the velocity command (|u| <= v_max). A disabled agent sends nothing and outputs 0."
 )
 
@@ -58,8 +59,9 @@ PROTOCOL = (
 # ----- the protocol over a team ---------------------------------------------------------------
 #: ``message(pos [n], supply [K], kind_mode [K], state [F] | None) -> [D]`` (numpy).
 MessageFn = Callable[..., np.ndarray]
-#: ``step(pos, supply, cpos, cdem, crad, kind_mode, nbr_msg [J, D], nbr_w [J], state | None)
-#: -> (action [n], new_state [F] | None)`` (numpy).
+#: ``step(pos, supply, cpos, cdem, crad, kind_mode, nbr_msg [J, D], nbr_w [J], state | None,
+#: bc=None) -> (action [n], new_state [F] | None)`` (numpy; ``bc``: the consumers' broadcasts
+#: ``{name: array}`` that the network reads, ``lgtc.deploy.graphs.broadcast_inputs``).
 StepFn = Callable[..., tuple[np.ndarray, np.ndarray | None]]
 
 
@@ -81,6 +83,7 @@ def assembled_tick(
     cpos, cdem = o.consumer_pos.numpy().astype(**f32), o.consumer_demand.numpy().astype(**f32)
     crad, mode = o.consumer_radius.numpy().astype(**f32), o.kind_mode.numpy().astype(np.int64)
     active = o.active.numpy().astype(bool)
+    bc = obs_broadcasts(o)
     S = mask_support(o.S.unsqueeze(0), o.active.unsqueeze(0))[0].numpy().astype(**f32)
     N, n = pos.shape
     F = state.shape[-1]
@@ -93,7 +96,7 @@ def assembled_tick(
             nb = [j for j in range(N) if S[i, j] > 0]
             D = len(msgs[i])
             nm = np.stack([msgs[j] for j in nb]) if nb else np.zeros((0, D), np.float32)
-            a, xn = step(pos[i], sup[i], cpos, cdem, crad, mode, nm, S[i, nb], x[i] if F else None)
+            a, xn = step(pos[i], sup[i], cpos, cdem, crad, mode, nm, S[i, nb], x[i] if F else None, bc=bc)  # fmt: skip
             act[i] = a
             if F:
                 x_new[i] = xn
@@ -101,10 +104,27 @@ def assembled_tick(
     return act, x
 
 
+#: The optional ``Obs`` fields that the step and team graphs may take (the consumers'
+#: broadcasts; ``lgtc.deploy.graphs.BROADCASTS``).
+BROADCAST_FIELDS = ("consumer_demand0", "consumer_supply", "consumer_present")
+
+
+def obs_broadcasts(o: Obs) -> dict[str, np.ndarray]:
+    """The consumers' broadcasts an observation carries, ``{name: float32 array}`` (shapes as
+    in ``o``: ``[M, K]``, ``[M]`` of one environment, ``[B, ...]`` of a batch)."""
+    out = {}
+    for f in BROADCAST_FIELDS:
+        v = getattr(o, f)
+        if v is not None:
+            out[f] = v.numpy().astype(np.float32)
+    return out
+
+
 # ----- torch and onnxruntime back ends of the protocol -----------------------------------------
 def torch_agent_fns(net: LGTCNet, squash: bool = False) -> tuple[MessageFn, StepFn]:
     """The protocol's two calls evaluated by the torch modules (no ONNX)."""
     msg_mod, step_mod = AgentMessage(net).eval(), AgentStep(net, squash).eval()
+    names = broadcast_inputs(net)
 
     def t(a):
         return None if a is None else torch.from_numpy(np.asarray(a))
@@ -115,9 +135,10 @@ def torch_agent_fns(net: LGTCNet, squash: bool = False) -> tuple[MessageFn, Step
         return msg_mod(*args).numpy()
 
     @torch.no_grad()
-    def step(pos, sup, cpos, cdem, crad, mode, nm, nw, x):
+    def step(pos, sup, cpos, cdem, crad, mode, nm, nw, x, bc=None):
         args = [t(v) for v in (pos, sup, cpos, cdem, crad, mode, nm, nw)]
-        out = step_mod(*args, *([] if x is None else [t(x)]))
+        extra = [t(np.asarray(bc[k], np.float32)) for k in names]
+        out = step_mod(*args, *([] if x is None else [t(x)]), *extra)
         if isinstance(out, tuple):
             return out[0].numpy(), out[1].numpy()
         return out.numpy(), None
@@ -156,7 +177,9 @@ class OnnxAgent:
             feed["state"] = _f32(x)
         return self._msg.run(None, {k: v for k, v in feed.items() if k in self._msg_in})[0]
 
-    def step(self, pos, sup, cpos, cdem, crad, mode, nm, nw, x=None):
+    def step(self, pos, sup, cpos, cdem, crad, mode, nm, nw, x=None, bc=None):
+        """The step graph; ``bc``: the consumers' broadcasts ``{name: array}`` that the
+        network reads (``manifest['broadcasts']``; a missing one is an error)."""
         feed = {
             "pos": _f32(pos), "supply": _f32(sup), "consumer_pos": _f32(cpos),
             "consumer_demand": _f32(cdem), "consumer_radius": _f32(crad),
@@ -164,6 +187,10 @@ class OnnxAgent:
         }  # fmt: skip
         if self.has_state:
             feed["state"] = _f32(x)
+        for k in self.manifest.get("broadcasts", []):
+            if bc is None or k not in bc:
+                raise ValueError(f"the step graph needs the consumers' broadcast {k!r} (bc)")
+            feed[k] = _f32(bc[k])
         out = self._step.run(None, {k: v for k, v in feed.items() if k in self._step_in})
         return out[0], (out[1] if self.has_state else None)
 
@@ -188,6 +215,7 @@ class OnnxTeam:
         }  # fmt: skip
         if self.has_state:
             feed["state"] = _f32(state)
+        feed.update(obs_broadcasts(obs))
         return {k: v for k, v in feed.items() if k in self._in}
 
     def run(self, feed: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray | None]:
@@ -253,6 +281,15 @@ def _example(net: LGTCNet, env_cfg: EnvConfig, squash: bool):
         msg_args += (x1,)
         step_args += (x1,)
         team_args += (torch.zeros(1, env_cfg.n_agents, F),)
+    for name in broadcast_inputs(net):
+        v = getattr(obs, name)
+        if v is None:
+            raise ValueError(
+                f"the network reads {name} but the task does not observe it: set "
+                "EnvConfig.observe_coverage / observe_presence as the network was trained"
+            )
+        step_args += (v[0],)
+        team_args += (v,)
     return msg_args, step_args, team_args
 
 
@@ -277,9 +314,10 @@ class ExportResult:
     manifest: dict
 
 
-#: ``ModelConfig`` switches whose inputs the deploy protocol does not carry (the consumers'
-#: coverage and presence broadcasts, the neighbours' supplies, a second message round).
-_OFF_PROTOCOL = ("coverage_features", "presence_features", "rank_features", "claim_features")
+#: ``ModelConfig`` switches whose inputs the deploy protocol does not carry (the neighbours'
+#: supplies, a second message round). The consumers' coverage and presence broadcasts are
+#: carried (the consumer beacon, docs/deploy.md §2).
+_OFF_PROTOCOL = ("rank_features", "claim_features")
 
 
 def _check_exportable(net: LGTCNet, env_cfg: EnvConfig) -> None:
@@ -296,8 +334,9 @@ def _check_exportable(net: LGTCNet, env_cfg: EnvConfig) -> None:
         raise ValueError(
             f"the network reads what the deploy protocol does not carry ({', '.join(extra)}): "
             "its step takes the agent's position, supply and state, the consumers' position, "
-            "outstanding demand and radius, and one message round of the neighbours' "
-            "positions (and states); export a network with these switches False"
+            "outstanding demand, radius and beacon (coverage, presence), and one message round "
+            "of the neighbours' positions (and states); export a network with these switches "
+            "False"
         )
     k = net.cfg.consumer_topk
     if k is not None and env_cfg.n_consumers < k:
@@ -335,11 +374,12 @@ def export_policy(
     c = net.cfg
     n, K, G, F, D = c.dim, c.n_kinds, c.feat_dim, c.state_features, message_dim(net)
     st = ["state"] if F else []
+    bcs = list(broadcast_inputs(net))
     msg_in = ["pos", "supply", "kind_mode", *st]
     step_in = ["pos", "supply", "consumer_pos", "consumer_demand", "consumer_radius",
-               "kind_mode", "nbr_msg", "nbr_weight", *st]  # fmt: skip
+               "kind_mode", "nbr_msg", "nbr_weight", *st, *bcs]  # fmt: skip
     team_in = ["agent_pos", "agent_supply", "consumer_pos", "consumer_demand",
-               "consumer_radius", "kind_mode", "S", "active", *st]  # fmt: skip
+               "consumer_radius", "kind_mode", "S", "active", *st, *bcs]  # fmt: skip
     step_out = ["action", *(["new_state"] if F else [])]
     dyn_step = {"consumer_pos": {0: "M"}, "consumer_demand": {0: "M"},
                 "consumer_radius": {0: "M"}, "nbr_msg": {0: "J"}, "nbr_weight": {0: "J"}}  # fmt: skip
@@ -349,6 +389,9 @@ def export_policy(
                 "active": {0: "B", 1: "N"}, "action": {0: "B", 1: "N"}}  # fmt: skip
     if F:
         dyn_team.update(state={0: "B", 1: "N"}, new_state={0: "B", 1: "N"})
+    for b in bcs:
+        dyn_step[b] = {0: "M"}
+        dyn_team[b] = {0: "B", 1: "M"}
     msg_args, step_args, team_args = _example(net, env_cfg, squash)
     was_training = net.training
     net.eval()
@@ -371,6 +414,7 @@ def export_policy(
         "message_dim": D,
         "message_layout": {"pos": [0, n], "psi": [n, n + G], "state": [n + G, D]},
         "state_dim": F,
+        "broadcasts": bcs,
         "unfolds": c.unfolds if c.has_state else 1,
         "variant": c.variant,
         "encoder": c.encoder,

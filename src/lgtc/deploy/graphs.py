@@ -42,6 +42,32 @@ from lgtc.models.nets import Encoded, LGTCNet
 from lgtc.models.relative import nearest_consumers
 
 
+#: The consumers' broadcasts a network may read, by ``ModelConfig`` switch (the
+#: ``EnvConfig.observe_coverage`` / ``observe_presence`` fields of ``Obs``): each is an extra
+#: input of the step and team graphs, in this order, after the state.
+BROADCASTS = {
+    "coverage_features": ("consumer_demand0", "consumer_supply"),  # [M, K] each
+    "presence_features": ("consumer_present",),  # [M]
+}
+
+
+def broadcast_inputs(net: LGTCNet) -> tuple[str, ...]:
+    """The names of the consumers' broadcasts that ``net`` reads (``BROADCASTS``), in the
+    graphs' input order: ``consumer_demand0 [M, K]``, ``consumer_supply [M, K]`` (coverage),
+    ``consumer_present [M]`` (presence)."""
+    return tuple(f for sw, fs in BROADCASTS.items() if getattr(net.cfg, sw) for f in fs)
+
+
+def _split(net: LGTCNet, rest: tuple) -> tuple:
+    """``(state or None, {broadcast name: tensor})`` of a graph's trailing inputs."""
+    F = net.cfg.state_features
+    state, rest = (rest[0], rest[1:]) if F else (None, rest)
+    names = broadcast_inputs(net)
+    if len(rest) != len(names):
+        raise ValueError(f"expected the inputs {names} after the state, got {len(rest)} tensors")
+    return state, dict(zip(names, rest))
+
+
 def message_dim(net: LGTCNet) -> int:
     """``D = n + G + F``: the floats of one message ``[p, Psi, x]``."""
     c = net.cfg
@@ -81,8 +107,11 @@ class AgentStep(nn.Module):
     """Phase 2 of a tick (one unfold, see the module docstring).
 
     ``forward(pos [n], supply [K], consumer_pos [M, n], consumer_demand [M, K],
-    consumer_radius [M], kind_mode [K] int64, nbr_msg [J, D], nbr_weight [J][, state [F]])
-    -> (action [n][, new_state [F]])``. ``nbr_weight`` are the agent's row of ``S``
+    consumer_radius [M], kind_mode [K] int64, nbr_msg [J, D], nbr_weight [J][, state [F]]
+    [, consumer_demand0 [M, K], consumer_supply [M, K]][, consumer_present [M]]) -> (action
+    [n][, new_state [F]])`` (the broadcasts that the network reads, ``broadcast_inputs``:
+    ``consumer_supply`` and ``consumer_present`` count the active agents at each consumer, the
+    agent itself included, as the env's ``Obs``). ``nbr_weight`` are the agent's row of ``S``
     (``1 / deg_i`` for a neighbour); rows with weight 0 are ignored. ``squash``: the SAC
     actors' ``v_max tanh`` squash before the radial clip.
     """
@@ -95,9 +124,10 @@ class AgentStep(nn.Module):
 
     def forward(
         self, pos, supply, consumer_pos, consumer_demand, consumer_radius, kind_mode,
-        nbr_msg, nbr_weight, state=None,
+        nbr_msg, nbr_weight, *rest,
     ):  # fmt: skip
         net, cfg = self.net, self.net.cfg
+        state, bc = _split(net, rest)
         n, G = cfg.dim, cfg.feat_dim
         mode = kind_mode.to(pos.dtype)
         # the local team: [self, neutral message, neighbours]; only row 0 of S_loc is non-zero
@@ -121,7 +151,15 @@ class AgentStep(nn.Module):
             k = cfg.consumer_topk  # the agent's consumer view (None: every consumer)
             view = None if k is None else nearest_consumers(p1, cpos, k)  # [1, 1, k]
             so = supply.view(1, 1, -1)
-            pair, rel, cues = net.pair_enc(p1, so, cpos, crad, cdem, mode, None, view)
+            one = act[..., 0] > 0  # [1, 1]: the agent itself, active
+            cov = None
+            if "consumer_demand0" in bc:
+                cov = (bc["consumer_demand0"].unsqueeze(0), bc["consumer_supply"].unsqueeze(0), one)  # fmt: skip
+            pres = None
+            if "consumer_present" in bc:
+                pres = (bc["consumer_present"].unsqueeze(0), one)
+            pair, rel, cues = net.pair_enc(p1, so, cpos, crad, cdem, mode, cov, view,
+                                           presence=pres)  # fmt: skip
             bias = None if net.prior is None else net.prior(cues).squeeze(-1)
             nbr = None if net.nbr_enc is None else net.nbr_enc(pos_loc, S_loc)[:, :1]
             enc = enc._replace(pair=pair, rel=rel, bias=bias, nbr=nbr, view=view)
@@ -149,7 +187,8 @@ class TeamTick(nn.Module):
 
     ``forward(agent_pos [B, N, n], agent_supply [B, N, K], consumer_pos [B, M, n],
     consumer_demand [B, M, K], consumer_radius [B, M], kind_mode [K] int64, S [B, N, N],
-    active [B, N] bool[, state [B, N, F]]) -> (action [B, N, n][, new_state [B, N, F]])``.
+    active [B, N] bool[, state [B, N, F]][, the broadcasts ``broadcast_inputs``, ``[B, M,
+    ...]``]) -> (action [B, N, n][, new_state [B, N, F]])``.
     """
 
     def __init__(self, net: LGTCNet, squash: bool = False) -> None:
@@ -160,10 +199,11 @@ class TeamTick(nn.Module):
 
     def forward(
         self, agent_pos, agent_supply, consumer_pos, consumer_demand, consumer_radius,
-        kind_mode, S, active, state=None,
+        kind_mode, S, active, *rest,
     ):  # fmt: skip
+        state, bc = _split(self.net, rest)
         obs = Obs(agent_pos, agent_supply, consumer_pos, consumer_demand, consumer_radius,
-                  kind_mode, S, active)  # fmt: skip
+                  kind_mode, S, active, **bc)  # fmt: skip
         if state is None:
             state = agent_pos[..., :0]  # [B, N, 0]: the 'ippo' variant carries no state
         out, x_next, _ = self.net(obs, state)

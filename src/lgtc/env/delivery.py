@@ -20,7 +20,7 @@ def at_consumer(dist: torch.Tensor, radius: torch.Tensor, active: torch.Tensor) 
     inside = dist <= (radius if radius.dim() == dist.dim() else radius.unsqueeze(1))
     masked = dist.masked_fill(~inside, float("inf"))
     nearest = masked.argmin(dim=-1, keepdim=True)  # [B, N, 1]
-    onehot = torch.zeros_like(inside).scatter_(-1, nearest, True)
+    onehot = nearest == torch.arange(dist.shape[-1], device=dist.device)  # ONNX-traceable
     return onehot & inside & active.unsqueeze(-1)
 
 
