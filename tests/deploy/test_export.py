@@ -4,6 +4,7 @@ protocol assembled over a team equals the batched torch team tick (docs/deploy.m
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -32,7 +33,20 @@ CONFIGS = {
     "lgtc-relative-U3": ModelConfig(unfolds=3),
     "lgtc-relative-top2": ModelConfig(consumer_topk=2),  # each agent sees 2 of the 3
     "ippo-relative-top2": ModelConfig(variant="ippo", consumer_topk=2, gate="soft"),
+    # the recommended recipe's features: the consumers' coverage and presence broadcasts
+    "ippo-presence": ModelConfig(variant="ippo", coverage_features=True, presence_features=True),
+    "lgtc-presence": ModelConfig(coverage_features=True, presence_features=True),
+    "lgtc-presence-top2": ModelConfig(presence_features=True, consumer_topk=2),
 }
+#: The task with the consumers' broadcasts observed (the networks that read them).
+ENV_BC = EnvConfig(n_agents=5, n_consumers=3, max_steps=16, observe_coverage=True,
+                   observe_presence=True, event_kinds=("loss", "join"), event_prob=1.0,
+                   event_window=(0.1, 0.3))  # fmt: skip
+
+
+def env_of(name: str) -> EnvConfig:
+    """The task an exported network of ``CONFIGS`` is run on."""
+    return ENV_BC if "presence" in name else ENV
 
 
 def random_net(cfg: ModelConfig, seed: int = 0) -> LGTCNet:
@@ -52,7 +66,7 @@ def exported(tmp_path_factory):
     for name, cfg in CONFIGS.items():
         net = random_net(cfg)
         d = tmp_path_factory.mktemp(name)
-        export_policy(net, ENV, d)
+        export_policy(net, env_of(name), d)
         out[name] = (net, d)
     return out
 
@@ -66,8 +80,10 @@ def _team_torch(net: LGTCNet, obs: Obs, x: torch.Tensor):
 @pytest.mark.parametrize("name", list(CONFIGS))
 def test_recorded_episodes_match_through_both_graphs(exported, name):
     net, d = exported[name]
-    p = parity(d, net, ENV, episodes=2, seed=3, steps=12)
-    assert p["agent_ticks"] == 2 * 12 * ENV.n_agents
+    env = env_of(name)
+    p = parity(d, net, env, episodes=2, seed=3, steps=12)
+    if env.event_prob == 0:
+        assert p["agent_ticks"] == 2 * 12 * env.n_agents
     assert p["max_abs_diff_agent"] <= 1e-5, p
     assert p["max_abs_diff_team"] <= 1e-5, p
 
@@ -100,6 +116,37 @@ def test_disabled_and_isolated_agents(exported, name):
         np.testing.assert_allclose(xn, x_ref[0].numpy(), atol=1e-5)
         assert np.all(a[2] == 0) and np.all(xn[2] == 0)
         assert np.abs(a[0]).sum() > 0 and np.abs(a[4]).sum() > 0
+
+
+@pytest.mark.parametrize("name", ["ippo-presence", "lgtc-presence", "lgtc-presence-top2"])
+def test_presence_and_coverage_are_read_as_in_the_team_tick(exported, name):
+    """Agents at consumers (two at one, one at another, one disabled there): the per-agent
+    graphs with the consumers' broadcasts (coverage, presence count) give the team tick's
+    actions, and the broadcast matters (another presence count, another action)."""
+    net, d = exported[name]
+    env = ResourceEnv(replace(ENV_BC, event_prob=0.0), batch_size=1, seed=4)
+    cp = env.consumer_pos[0]
+    pos = torch.stack([cp[0], cp[0] + 0.02, cp[1], cp[1] - 0.01, torch.tensor([0.9, -0.9])])
+    env.pos[0] = pos.to(env.pos.dtype)
+    env.disable(3)
+    obs = env.observe()
+    assert obs.consumer_present[0].tolist()[:2] == [2.0, 1.0]
+    F = net.cfg.state_features
+    x = 0.3 * torch.randn(1, ENV_BC.n_agents, F) * obs.active.unsqueeze(-1)
+    a_ref, _ = _team_torch(net, obs, x)
+    agent = OnnxAgent(d)
+    assert agent.manifest["broadcasts"] == [
+        b for b in ("consumer_demand0", "consumer_supply", "consumer_present")
+        if (b == "consumer_present") or net.cfg.coverage_features
+    ]  # fmt: skip
+    for msg, step in (torch_agent_fns(net), (agent.message, agent.step)):
+        a, _ = assembled_tick(msg, step, obs, x[0].numpy(), agent.manifest["unfolds"])
+        np.testing.assert_allclose(a, a_ref[0].numpy(), atol=1e-5)
+    a_team, _ = OnnxTeam(d).tick(obs, x.numpy())
+    np.testing.assert_allclose(a_team, a_ref.numpy(), atol=1e-5)
+    other = replace(obs, consumer_present=obs.consumer_present + 3.0)
+    a_other, _ = _team_torch(net, other, x)
+    assert (a_other - a_ref).abs().max() > 1e-4
 
 
 def test_step_ignores_message_order_and_zero_weight_messages(exported):
@@ -164,7 +211,7 @@ def test_bad_export_input_is_refused(tmp_path):
         export_policy(LGTCNet(ModelConfig(n_kinds=2)), EnvConfig(), tmp_path)
     with pytest.raises(FileNotFoundError, match=r"manifest\.json"):
         load_manifest(tmp_path)
-    for switch in ("presence_features", "claim_features"):  # inputs the protocol lacks
+    for switch in ("rank_features", "claim_features"):  # inputs the protocol lacks
         with pytest.raises(ValueError, match=switch):
             export_policy(LGTCNet(ModelConfig(**{switch: True})), EnvConfig(), tmp_path)
 

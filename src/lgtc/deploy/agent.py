@@ -16,6 +16,9 @@ the position in its message is within ``C`` (the radio range); message loss and 
 emulated at the receiver (``loss``: each message is dropped with that probability, seeded per
 agent; ``latency_ms``: a message becomes available that long after it arrives).
 
+The process imports no torch (onnxruntime, NumPy, Zenoh: the ``robot`` extra); the filter is
+``lgtc.deploy.local_cbf``, the NumPy port of ``lgtc.control.cbf`` for one agent.
+
 Every tick is logged as one JSON line in ``log_path`` (ages of the messages used, how many
 were missing, compute time, when the set-point left relative to the tick's start, the
 set-point, the process's CPU time since the previous record: Zenoh threads included).
@@ -210,24 +213,21 @@ def _neighbours(latest: dict, episode: int, tick: int, rnd: int, pos: np.ndarray
 
 def run_agent(spec: AgentSpec, me: int) -> int:
     """The agent loop (see the module docstring); returns the exit code."""
-    import torch
     import zenoh
 
-    from lgtc.deploy.export import OnnxAgent
+    from lgtc.deploy.onnx_agent import OnnxAgent
     from lgtc.deploy.robot import SimRobot
     from lgtc.deploy.transport import key, zenoh_config
-    from lgtc.threads import set_threads
 
-    set_threads(1)
     agent = OnnxAgent(spec.export_dir, threads=1)
     man = agent.manifest
     n, K, F = man["dim"], man["n_kinds"], man["state_dim"]
     mode = np.asarray(man["kind_modes"], np.int64)
     cbf = None
     if spec.cbf is not None:
-        from lgtc.control.cbf import CBFConfig, CBFFilter
+        from lgtc.deploy.local_cbf import LocalCBF
 
-        cbf = CBFFilter(CBFConfig(**spec.cbf))
+        cbf = LocalCBF.from_fields(spec.cbf)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     log_path = Path(spec.log_dir) / f"agent_{me}.jsonl"
@@ -237,12 +237,13 @@ def run_agent(spec: AgentSpec, me: int) -> int:
     robot = SimRobot(session, spec.run, me, n, K)
     subs = [
         session.declare_subscriber(key(spec.run, "msg", "*"), inbox.on_sample),  # type: ignore[arg-type]
+        session.declare_subscriber(key(spec.run, "beacon"), inbox.on_sample),  # type: ignore[arg-type]
         session.declare_subscriber(key(spec.run, "stop"), lambda _s: (stop.set(), robot.wake())),
     ]
     prio = zenoh.Priority.REAL_TIME
     pub = session.declare_publisher(key(spec.run, "msg", me), express=True, priority=prio)
     ready = session.declare_publisher(key(spec.run, "ready", me), express=True)
-    _warm_up(agent, cbf, n, K, F, mode, torch)
+    _warm_up(agent, cbf, n, K, F, mode)
     ctx = _Ctx(spec, me, agent, mode, cbf, inbox, robot, pub, stop)
     st = _State(np.zeros(F, np.float32))
     code = 0
@@ -269,6 +270,7 @@ def run_agent(spec: AgentSpec, me: int) -> int:
                 t_obs = time.time()
                 if tk.episode != st.episode:  # a new episode: x(0) = 0, forget the old messages
                     st.episode, st.heard, st.where, st.first = tk.episode, {}, {}, tk.tick
+                    st.beacon = None
                     st.x = np.zeros(F, np.float32)
                     inbox.reset()
                 if not tk.active:  # landed: sends nothing, commands nothing; alive: may rejoin
@@ -304,6 +306,8 @@ class _State:
     """sender -> the position in its newest message."""
     first: int = 0
     """The episode's first tick as seen by this agent."""
+    beacon: object = None
+    """The newest consumer beacon of the episode (``MsgSample`` of sender ``BEACON``)."""
 
 
 class _Ctx:
@@ -315,16 +319,17 @@ class _Ctx:
         m = agent.manifest
         self.n, self.F, self.U = m["dim"], m["state_dim"], m["unfolds"]
         self.vmax = float(m["v_max"])
+        self.K = m["n_kinds"]
+        self.bcs = list(m.get("broadcasts", []))
+        """The consumers' broadcasts the step graph reads (the beacon's fields)."""
         self.others = set(range(spec.n_agents)) - {me}
 
 
 def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
     """One active tick (module docstring): the ``U`` rounds of messages and steps, the CBF
     filter, the set-point; returns the tick's log record."""
-    import torch
-
-    from lgtc.control.cbf import stopping_point
-    from lgtc.deploy.transport import pack_msg
+    from lgtc.deploy.local_cbf import filter_command
+    from lgtc.deploy.transport import BEACON, pack_msg
 
     n, F, U = ctx.n, ctx.F, ctx.U
     pos, sup = ctx.robot.read_pose(), ctx.robot.read_supply()
@@ -343,8 +348,14 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
         expected = _expected(
             ctx.others, st.heard, st.where, st.first, tk.tick, pos, ctx.spec, ctx.vmax
         )
+        if ctx.bcs and rnd == 0:  # the consumers' beacon of this tick
+            expected.add(BEACON)
         deadline = tk.t_start + ctx.spec.exchange_ms / 1e3 * (rnd + 1) / U
         latest, fresh = ctx.inbox.gather(st.episode, tk.tick, rnd, expected, deadline, ctx.stop)
+        b = latest.pop(BEACON, None)
+        fresh.discard(BEACON)
+        if b is not None and b.episode == st.episode:
+            st.beacon = b
         for s, mm in latest.items():
             if mm.episode == st.episode and mm.tick >= st.heard.get(s, -1):
                 st.heard[s], st.where[s] = mm.tick, mm.data[:n].astype(np.float64)
@@ -355,8 +366,9 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
         D = len(m)
         nm = np.stack([u.data for u in used]) if used else np.zeros((0, D), np.float32)
         nw = np.full(len(used), 1.0 / max(1, len(used)), np.float32)
+        bc = _broadcasts(ctx, st, tk, pos, sup, nm[:, :n]) if ctx.bcs else None
         act, xn = ctx.agent.step(pos, sup, tk.consumer_pos, tk.consumer_demand,
-                                 tk.consumer_radius, ctx.mode, nm, nw, st.x if F else None)  # fmt: skip
+                                 tk.consumer_radius, ctx.mode, nm, nw, st.x if F else None, bc)  # fmt: skip
         if F:
             st.x = xn
         nbr_pos = nm[:, :n].astype(np.float64)
@@ -365,10 +377,10 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
     u = act.astype(np.float64)
     if ctx.cbf is not None and ctx.spec.lag_tau > 0:  # the stopping points
         nv = np.stack([w.vel for w in used]) if used else np.zeros((0, n))
-        z, nz = stopping_point(pos, vel, ctx.spec.lag_tau), stopping_point(nbr_pos, nv, ctx.spec.lag_tau)  # fmt: skip
-        u = _filtered(ctx.cbf, z, u, nz, torch)
+        tau = ctx.spec.lag_tau  # z = p + tau v (lgtc.control.cbf.stopping_point)
+        u = filter_command(ctx.cbf, pos + tau * vel, u, nbr_pos + tau * nv)
     elif ctx.cbf is not None:
-        u = _filtered(ctx.cbf, pos, u, nbr_pos, torch)
+        u = filter_command(ctx.cbf, pos, u, nbr_pos)
     compute += time.perf_counter() - c0
     ctx.robot.send_velocity(u)
     t_cmd = time.time()
@@ -380,66 +392,65 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
         "nbr_ids": [w.sender for w in used],
         "ages": ages, "missing": len(missing_ids), "missing_ids": missing_ids, "lost": ctx.inbox.lost - lost0,
         "cbf_dev": round(float(np.abs(u - act).max()), 6),
+        "beacon_age": _beacon_age(ctx, st, tk),
         "u": np.round(u, 6).tolist(),
         "cpu_ms": round(1e3 * (time.process_time() - cpu0), 3),
     }  # fmt: skip
     return rec
 
 
-def _warm_up(agent, cbf, n: int, K: int, F: int, mode: np.ndarray, torch) -> None:
+def _beacon_age(ctx: _Ctx, st: _State, tk) -> int | None:
+    """The age in ticks of the beacon used (None: no beacon read, or none of this episode)."""
+    if not ctx.bcs or st.beacon is None:
+        return None
+    return tk.tick - st.beacon.tick
+
+
+def _broadcasts(ctx: _Ctx, st: _State, tk, pos, sup, nbr_pos) -> dict[str, np.ndarray]:
+    """The consumers' broadcasts for the step graph [choice]: the newest beacon of the
+    episode, whatever its age (the consumers move not; their counts change slowly); before
+    the first one, the agent's own estimate: the presence counted over itself and the
+    neighbours whose messages it used (positions, the env's ``at_consumer`` rule), its own
+    persistent supply as the supply present, the outstanding demand as the initial one."""
+    from lgtc.deploy.transport import beacon_fields
+
+    M = len(tk.consumer_radius)
+    if st.beacon is not None:
+        return beacon_fields(st.beacon.data, M, ctx.K)
+    team = np.concatenate([pos[None], np.asarray(nbr_pos, np.float64)])  # [1 + J, n]
+    at = at_consumer_np(team, tk.consumer_pos, tk.consumer_radius)  # [1 + J, M] bool
+    supply = np.zeros((M, ctx.K), np.float32)
+    supply[at[0]] = (np.asarray(sup) * (ctx.mode == 1)).astype(np.float32)
+    return {
+        "consumer_demand0": np.asarray(tk.consumer_demand, np.float32),
+        "consumer_supply": supply,
+        "consumer_present": at.sum(0).astype(np.float32),
+    }
+
+
+def at_consumer_np(pos: np.ndarray, cpos: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """``lgtc.env.delivery.at_consumer`` in NumPy for ``pos [P, n]``: ``[P, M]`` bool, the
+    consumer each is at (inside ``R_m``; where areas overlap, the nearest)."""
+    d = np.linalg.norm(np.asarray(pos)[:, None] - np.asarray(cpos)[None], axis=-1)  # [P, M]
+    inside = d <= np.asarray(radius)[None]
+    nearest = np.where(inside, d, np.inf).argmin(-1)  # [P]
+    return (np.arange(d.shape[1])[None] == nearest[:, None]) & inside
+
+
+def _warm_up(agent, cbf, n: int, K: int, F: int, mode: np.ndarray) -> None:
     """First calls of the graphs and the filter (allocations, kernel choice) before the run."""
     z = np.zeros(n, np.float32)
     for J in (0, 1, 3):
         m = agent.message(z, np.ones(K), mode, np.zeros(F) if F else None)
         nm = np.tile(m, (J, 1))
+        bc = {"consumer_demand0": np.ones((2, K)), "consumer_supply": np.zeros((2, K)),
+              "consumer_present": np.zeros(2)}  # fmt: skip
         agent.step(z, np.ones(K), np.ones((2, n)), np.ones((2, K)), np.full(2, 0.1), mode, nm,
-                   np.full(J, 1.0 / max(J, 1)), np.zeros(F) if F else None)  # fmt: skip
+                   np.full(J, 1.0 / max(J, 1)), np.zeros(F) if F else None, bc)  # fmt: skip
         if cbf is not None:
-            _filtered(cbf, z.astype(np.float64), np.ones(n) * 0.5, 0.05 * np.ones((J, n)), torch)
+            from lgtc.deploy.local_cbf import filter_command
 
-
-def _filtered(cbf, pos: np.ndarray, u: np.ndarray, nbr_pos: np.ndarray, torch) -> np.ndarray:
-    """The local CBF filter (``lgtc.control.cbf``) on the agent's own row: its own position
-    and command and its neighbours' positions.
-
-    The constraint rows are the filter's (``CBFFilter.solve``): a neighbour closer than the
-    pruning radius gives ``2 (p_i - p_j)^T u >= -(gamma / 2) (|p_i - p_j|^2 - d_s^2)``, a wall
-    closer than ``v_max dt`` gives ``u_k >= (-arena - p_k) / dt`` or ``-u_k >= (p_k - arena) /
-    dt``; walls first, then neighbours by distance. They go to the filter's exact projection
-    (``cbf.project``), then its final radial clip. With no row (the usual case away from
-    walls and neighbours) the result is ``u`` itself, radially clipped, computed here. This is
-    the batched filter's per-agent computation without building the team's ``[N, N]``
-    problem (tested against ``CBFFilter.filter``)."""
-    from lgtc.control.cbf import project
-
-    c = cbf.cfg
-    n = len(pos)
-    rows_a, rows_b = [], []
-    if c.arena is not None:
-        lo, hi = (-c.arena - pos) / c.dt, (c.arena - pos) / c.dt
-        eye = np.eye(n)
-        for k in range(n):
-            if lo[k] > -c.v_max:
-                rows_a.append(eye[k])
-                rows_b.append(lo[k])
-        for k in range(n):
-            if hi[k] < c.v_max:
-                rows_a.append(-eye[k])
-                rows_b.append(-hi[k])
-    if len(nbr_pos):
-        delta = pos[None] - nbr_pos  # [J, n]
-        d2 = (delta * delta).sum(-1)
-        for j in np.argsort(d2, kind="stable"):
-            if d2[j] < c.pruning_radius**2:
-                rows_a.append(2.0 * delta[j])
-                rows_b.append(-(c.gamma / 2.0) * (d2[j] - c.safe_distance**2))
-    if rows_a:
-        a = torch.from_numpy(np.asarray(rows_a, dtype=np.float64)).unsqueeze(0)
-        b = torch.from_numpy(np.asarray(rows_b, dtype=np.float64)).unsqueeze(0)
-        ur = torch.from_numpy(np.asarray(u, dtype=np.float64)).unsqueeze(0)
-        u = project(ur, a, b, c.v_max, c.tol)[0][0].numpy()
-    speed = float(np.sqrt((u * u).sum()))
-    return u * (c.v_max / max(speed, c.v_max))
+            filter_command(cbf, z.astype(np.float64), np.ones(n) * 0.5, 0.05 * np.ones((J, n)))
 
 
 def _die_with_parent() -> None:
@@ -452,15 +463,14 @@ def _die_with_parent() -> None:
 
 
 def _preload() -> None:
-    """Import what ``run_agent`` imports. ``import torch`` alone is seconds of CPU time; a spare
-    process does it before the run, so that its start at a ``rejoin`` fault does not take that
-    time from the running agents, which share the CPU here (robots have a computer each)."""
+    """Import what ``run_agent`` imports (onnxruntime, Zenoh, NumPy: no torch); a spare process
+    does it before the run, so that its start at a ``rejoin`` fault does not take that time
+    from the running agents, which share the CPU here (robots have a computer each)."""
     import onnxruntime  # noqa: F401
-    import torch  # noqa: F401
     import zenoh  # noqa: F401
 
-    import lgtc.control.cbf
-    import lgtc.deploy.export
+    import lgtc.deploy.local_cbf
+    import lgtc.deploy.onnx_agent
     import lgtc.deploy.robot  # noqa: F401
 
 

@@ -41,7 +41,6 @@ from lgtc.models.lgtc_cell import attention_logits
 from lgtc.models.nets import Encoded, LGTCNet
 from lgtc.models.relative import nearest_consumers
 
-
 #: The consumers' broadcasts a network may read, by ``ModelConfig`` switch (the
 #: ``EnvConfig.observe_coverage`` / ``observe_presence`` fields of ``Obs``): each is an extra
 #: input of the step and team graphs, in this order, after the state.

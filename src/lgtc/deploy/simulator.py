@@ -143,6 +143,10 @@ class Simulator:
 
         prio = zenoh.Priority.REAL_TIME
         self.pubs = [session.declare_publisher(key(run, "obs", i), express=True, priority=prio) for i in range(self.N)]  # fmt: skip
+        # the consumers' beacon, for a task that observes their coverage or presence
+        self.beacon = None
+        if env_cfg.observe_coverage or env_cfg.observe_presence:
+            self.beacon = session.declare_publisher(key(run, "beacon"), express=True, priority=prio)  # fmt: skip
 
     def _notify(self, hook: str, *args) -> None:
         for o in self.observers:
@@ -157,6 +161,8 @@ class Simulator:
         finally:
             for p in self.pubs:
                 p.undeclare()
+            if self.beacon is not None:
+                self.beacon.undeclare()
 
     def episode(self, ep: int) -> None:
         from lgtc.env import ResourceEnv
@@ -187,6 +193,8 @@ class Simulator:
         cp, cd, cr = (o.consumer_pos[0].numpy(), o.consumer_demand[0].numpy(), o.consumer_radius[0].numpy())  # fmt: skip
         act = env.active[0].numpy().copy()
         vel = self.velocities()
+        if self.beacon is not None:
+            self.beacon.put(beacon_payload(o, ep, t, T))
         for i in range(N):
             self.pubs[i].put(pack_obs(ep, t, T, act[i], o.agent_pos[0, i].numpy(), o.agent_supply[0, i].numpy(), cp, cd, cr, vel[i]))  # fmt: skip
         want = [i for i in range(N) if act[i]]
@@ -259,6 +267,20 @@ class Simulator:
                 rb.last_u[i] = 0.0
                 back.append(i)
         return back
+
+
+def beacon_payload(o, ep: int, t: int, T: float) -> bytes:
+    """The consumers' beacon of environment 0 of observation ``o`` (``pack_beacon``)."""
+    from lgtc.deploy.transport import pack_beacon
+
+    M, K = o.consumer_demand.shape[1:]
+    zero = np.zeros((M, K))
+
+    def get(v, empty):
+        return empty if v is None else v[0].double().numpy()
+
+    return pack_beacon(ep, t, T, get(o.consumer_demand0, zero), get(o.consumer_supply, zero),
+                       get(o.consumer_present, np.zeros(M)))  # fmt: skip
 
 
 def enable(env, agent: int) -> None:

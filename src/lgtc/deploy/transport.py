@@ -12,6 +12,9 @@ Keys (``<run>`` is a per-run id, so concurrent runs do not hear each other):
 - ``lgtc/<run>/obs/<i>``  simulator -> agent i: the tick and agent i's observation;
 - ``lgtc/<run>/msg/<j>``  agent j -> every agent: its message of a tick and round (each
   receiver keeps only senders within C, the radio range);
+- ``lgtc/<run>/beacon``   simulator (the consumers) -> every agent: each consumer's coverage
+  and presence count of a tick, for a network that reads them (``pack_beacon``; received
+  through the same emulated loss and latency as the agents' messages);
 - ``lgtc/<run>/cmd/<i>``  agent i -> simulator: its velocity set-point of a tick;
 - ``lgtc/<run>/ready/<i>`` agent i is up; ``lgtc/<run>/stop``: the run is over.
 
@@ -191,3 +194,31 @@ def pack_cmd(episode, tick, u) -> bytes:
 def unpack_cmd(payload: bytes) -> CmdSample:
     v = unpack(payload)
     return CmdSample(int(v[0]), int(v[1]), v[2:].copy())
+
+
+#: The sender index of the consumers' beacon in a ``MsgSample`` (no agent has it).
+BEACON = -1
+
+
+def pack_beacon(episode, tick, sent_at, demand0, supply, present) -> bytes:
+    """The consumers' broadcasts of a tick as a ``MsgSample`` of sender ``BEACON``: data =
+    ``[de0 [M, K], sp [M, K], n [M]]`` flattened (``Obs.consumer_demand0``, ``consumer_supply``,
+    ``consumer_present``; a field the task does not observe is zeros)."""
+    return pack_msg(episode, tick, 0, BEACON, sent_at, pack_floats(demand0, supply, present))
+
+
+def pack_floats(*parts) -> np.ndarray:
+    return np.concatenate([np.asarray(p, dtype=np.float64).ravel() for p in parts])
+
+
+def beacon_fields(data: np.ndarray, M: int, K: int) -> dict[str, np.ndarray]:
+    """``{consumer_demand0 [M, K], consumer_supply [M, K], consumer_present [M]}`` (float32)
+    of a beacon's data (``pack_beacon``)."""
+    d = np.asarray(data, np.float32)
+    if d.shape != (2 * M * K + M,):
+        raise ValueError(f"a beacon of {d.shape[0]} floats: expected 2 M K + M = {2 * M * K + M}")
+    return {
+        "consumer_demand0": d[: M * K].reshape(M, K),
+        "consumer_supply": d[M * K : 2 * M * K].reshape(M, K),
+        "consumer_present": d[2 * M * K :],
+    }

@@ -1,0 +1,60 @@
+"""The agent process's NumPy CBF filter (``lgtc.deploy.local_cbf``) gives the batched torch
+``CBFFilter``'s commands, and the agent process imports no torch."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from lgtc.control.cbf import CBFConfig, CBFFilter
+from lgtc.deploy.local_cbf import LocalCBF, filter_command
+
+TOL = 1e-9  # float64 both; the two enumerate the same candidates in the same order
+
+
+def _instances(seed: int, n: int, count: int):
+    """Random crowded teams: agents in a small box (many neighbour rows, near walls), commands
+    up to 1.5 v_max (the ball active), some pairs already inside d_s (the fallback)."""
+    g = torch.Generator().manual_seed(seed)
+    for _ in range(count):
+        N = int(torch.randint(2, 9, (1,), generator=g))
+        half = float(torch.empty(1).uniform_(0.15, 1.0, generator=g))
+        pos = (torch.rand(1, N, n, generator=g, dtype=torch.float64) * 2 - 1) * half
+        if n == 2:
+            pos = pos + torch.tensor([0.95 - half, 0.0], dtype=torch.float64)  # a wall near
+        u = (torch.rand(1, N, n, generator=g, dtype=torch.float64) * 2 - 1) * 1.5
+        yield pos, u
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_numpy_filter_equals_the_torch_filter(n):
+    cfg = CBFConfig()
+    torch_cbf, np_cbf = CBFFilter(cfg), LocalCBF.from_fields(cfg.__dict__)
+    assert np_cbf.pruning_radius == pytest.approx(cfg.pruning_radius, rel=1e-15)
+    changed = worst = 0.0
+    for pos, u in _instances(n, n, 150):
+        N = pos.shape[1]
+        graph = torch.ones(1, N, N, dtype=torch.float64)  # everyone hears everyone (C = 1)
+        ref = torch_cbf.filter(pos, u, graph)[0].numpy()
+        p, uu = pos[0].numpy(), u[0].numpy()
+        for i in range(N):
+            others = np.delete(p, i, axis=0)
+            got = filter_command(np_cbf, p[i], uu[i], others)
+            worst = max(worst, float(np.abs(got - ref[i]).max()))
+            changed += float(np.abs(ref[i] - uu[i]).max() > 1e-6)
+    assert worst <= TOL, worst
+    assert changed > 100  # the instances exercise the filter, not only its identity
+
+
+def test_the_agent_process_imports_no_torch():
+    code = (
+        "import sys, lgtc.deploy.agent as a; a._preload(); "
+        "import lgtc.deploy.transport, lgtc.deploy.faults; "
+        "print('torch' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
