@@ -110,7 +110,7 @@ def test_four_agent_processes_run_talk_and_stop(checkpoint, tmp_path):
         seen["sockets"] = {pid: _sockets(pid) for pid in pids}
 
     out = tmp_path / "run"
-    res = run_deploy(DeployConfig(checkpoint, out=str(out), steps=24, seed=5), on_running)
+    res = run_deploy(DeployConfig(checkpoint, out=str(out), steps=24, seed=5, clock="tick"), on_running)  # fmt: skip
     r = res["runtime"]
     assert r["exit_codes"] == [0, 0, 0, 0]
     assert not r["processes_left"]
@@ -161,8 +161,11 @@ def test_message_loss_and_latency(checkpoint, tmp_path):
     recs = [x for i in range(4) for x in _records(out, i)]
     lost = sum(x["lost"] for x in recs)
     assert lost == r["messages_lost"] > 0
-    # each agent hears 3 others per tick: the drop rate is about 0.3
-    rate = lost / (3 * len(recs))
+    # the drop rate of the messages received is about 0.3 (independent draws; on the wall
+    # clock a late agent skips ticks, so the count of messages is not 3 per agent-tick)
+    received = sum(x["received"] for x in recs)
+    assert received > 150
+    rate = lost / received
     assert 0.15 < rate < 0.45, rate
     ages = [a for x in recs for a in x["ages"]]
     assert max(ages) <= 2  # the lost-message rule: stale up to max_stale_ticks, then dropped
@@ -183,7 +186,8 @@ def _clean_exit(r: dict, killed: tuple[int, ...] = ()) -> None:
 def test_two_agents_killed_at_once_are_landed_and_dropped(checkpoint, tmp_path):
     out = tmp_path / "kill"
     cfg = DeployConfig(checkpoint, out=str(out), steps=40, fault=("kill:1@0.5s", "kill:2@0.5s"),
-                       setpoint_timeout_s=0.3, max_stale_ticks=2, gif=False, seed=3)  # fmt: skip
+                       setpoint_timeout_s=0.3, max_stale_ticks=2, gif=False, seed=3,
+                       clock="tick")  # fmt: skip
     r = run_deploy(cfg)["runtime"]
     _clean_exit(r, killed=(1, 2))
     assert [(f["fault"], f["agent"], f["tick"]) for f in r["faults"]] == [("kill", 1, 10), ("kill", 2, 10)]  # fmt: skip
@@ -191,7 +195,8 @@ def test_two_agents_killed_at_once_are_landed_and_dropped(checkpoint, tmp_path):
     assert sorted(r["disabled_by_timeout"][0]) == [1, 2] and r["rejoined"] == [[]]
     sim = _sim(out)
     off = next(s["tick"] for s in sim if s["active"] == 2)
-    assert 10 < off <= 10 + 0.3 / 0.05 + 6  # landed once their set-points stopped for 0.3 s
+    # landed at the first tick more than 0.3 s (the tick clock) after the last set-point (tick 9)
+    assert off == 9 + round(0.3 / 0.05) + 1
     assert all(s["active"] == 2 for s in sim[off:])
     assert all(s["faulted"] == [1, 2] for s in sim[10:])  # a kill's window never ends
     # the killed agents' logs stop at the kill; the others stop waiting for them
@@ -209,7 +214,7 @@ def test_stalled_agent_is_landed_then_rejoins(checkpoint, tmp_path):
     the other agents take it back into S."""
     out = tmp_path / "stall"
     cfg = DeployConfig(checkpoint, out=str(out), steps=80, fault=("stall:2@0.5s+0.8s",),
-                       setpoint_timeout_s=0.3, gif=False, seed=4)  # fmt: skip
+                       setpoint_timeout_s=0.3, gif=False, seed=4, clock="tick")  # fmt: skip
     r = run_deploy(cfg)["runtime"]
     _clean_exit(r)
     (f,) = r["faults"]
@@ -234,10 +239,12 @@ def test_stalled_agent_is_landed_then_rejoins(checkpoint, tmp_path):
 def test_restarted_agent_rejoins_the_team(checkpoint, tmp_path):
     """rejoin with a downtime: the agent's process is killed, and 1 s later (longer than the
     0.3 s set-point timeout, so it is landed) a fresh one (the supervisor's spare) loads the
-    graphs while the agent is landed, then rejoins."""
+    graphs while the agent is landed, then rejoins. On the tick clock the start-up takes no
+    ticks and no running agent is landed, however loaded the machine: the rejoin is at the
+    first tick 1 s (the hold-off) after the landing."""
     out = tmp_path / "rejoin"
-    cfg = DeployConfig(checkpoint, out=str(out), steps=600, fault=("rejoin:1@0.5s+1s",),
-                       setpoint_timeout_s=0.3, gif=False, seed=5)  # fmt: skip
+    cfg = DeployConfig(checkpoint, out=str(out), steps=60, fault=("rejoin:1@0.5s+1s",),
+                       setpoint_timeout_s=0.3, gif=False, seed=5, clock="tick")  # fmt: skip
     r = run_deploy(cfg)["runtime"]
     _clean_exit(r)
     assert r["restarted"] == 1
@@ -245,9 +252,10 @@ def test_restarted_agent_rejoins_the_team(checkpoint, tmp_path):
     assert (f["fault"], f["agent"], f["tick"]) == ("rejoin", 1, 10)
     assert r["disabled_by_timeout"] == [[1]]
     ((agent, tick),) = r["rejoined"][0]
-    assert agent == 1 and 10 + 1 / 0.05 <= tick <= f["back_tick"] < 600
+    landed = 9 + round(0.3 / 0.05) + 1
+    assert agent == 1 and tick == landed + round(1.0 / 0.05) == f["back_tick"]
     ticks = [x["tick"] for x in _records(out, 1)]
-    assert max(ticks) == 599 and not [t for t in ticks if 10 < t < tick]  # the new process
+    assert max(ticks) == 59 and not [t for t in ticks if 10 < t < tick]  # the new process
     assert _sim(out)[-1]["active"] == 4
 
 
@@ -255,7 +263,7 @@ def test_a_spare_not_used_exits_with_the_run(checkpoint, tmp_path):
     """A rejoin fault after the episode's end: its spare process never starts the agent, and
     the run still ends with every process gone (exit 0)."""
     out = tmp_path / "spare"
-    cfg = DeployConfig(checkpoint, out=str(out), steps=20, fault=("rejoin:1@30s",), gif=False, seed=7)  # fmt: skip
+    cfg = DeployConfig(checkpoint, out=str(out), steps=20, fault=("rejoin:1@30s",), gif=False, seed=7, clock="tick")  # fmt: skip
     r = run_deploy(cfg)["runtime"]
     _clean_exit(r)
     assert r["restarted"] == 0 and r["faults"] == [] and r["disabled_by_timeout"] == [[]]
@@ -296,12 +304,15 @@ def test_bursty_loss(checkpoint, tmp_path):
     max_stale_ticks drops the sender from S for the rest of it)."""
     out = tmp_path / "burst"
     cfg = DeployConfig(checkpoint, out=str(out), steps=60, fault=("loss:0.3,burst=4",),
-                       max_stale_ticks=2, gif=False, seed=6)  # fmt: skip
+                       max_stale_ticks=2, gif=False, seed=6, clock="tick", tick_exchange_ms=50.0)  # fmt: skip
     r = run_deploy(cfg)["runtime"]
     _clean_exit(r)
     recs = [x for i in range(4) for x in _records(out, i)]
     lost = sum(x["lost"] for x in recs)
-    assert lost == r["messages_lost"] and 0.15 < lost / (3 * len(recs)) < 0.45
+    # of the messages received, about 0.3 (the chain's rate; its bursts make the fraction's
+    # spread about 0.04 over these ~700 draws, so the bounds are 4 of them away)
+    received = sum(x["received"] for x in recs)
+    assert lost == r["messages_lost"] and received > 400 and 0.15 < lost / received < 0.45
     ages = [a for x in recs for a in x["ages"]]
     assert max(ages) <= 2 and any(a > 0 for a in ages)
     assert any(x["nbrs"] < 3 for x in recs)  # bursts longer than 2 ticks drop the sender
@@ -358,7 +369,7 @@ def test_quadrotor_dynamics_in_the_runtime(checkpoint, tmp_path):
     speed lags the set-points (at the first tick a body has barely moved)."""
     out = tmp_path / "quad"
     res = run_deploy(DeployConfig(checkpoint, out=str(out), steps=20, dynamics="quadrotor",
-                                  gif=False, seed=5))  # fmt: skip
+                                  gif=False, seed=5, clock="tick"))  # fmt: skip
     r = res["runtime"]
     assert r["exit_codes"] == [0, 0, 0, 0] and not r["processes_left"]
     sim = [json.loads(x) for x in (out / "sim.jsonl").read_text().splitlines()]

@@ -82,6 +82,9 @@ class AgentSpec:
     """Exit when no tick arrives for this long (the simulator is gone)."""
     allow_lan: bool = False
     """Allow non-loopback endpoints (a LAN deployment)."""
+    exchange_guard_ms: float | None = None
+    """The 'tick' clock (``DeployConfig.clock``): the exchange's deadline is this long after the
+    tick's start (its publication), in place of ``exchange_ms``; None: the wall clock."""
 
     @staticmethod
     def load(path: str | os.PathLike) -> AgentSpec:
@@ -334,7 +337,7 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
     n, F, U = ctx.n, ctx.F, ctx.U
     pos, sup = ctx.robot.read_pose(), ctx.robot.read_supply()
     vel = ctx.robot.read_velocity() if ctx.spec.lag_tau > 0 else np.zeros(n)
-    lost0 = ctx.inbox.lost
+    lost0, received0 = ctx.inbox.lost, ctx.inbox.received
     ages: list[int] = []
     missing_ids: list[int] = []
     act = np.zeros(n, np.float32)
@@ -350,7 +353,8 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
         )
         if ctx.bcs and rnd == 0:  # the consumers' beacon of this tick
             expected.add(BEACON)
-        deadline = tk.t_start + ctx.spec.exchange_ms / 1e3 * (rnd + 1) / U
+        ex = ctx.spec.exchange_ms if ctx.spec.exchange_guard_ms is None else ctx.spec.exchange_guard_ms  # fmt: skip
+        deadline = tk.t_start + ex / 1e3 * (rnd + 1) / U
         latest, fresh = ctx.inbox.gather(st.episode, tk.tick, rnd, expected, deadline, ctx.stop)
         b = latest.pop(BEACON, None)
         fresh.discard(BEACON)
@@ -391,6 +395,7 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
         "compute_ms": round(1e3 * compute, 3), "nbrs": len(ages),
         "nbr_ids": [w.sender for w in used],
         "ages": ages, "missing": len(missing_ids), "missing_ids": missing_ids, "lost": ctx.inbox.lost - lost0,
+        "received": ctx.inbox.received - received0,
         "cbf_dev": round(float(np.abs(u - act).max()), 6),
         "beacon_age": _beacon_age(ctx, st, tk),
         "u": np.round(u, 6).tolist(),

@@ -13,6 +13,7 @@ from lgtc.validation import is_int, is_number, requirer
 SCENARIOS = ("task", "discharge")
 ON_MISS = ("hold", "stop")
 DYNAMICS = ("integrator", "quadrotor")
+CLOCKS = ("wall", "tick")
 _require = requirer("DeployConfig")
 
 
@@ -79,10 +80,23 @@ class DeployConfig:
     """Write OUT/episode.gif of the first episode."""
     startup_timeout_s: float = 180.0
     """How long to wait for every agent process to be up."""
+    clock: str = "wall"
+    """'wall': every deadline and timeout on the wall clock (a robot's run; the benchmark's).
+    'tick': the simulator's time is t dt: the set-point timeout and the rejoin hold-off are
+    counted in ticks, a running agent's set-point is waited for (up to tick_guard_s), a
+    restarted process until it announced itself, and each agent waits for its neighbours'
+    messages up to tick_exchange_ms from its tick's start; what happens in which tick no
+    longer depends on the machine's speed (the tests' clock; docs/deploy.md §2)."""
+    tick_guard_s: float = 60.0
+    """'tick' clock: the longest wait for a running agent's set-point or a restart (then a
+    miss, as on the wall clock)."""
+    tick_exchange_ms: float = 500.0
+    """'tick' clock: the agents' exchange deadline (ms after the tick's start)."""
 
     def __post_init__(self) -> None:
         _require(self.scenario in SCENARIOS, "scenario", f"one of {SCENARIOS}", self.scenario)
         _require(self.dynamics in DYNAMICS, "dynamics", f"one of {DYNAMICS}", self.dynamics)
+        _require(self.clock in CLOCKS, "clock", f"one of {CLOCKS}", self.clock)
         _require(self.on_miss in ON_MISS, "on_miss", f"one of {ON_MISS}", self.on_miss)
         _require(is_int(self.episodes) and self.episodes >= 1, "episodes", "an integer >= 1", self.episodes)  # fmt: skip
         _require(is_int(self.seed), "seed", "an integer", self.seed)
@@ -94,7 +108,7 @@ class DeployConfig:
             "message_loss", "a number in [0, 1)", self.message_loss,
         )  # fmt: skip
         for name in ("latency_ms", "exchange_ms", "setpoint_timeout_s", "startup_timeout_s",
-                     "cbf_lag_margin", "rejoin_after_s"):  # fmt: skip
+                     "cbf_lag_margin", "rejoin_after_s", "tick_guard_s", "tick_exchange_ms"):  # fmt: skip
             v = getattr(self, name)
             _require(is_number(v) and v >= 0, name, "a finite number >= 0", v)
         _require(is_int(self.max_stale_ticks) and self.max_stale_ticks >= 0, "max_stale_ticks", "an integer >= 0", self.max_stale_ticks)  # fmt: skip

@@ -136,6 +136,10 @@ class FaultInjector(Observer):
     def faulted(self) -> set[int]:
         return set(self.window)
 
+    def running(self) -> set[int]:
+        """The agents whose process runs now (not killed, not stopped)."""
+        return {i for i, p in enumerate(self.procs.procs) if p.poll() is None} - self.procs.stopped
+
     def tick_start(self, sim: Simulator, tick: int) -> None:
         env = sim.robots.env
         while sim.ep == 0 and self.todo and tick * sim.dt >= self.todo[0][0]:
@@ -145,7 +149,7 @@ class FaultInjector(Observer):
                 if action == "cont":
                     self.procs.signal(i, signal.SIGCONT)
                 else:
-                    self.procs.restart(i)
+                    self._restart(sim, i)
                 self.window[i] = True
                 continue
             if action == "kill":
@@ -153,11 +157,21 @@ class FaultInjector(Observer):
             elif action == "stop":
                 self.procs.signal(i, signal.SIGSTOP)
             else:
-                self.procs.restart(i)
+                self._restart(sim, i)
             self.window[i] = action == "restart"
             c = consumer_at(env.pos[0, i].numpy(), env.consumer_pos[0].numpy(), env.radius[0].numpy())  # fmt: skip
             self.records.append({"fault": _KIND[type(f)], "agent": i, "tick": tick, "time_s": tick * sim.dt, "consumer": c})  # fmt: skip
             self.cover.append([])
+
+    def _restart(self, sim: Simulator, i: int) -> None:
+        """A fresh process for agent ``i``; with the 'tick' clock the simulator waits until it
+        has announced itself (its start-up takes no ticks, however slow the machine)."""
+        import time
+
+        t0 = time.time()
+        self.procs.restart(i)
+        if sim.tick_clock:
+            sim.cmds.wait_announced(i, t0, time.time() + sim.cfg.tick_guard_s)
 
     def stepped(self, sim: Simulator, rec: TickRecord) -> None:
         for i, back in list(self.window.items()):

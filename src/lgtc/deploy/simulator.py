@@ -11,6 +11,13 @@ miss*; the robot then holds its last set-point (as a Crazyflie's commander does)
 with no set-point on time for ``setpoint_timeout_s`` is landed (``ResourceEnv.disable``).
 After the step every observer's ``stepped`` gets the tick's ``TickRecord`` (metrics, the
 JSONL log, the animation, the fault injector's coverage of a lost agent's consumer).
+
+The clock (``DeployConfig.clock``). 'wall': as above, every time is the wall clock's. 'tick'
+[choice]: the simulator's time is the tick's, ``t dt``: the set-point timeout and the rejoin
+hold-off are counted in ticks, a set-point is waited for as long as the agent's process runs
+(not killed, not stopped; up to ``tick_guard_s``), and a restarted process is waited for
+until it has announced itself. Nothing measured in ticks then depends on how fast the
+machine is (the tests run so); a tick takes as long as its slowest agent.
 """
 
 from __future__ import annotations
@@ -55,16 +62,34 @@ class Commands:
             self.announced[i] = time.time()
             self.cond.notify_all()
 
-    def wait(self, episode: int, tick: int, agents: list[int], deadline: float) -> dict[int, float]:
+    def wait(self, episode: int, tick: int, agents: list[int], deadline: float,
+             patient=None, guard: float | None = None) -> dict[int, float]:  # fmt: skip
         """Wait until each of ``agents`` has a set-point of (episode, tick) or ``deadline``;
-        ``{agent: arrival time}`` of those that made it."""
+        ``{agent: arrival time}`` of those that made it. ``patient()`` (the 'tick' clock):
+        the agents waited for beyond the deadline, up to the wall time ``guard``, re-evaluated
+        as they wait (a process killed meanwhile is not waited for)."""
         with self.cond:
             while True:
                 got = {i: v[3] for i, v in self.latest.items() if (v[0], v[1]) == (episode, tick)}
-                left = deadline - time.time()
-                if set(agents) <= set(got) or left <= 0:
-                    return {i: t for i, t in got.items() if t <= deadline}
+                now = time.time()
+                if set(agents) <= set(got):
+                    break
+                if now >= deadline and (
+                    patient is None or now >= guard or patient() & set(agents) <= set(got)
+                ):
+                    break
+                self.cond.wait(max(1e-4, min(max(deadline - now, 0.005), 0.05)))
+            return got if patient is not None else {i: t for i, t in got.items() if t <= deadline}
+
+    def wait_announced(self, agent: int, since: float, guard: float) -> bool:
+        """Wait until ``agent`` announced itself after the wall time ``since`` (or ``guard``)."""
+        with self.cond:
+            while self.announced.get(agent, -1.0) <= since:
+                left = guard - time.time()
+                if left <= 0:
+                    return False
                 self.cond.wait(min(left, 0.05))
+            return True
 
 
 def sleep_until(t: float) -> None:
@@ -119,19 +144,24 @@ class Robots:
     dyn: object | None
     last_u: np.ndarray
     last_ok: np.ndarray
-    landed: dict[int, float] = field(default_factory=dict)
-    """Agents the runtime disabled by the set-point timeout (they may rejoin) -> when."""
+    landed: dict[int, tuple[float, float]] = field(default_factory=dict)
+    """Agents the runtime disabled by the set-point timeout (they may rejoin) -> when (the
+    simulator's clock, the wall clock)."""
 
 
 class Simulator:
     """The tick loop (see the module docstring) over ``cfg.episodes`` episodes."""
 
     def __init__(self, cfg, env_cfg, scene, session, run: str, cmds: Commands,
-                 observers: list[Observer], dynamics_factory=None, faulted=None) -> None:  # fmt: skip
+                 observers: list[Observer], dynamics_factory=None, faulted=None,
+                 running=None) -> None:  # fmt: skip
         self.cfg, self.env_cfg, self.scene = cfg, env_cfg, scene
         self.session, self.run, self.cmds = session, run, cmds
         self.observers, self.dynamics_factory = observers, dynamics_factory
         self.faulted = faulted if faulted is not None else (lambda: set())
+        self.running = running if running is not None else (lambda: set(range(self.N)))
+        """The agents whose process runs (the 'tick' clock waits for their set-points)."""
+        self.tick_clock = cfg.clock == "tick"
         self.N, self.n, self.dt = env_cfg.n_agents, env_cfg.dim, env_cfg.dt
         # the simulated robots: the env steps with its single integrator, or the quadrotors fly
         self.sim_cfg = env_cfg if cfg.dynamics == "integrator" else replace(env_cfg, strict_actions=False, v_max=4 * env_cfg.v_max)  # fmt: skip
@@ -173,12 +203,17 @@ class Simulator:
             self.scene(env, seed)
         dyn = None if self.dynamics_factory is None else self.dynamics_factory(env.pos[0].numpy())
         self.ep, self._u_env = ep, None
-        self.robots = Robots(env, dyn, np.zeros((self.N, self.n)), np.full(self.N, time.time() + 1.0))  # fmt: skip
+        grace = (0.0 if self.tick_clock else time.time()) + 1.0  # before the first set-point
+        self.robots = Robots(env, dyn, np.zeros((self.N, self.n)), np.full(self.N, grace))
         self._notify("episode_start", ep)
         t0 = time.time() + 0.3
         for t in range(self.env_cfg.max_steps):
             self.tick(t, t0 + t * self.dt)
         self._notify("episode_end", ep)
+
+    def clock(self, t: int) -> float:
+        """The simulator's time at tick ``t``: the wall clock's, or ``t dt`` (the 'tick' clock)."""
+        return t * self.dt if self.tick_clock else time.time()
 
     def tick(self, t: int, T: float) -> None:
         from lgtc.deploy.transport import pack_obs
@@ -189,6 +224,8 @@ class Simulator:
         self._notify("tick_start", t)
         rejoined = self._rejoin(t)
         late = time.time() - T
+        if self.tick_clock:  # the tick starts now: its deadlines count from here
+            T = time.time()
         o = env.observe()
         cp, cd, cr = (o.consumer_pos[0].numpy(), o.consumer_demand[0].numpy(), o.consumer_radius[0].numpy())  # fmt: skip
         act = env.active[0].numpy().copy()
@@ -198,15 +235,19 @@ class Simulator:
         for i in range(N):
             self.pubs[i].put(pack_obs(ep, t, T, act[i], o.agent_pos[0, i].numpy(), o.agent_supply[0, i].numpy(), cp, cd, cr, vel[i]))  # fmt: skip
         want = [i for i in range(N) if act[i]]
-        got = self.cmds.wait(ep, t, want, T + self.dt)
-        u, miss = self._setpoints(want, got)
+        if self.tick_clock:
+            guard = time.time() + self.cfg.tick_guard_s
+            got = self.cmds.wait(ep, t, want, T + self.dt, self.running, guard)
+        else:
+            got = self.cmds.wait(ep, t, want, T + self.dt)
+        now = self.clock(t)
+        u, miss = self._setpoints(want, got, now)
         faulted = self.faulted()
-        now = time.time()
         landed = []
         for i in miss:
             if now - rb.last_ok[i] > self.cfg.setpoint_timeout_s:
                 env.disable(i)
-                rb.landed[i] = now
+                rb.landed[i] = (now, time.time())
                 landed.append(i)
         if rb.dyn is not None:
             new_pos = rb.dyn.advance(u, self.dt)
@@ -230,9 +271,9 @@ class Simulator:
         u = getattr(self, "_u_env", None)
         return np.zeros((self.N, self.n)) if u is None else u.double().numpy()
 
-    def _setpoints(self, want: list[int], got: dict[int, float]) -> tuple[np.ndarray, list[int]]:
+    def _setpoints(self, want: list[int], got: dict[int, float], now: float) -> tuple[np.ndarray, list[int]]:  # fmt: skip
         """This tick's set-points (a late agent's last one held, or 0 with ``on_miss='stop'``)
-        and the agents that missed."""
+        and the agents that missed; ``now``: the simulator's clock (``clock``)."""
         rb = self.robots
         u = np.zeros((self.N, self.n))
         miss = []
@@ -240,7 +281,7 @@ class Simulator:
             for i in want:
                 if i in got:
                     rb.last_u[i] = self.cmds.latest[i][2]
-                    rb.last_ok[i] = got[i]
+                    rb.last_ok[i] = now if self.tick_clock else got[i]
                 else:
                     miss.append(i)
                     if self.cfg.on_miss == "stop":
@@ -252,15 +293,12 @@ class Simulator:
         """Re-enable landed agents that announced themselves after they were landed, once
         ``rejoin_after_s`` has passed since."""
         rb = self.robots
-        now = time.time()
+        now = self.clock(t)
         back = []
         for i in sorted(rb.landed):
             at = self.cmds.announced.get(i)
-            if (
-                at is not None
-                and at > rb.landed[i]
-                and now - rb.landed[i] >= self.cfg.rejoin_after_s
-            ):
+            when, wall = rb.landed[i]
+            if at is not None and at > wall and now - when >= self.cfg.rejoin_after_s - 1e-9:
                 enable(rb.env, i)
                 del rb.landed[i]
                 rb.last_ok[i] = now

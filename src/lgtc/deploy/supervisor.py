@@ -284,6 +284,7 @@ def agent_spec(cfg: DeployConfig, env_cfg, export_dir: Path, log_dir: Path, port
         exchange_ms=cfg.exchange_ms, max_stale_ticks=cfg.max_stale_ticks, loss=loss,
         loss_burst=burst, latency_ms=cfg.latency_ms, seed=cfg.seed, cbf=cbf, lag_tau=tau,
         log_dir=str(log_dir.resolve()),
+        exchange_guard_ms=cfg.tick_exchange_ms if cfg.clock == "tick" else None,
     )  # fmt: skip
 
 
@@ -375,7 +376,7 @@ def simulate(cfg: DeployConfig, env_cfg, scene, session, run: str, procs, out: P
     metrics, anim, inj = Metrics(), Animation(), FaultInjector(cfg.process_faults, procs)
     with open(out / "sim.jsonl", "w", buffering=1) as f:
         obs = [inj, metrics, SimLog(f)] + ([anim] if cfg.gif else [])
-        sim = Simulator(cfg, env_cfg, scene, session, run, cmds, obs, dyn, inj.faulted)
+        sim = Simulator(cfg, env_cfg, scene, session, run, cmds, obs, dyn, inj.faulted, inj.running)
         wait_until_up(cmds, N, procs, cfg.startup_timeout_s, out)
         time.sleep(0.5)  # let the late subscriptions propagate between the peers
         sim.run_episodes()
