@@ -1,18 +1,32 @@
 """Controllers: the centralized expert (paper §IV), the decentralized CBF safety filter
-(paper §V) and a scripted heuristic baseline. Each is a ``lgtc.env.Policy``; rollouts and
-metrics are ``lgtc.eval.rollout``'s."""
+(paper §V), a scripted heuristic baseline and the consensus auction (docs/auction.md). Each
+is a ``lgtc.env.Policy``; rollouts and metrics are ``lgtc.eval.rollout``'s.
 
-from lgtc.control.cbf import CBFConfig, CBFFilter, CBFResult, SafePolicy
-from lgtc.control.expert import Expert, ExpertConfig
-from lgtc.control.heuristic import HeuristicConfig, NearestDemandHeuristic
+The names are imported on first use, so that ``lgtc.control.auction`` (the per-agent auction,
+pure NumPy) loads without torch on a robot."""
 
-__all__ = [
-    "CBFConfig",
-    "CBFFilter",
-    "CBFResult",
-    "Expert",
-    "ExpertConfig",
-    "HeuristicConfig",
-    "NearestDemandHeuristic",
-    "SafePolicy",
-]
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_WHERE = {
+    "AgentAuction": "auction",
+    "AuctionConfig": "auction",
+    "AuctionPolicy": "auction_policy",
+    "CBFConfig": "cbf",
+    "CBFFilter": "cbf",
+    "CBFResult": "cbf",
+    "SafePolicy": "cbf",
+    "Expert": "expert",
+    "ExpertConfig": "expert",
+    "HeuristicConfig": "heuristic",
+    "NearestDemandHeuristic": "heuristic",
+}
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _WHERE:
+        raise AttributeError(f"module 'lgtc.control' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"lgtc.control.{_WHERE[name]}"), name)
