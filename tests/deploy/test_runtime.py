@@ -152,6 +152,36 @@ def test_four_agent_processes_run_talk_and_stop(checkpoint, tmp_path):
         assert 0 <= got <= 1
 
 
+def test_the_auction_runs_in_each_agent_process(checkpoint, tmp_path):
+    """--method auction: every agent process runs its own AgentAuction over the Zenoh messages
+    (its bid table in its message), P control, the local CBF filter. It serves demand with 0
+    colliding pair-steps, and with nothing late it is the batched auction with the same
+    filter (one auction per agent on the same inputs)."""
+    from lgtc.control.auction_policy import AuctionPolicy
+    from lgtc.control.cbf import CBFConfig, CBFFilter, SafePolicy
+    from lgtc.eval.rollout import run_episodes
+
+    out = tmp_path / "auction"
+    res = run_deploy(DeployConfig(checkpoint, out=str(out), steps=60, seed=5, method="auction",
+                                  clock="tick", gif=False))  # fmt: skip
+    r = res["runtime"]
+    _clean_exit(r)
+    got = res["deploy-sim"]
+    assert got["demand_satisfied"] > 0.05 and got["collisions"] == 0
+    assert r["min_pairwise_distance"] >= 0.1  # the env's collision distance
+    recs = [x for i in range(4) for x in _records(out, i)]
+    assert {x["won"] for x in recs} - {-1} and all(x["beacon_age"] is not None for x in recs)
+    assert sum(x["nbrs"] for x in recs) > 0 and r["messages_lost"] == 0
+    env_cfg = _env_cfg(res)
+    traj = []
+    ref = run_episodes(env_cfg, SafePolicy(AuctionPolicy(env_cfg), CBFFilter(CBFConfig.from_env(env_cfg))),
+                       1, 5, 1, on_step=lambda s: traj.append(s.env.pos[0].numpy().copy()))  # fmt: skip
+    pos = np.array([s["pos"] for s in _sim(out)])
+    if r["stale_fraction"] == 0 and r["messages_missing_at_deadline"] == 0:
+        assert np.abs(pos - np.array(traj)).max() < 1e-4
+        assert got["demand_satisfied"] == pytest.approx(ref["demand_satisfied"], abs=1e-4)
+
+
 def test_message_loss_and_latency(checkpoint, tmp_path):
     out = tmp_path / "loss"
     cfg = DeployConfig(checkpoint, out=str(out), steps=24, message_loss=0.3, latency_ms=2.0,

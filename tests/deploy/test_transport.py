@@ -46,7 +46,9 @@ def test_payload_round_trips():
     np.testing.assert_array_equal(o.consumer_pos, [[1, 2], [3, 4]])
     np.testing.assert_array_equal(o.consumer_radius, [0.15, 0.2])
     m = unpack_msg(pack_msg(0, 4, 1, 3, 9.0, np.arange(5, dtype=np.float32)))
-    assert (m.tick, m.round, m.sender) == (4, 1, 3) and m.data.dtype == np.float32
+    assert (m.tick, m.round, m.sender) == (4, 1, 3) and m.data.dtype == np.float64
+    big = np.array([2**30 + 1, -1, 2**52], np.int64)  # an auction table's integers: exact
+    np.testing.assert_array_equal(unpack_msg(pack_msg(0, 1, 0, 2, 0.0, big)).data, big)
     c = unpack_cmd(pack_cmd(1, 8, [0.3, -0.4]))
     assert c.tick == 8 and list(c.u) == [0.3, -0.4]
 

@@ -82,6 +82,14 @@ class AgentSpec:
     """Exit when no tick arrives for this long (the simulator is gone)."""
     allow_lan: bool = False
     """Allow non-loopback endpoints (a LAN deployment)."""
+    method: str = "network"
+    """'network': the exported graphs (``export_dir``); 'auction': the consensus auction
+    (``lgtc.deploy.auction_agent``; ``auction`` and ``task`` are then needed)."""
+    auction: dict | None = None
+    """``AuctionConfig`` fields ('auction')."""
+    task: dict | None = None
+    """'auction': what a manifest would say of the task: ``dim``, ``n_kinds``,
+    ``n_consumers``, ``kind_modes``, ``v_max``."""
     exchange_guard_ms: float | None = None
     """The 'tick' clock (``DeployConfig.clock``): the exchange's deadline is this long after the
     tick's start (its publication), in place of ``exchange_ms``; None: the wall clock."""
@@ -167,10 +175,12 @@ class Inbox:
                 wait = deadline - now if nxt is None else min(deadline, nxt) - now
                 self.cond.wait(max(1e-4, min(wait, 0.05)))
 
-    def reset(self) -> None:
+    def reset(self, episode: int) -> None:
+        """Forget the messages of the episodes before ``episode`` (those of ``episode`` that
+        arrived before this agent saw its first tick stay: a faster sender's, the beacon)."""
         with self.cond:
-            self.latest.clear()
-            self.pending.clear()
+            self.latest = {s: m for s, m in self.latest.items() if m.episode >= episode}
+            self.pending = [(t, m) for t, m in self.pending if m.episode >= episode]
 
 
 def _expected(others: set[int], heard: dict, where: dict, first: int, tick: int,
@@ -222,8 +232,11 @@ def run_agent(spec: AgentSpec, me: int) -> int:
     from lgtc.deploy.robot import SimRobot
     from lgtc.deploy.transport import key, zenoh_config
 
-    agent = OnnxAgent(spec.export_dir, threads=1)
-    man = agent.manifest
+    if spec.method == "auction":
+        agent, man = None, {**spec.task, "state_dim": 0, "unfolds": 1, "broadcasts": []}
+    else:
+        agent = OnnxAgent(spec.export_dir, threads=1)
+        man = agent.manifest
     n, K, F = man["dim"], man["n_kinds"], man["state_dim"]
     mode = np.asarray(man["kind_modes"], np.int64)
     cbf = None
@@ -247,7 +260,7 @@ def run_agent(spec: AgentSpec, me: int) -> int:
     pub = session.declare_publisher(key(spec.run, "msg", me), express=True, priority=prio)
     ready = session.declare_publisher(key(spec.run, "ready", me), express=True)
     _warm_up(agent, cbf, n, K, F, mode)
-    ctx = _Ctx(spec, me, agent, mode, cbf, inbox, robot, pub, stop)
+    ctx = _Ctx(spec, me, agent, man, mode, cbf, inbox, robot, pub, stop)
     st = _State(np.zeros(F, np.float32))
     code = 0
     with open(log_path, "a", buffering=1) as log:
@@ -275,10 +288,14 @@ def run_agent(spec: AgentSpec, me: int) -> int:
                     st.episode, st.heard, st.where, st.first = tk.episode, {}, {}, tk.tick
                     st.beacon = None
                     st.x = np.zeros(F, np.float32)
-                    inbox.reset()
+                    if ctx.auc is not None:
+                        ctx.auc.reset()
+                    inbox.reset(tk.episode)
                 if not tk.active:  # landed: sends nothing, commands nothing; alive: may rejoin
                     ready.put(b"1")
                     st.x = np.zeros(F, np.float32)
+                    if ctx.auc is not None:  # it rejoins as a fresh bidder
+                        ctx.auc.reset()
                     tk = robot.wait_tick(spec.idle_timeout_s, stop)
                     continue
                 rec = _act(ctx, st, tk, t_obs, cpu0)
@@ -316,15 +333,25 @@ class _State:
 class _Ctx:
     """What an agent's tick works with (fixed for the run)."""
 
-    def __init__(self, spec: AgentSpec, me: int, agent, mode, cbf, inbox, robot, pub, stop):
+    def __init__(self, spec: AgentSpec, me: int, agent, m: dict, mode, cbf, inbox, robot, pub,
+                 stop):  # fmt: skip
         self.spec, self.me, self.agent, self.mode, self.cbf = spec, me, agent, mode, cbf
         self.inbox, self.robot, self.pub, self.stop = inbox, robot, pub, stop
-        m = agent.manifest
         self.n, self.F, self.U = m["dim"], m["state_dim"], m["unfolds"]
         self.vmax = float(m["v_max"])
         self.K = m["n_kinds"]
         self.bcs = list(m.get("broadcasts", []))
         """The consumers' broadcasts the step graph reads (the beacon's fields)."""
+        self.auc = None
+        """The auction ('auction' method; ``lgtc.deploy.auction_agent``)."""
+        if spec.method == "auction":
+            from lgtc.control.auction import AuctionConfig
+            from lgtc.deploy.auction_agent import AuctionAgent
+
+            self.auc = AuctionAgent(me, m["n_consumers"], self.K, AuctionConfig(**spec.auction),
+                                    mode, self.vmax)  # fmt: skip
+        self.beacon = bool(self.bcs) or self.auc is not None
+        """Whether the agent reads the consumers' beacon (the auction: the initial demand)."""
         self.others = set(range(spec.n_agents)) - {me}
 
 
@@ -345,19 +372,23 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
     nbr_pos, used = np.zeros((0, n)), []
     for rnd in range(U):
         c0 = time.perf_counter()
-        m = ctx.agent.message(pos, sup, ctx.mode, st.x if F else None)
+        if ctx.auc is None:
+            m = ctx.agent.message(pos, sup, ctx.mode, st.x if F else None)
+        else:
+            m = ctx.auc.message(pos)
         compute += time.perf_counter() - c0
         ctx.pub.put(pack_msg(st.episode, tk.tick, rnd, ctx.me, time.time(), m, vel))
         expected = _expected(
             ctx.others, st.heard, st.where, st.first, tk.tick, pos, ctx.spec, ctx.vmax
         )
-        if ctx.bcs and rnd == 0:  # the consumers' beacon of this tick
+        if ctx.beacon and rnd == 0:  # the consumers' beacon of this tick
             expected.add(BEACON)
         ex = ctx.spec.exchange_ms if ctx.spec.exchange_guard_ms is None else ctx.spec.exchange_guard_ms  # fmt: skip
         deadline = tk.t_start + ex / 1e3 * (rnd + 1) / U
         latest, fresh = ctx.inbox.gather(st.episode, tk.tick, rnd, expected, deadline, ctx.stop)
         b = latest.pop(BEACON, None)
         fresh.discard(BEACON)
+        expected.discard(BEACON)  # its age is logged apart (beacon_age)
         if b is not None and b.episode == st.episode:
             st.beacon = b
         for s, mm in latest.items():
@@ -370,12 +401,18 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
         D = len(m)
         nm = np.stack([u.data for u in used]) if used else np.zeros((0, D), np.float32)
         nw = np.full(len(used), 1.0 / max(1, len(used)), np.float32)
-        bc = _broadcasts(ctx, st, tk, pos, sup, nm[:, :n]) if ctx.bcs else None
+        bc = _broadcasts(ctx, st, tk, pos, sup, nm[:, :n]) if ctx.beacon else None
+        nbr_pos = nm[:, :n].astype(np.float64)
+        if ctx.auc is not None:
+            inbox = [ctx.auc.decode(w.sender, w.data, n) for w in used]
+            act, _ = ctx.auc.command(pos, sup, tk.consumer_pos, tk.consumer_radius,
+                                       tk.consumer_demand, bc["consumer_demand0"], inbox)  # fmt: skip
+            compute += time.perf_counter() - c0
+            continue
         act, xn = ctx.agent.step(pos, sup, tk.consumer_pos, tk.consumer_demand,
                                  tk.consumer_radius, ctx.mode, nm, nw, st.x if F else None, bc)  # fmt: skip
         if F:
             st.x = xn
-        nbr_pos = nm[:, :n].astype(np.float64)
         compute += time.perf_counter() - c0
     c0 = time.perf_counter()
     u = act.astype(np.float64)
@@ -398,6 +435,7 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
         "received": ctx.inbox.received - received0,
         "cbf_dev": round(float(np.abs(u - act).max()), 6),
         "beacon_age": _beacon_age(ctx, st, tk),
+        **({} if ctx.auc is None else {"won": ctx.auc.core.consumer}),
         "u": np.round(u, 6).tolist(),
         "cpu_ms": round(1e3 * (time.process_time() - cpu0), 3),
     }  # fmt: skip
@@ -406,7 +444,7 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
 
 def _beacon_age(ctx: _Ctx, st: _State, tk) -> int | None:
     """The age in ticks of the beacon used (None: no beacon read, or none of this episode)."""
-    if not ctx.bcs or st.beacon is None:
+    if not ctx.beacon or st.beacon is None:
         return None
     return tk.tick - st.beacon.tick
 
@@ -446,6 +484,12 @@ def _warm_up(agent, cbf, n: int, K: int, F: int, mode: np.ndarray) -> None:
     """First calls of the graphs and the filter (allocations, kernel choice) before the run."""
     z = np.zeros(n, np.float32)
     for J in (0, 1, 3):
+        if agent is None:  # the auction: the filter only
+            if cbf is not None:
+                from lgtc.deploy.local_cbf import filter_command
+
+                filter_command(cbf, z.astype(np.float64), np.ones(n) * 0.5, 0.05 * np.ones((J, n)))  # fmt: skip
+            continue
         m = agent.message(z, np.ones(K), mode, np.zeros(F) if F else None)
         nm = np.tile(m, (J, 1))
         bc = {"consumer_demand0": np.ones((2, K)), "consumer_supply": np.zeros((2, K)),
@@ -474,6 +518,7 @@ def _preload() -> None:
     import onnxruntime  # noqa: F401
     import zenoh  # noqa: F401
 
+    import lgtc.deploy.auction_agent
     import lgtc.deploy.local_cbf
     import lgtc.deploy.onnx_agent
     import lgtc.deploy.robot  # noqa: F401

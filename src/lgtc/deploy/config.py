@@ -14,6 +14,7 @@ SCENARIOS = ("task", "discharge")
 ON_MISS = ("hold", "stop")
 DYNAMICS = ("integrator", "quadrotor")
 CLOCKS = ("wall", "tick")
+METHODS = ("network", "auction")
 _require = requirer("DeployConfig")
 
 
@@ -22,7 +23,11 @@ class DeployConfig:
     """A ``deploy sim`` run."""
 
     checkpoint: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="CHECKPOINT")]
-    """Run or checkpoint directory of the policy."""
+    """Run or checkpoint directory of the policy (with --method auction: of the task)."""
+    method: str = "network"
+    """What each agent process runs: 'network', the checkpoint's policy exported as ONNX;
+    'auction', the consensus auction (lgtc.control.auction, AuctionConfig's defaults) over the
+    same messages, P control to the won consumer, the same CBF filter (docs/deploy.md §2)."""
     out: str = "deploy"
     """Output directory (results.json, episode.gif, logs, the export)."""
     export_dir: str | None = None
@@ -97,6 +102,7 @@ class DeployConfig:
         _require(self.scenario in SCENARIOS, "scenario", f"one of {SCENARIOS}", self.scenario)
         _require(self.dynamics in DYNAMICS, "dynamics", f"one of {DYNAMICS}", self.dynamics)
         _require(self.clock in CLOCKS, "clock", f"one of {CLOCKS}", self.clock)
+        _require(self.method in METHODS, "method", f"one of {METHODS}", self.method)
         _require(self.on_miss in ON_MISS, "on_miss", f"one of {ON_MISS}", self.on_miss)
         _require(is_int(self.episodes) and self.episodes >= 1, "episodes", "an integer >= 1", self.episodes)  # fmt: skip
         _require(is_int(self.seed), "seed", "an integer", self.seed)

@@ -175,7 +175,7 @@ class Simulator:
         self.pubs = [session.declare_publisher(key(run, "obs", i), express=True, priority=prio) for i in range(self.N)]  # fmt: skip
         # the consumers' beacon, for a task that observes their coverage or presence
         self.beacon = None
-        if env_cfg.observe_coverage or env_cfg.observe_presence:
+        if env_cfg.observe_coverage or env_cfg.observe_presence or cfg.method == "auction":
             self.beacon = session.declare_publisher(key(run, "beacon"), express=True, priority=prio)  # fmt: skip
 
     def _notify(self, hook: str, *args) -> None:
@@ -231,7 +231,7 @@ class Simulator:
         act = env.active[0].numpy().copy()
         vel = self.velocities()
         if self.beacon is not None:
-            self.beacon.put(beacon_payload(o, ep, t, T))
+            self.beacon.put(beacon_payload(o, ep, t, T, env.demand0))
         for i in range(N):
             self.pubs[i].put(pack_obs(ep, t, T, act[i], o.agent_pos[0, i].numpy(), o.agent_supply[0, i].numpy(), cp, cd, cr, vel[i]))  # fmt: skip
         want = [i for i in range(N) if act[i]]
@@ -307,8 +307,10 @@ class Simulator:
         return back
 
 
-def beacon_payload(o, ep: int, t: int, T: float) -> bytes:
-    """The consumers' beacon of environment 0 of observation ``o`` (``pack_beacon``)."""
+def beacon_payload(o, ep: int, t: int, T: float, demand0) -> bytes:
+    """The consumers' beacon of environment 0 of observation ``o`` (``pack_beacon``); the
+    initial demand is ``demand0 [B, M, K]`` where the task does not observe it (the auction's
+    allocated demand on persistent kinds: a consumer's demand is broadcast at the start)."""
     from lgtc.deploy.transport import pack_beacon
 
     M, K = o.consumer_demand.shape[1:]
@@ -317,7 +319,7 @@ def beacon_payload(o, ep: int, t: int, T: float) -> bytes:
     def get(v, empty):
         return empty if v is None else v[0].double().numpy()
 
-    return pack_beacon(ep, t, T, get(o.consumer_demand0, zero), get(o.consumer_supply, zero),
+    return pack_beacon(ep, t, T, get(o.consumer_demand0, get(demand0, zero)), get(o.consumer_supply, zero),
                        get(o.consumer_present, np.zeros(M)))  # fmt: skip
 
 

@@ -250,6 +250,8 @@ def _export(cfg: DeployConfig, nets, out: Path) -> Path:
 
     if cfg.export_dir is not None:
         return Path(cfg.export_dir)
+    if cfg.method == "auction":  # nothing to export: the agents run the auction
+        return out
     export_dir = out / "export"
     export_policy(nets.policy, nets.cfg.env, export_dir, squash=nets.cfg.spec.squash,
                   config=to_dict(nets.cfg), source=nets.path)  # fmt: skip
@@ -277,6 +279,13 @@ def agent_spec(cfg: DeployConfig, env_cfg, export_dir: Path, log_dir: Path, port
         _require(env_cfg.comm_radius >= reach, "cbf_lag_margin", f"a margin whose pruning radius plus 2 tau v_max stays within C = {env_cfg.comm_radius:g} (it reaches {reach:.3g})", cfg.cbf_lag_margin)  # fmt: skip
         cbf = asdict(c)
     loss, burst = cfg.loss
+    auction = task = None
+    if cfg.method == "auction":
+        from lgtc.control.auction import AuctionConfig
+
+        auction = asdict(AuctionConfig())
+        task = {"dim": env_cfg.dim, "n_kinds": env_cfg.n_kinds, "n_consumers": env_cfg.n_consumers,
+                "kind_modes": list(env_cfg.kind_modes), "v_max": env_cfg.v_max}  # fmt: skip
     return AgentSpec(
         run=uuid.uuid4().hex[:12], n_agents=env_cfg.n_agents,
         export_dir=str(export_dir.resolve()), listen=tuple(endpoint(p) for p in ports[1:]),
@@ -285,6 +294,7 @@ def agent_spec(cfg: DeployConfig, env_cfg, export_dir: Path, log_dir: Path, port
         loss_burst=burst, latency_ms=cfg.latency_ms, seed=cfg.seed, cbf=cbf, lag_tau=tau,
         log_dir=str(log_dir.resolve()),
         exchange_guard_ms=cfg.tick_exchange_ms if cfg.clock == "tick" else None,
+        method=cfg.method, auction=auction, task=task,
     )  # fmt: skip
 
 

@@ -160,7 +160,8 @@ class MsgSample:
     sender: int
     sent_at: float
     data: np.ndarray
-    """[D] float32, the output of the message graph: ``[p, Psi, x]``."""
+    """[D] float64: the message graph's output ``[p, Psi, x]`` (float32 values, exact), an
+    auction agent's ``[p, bid, winner, age]`` (integers, exact below 2^53) or a beacon."""
     vel: np.ndarray
     """[n] the sender's velocity estimate (float64; the stopping-point filter's input)."""
 
@@ -175,7 +176,7 @@ def unpack_msg(payload: bytes) -> MsgSample:
     v = unpack(payload)
     n = int(v[5])
     return MsgSample(int(v[0]), int(v[1]), int(v[2]), int(v[3]), float(v[4]),
-                     v[6 + n :].astype(np.float32), v[6 : 6 + n].copy())  # fmt: skip
+                     v[6 + n :].copy(), v[6 : 6 + n].copy())  # fmt: skip
 
 
 @dataclass(frozen=True)
