@@ -1,7 +1,12 @@
 """From a checkpoint to robots, measured (docs/deploy.md): ONNX parity and speed, the
 decentralized multi-process runtime against the batched simulator, and quadrotor dynamics.
 
-    .venv/bin/python benchmarks/deploy.py --checkpoint RUN_DIR [--out DIR] [--parts ...]
+    .venv/bin/python benchmarks/deploy.py [--checkpoint RUN_DIR] [--out DIR] [--parts ...]
+
+The checkpoint defaults to the recommended one, ``docs/results/checkpoints/default`` (a
+presence-reading network: the consumers' beacon is part of the runtime's messages). Every
+``deploy sim`` run here uses ``--on-miss`` (default ``stop``: a robot without a set-point
+hovers, and its neighbours keep avoiding it where it last was until it is landed).
 
 Figures (the last printed line is one JSON object with all of them):
 
@@ -46,6 +51,10 @@ Figures (the last printed line is one JSON object with all of them):
 
 Every part's wall time and CPU time (this process, and its children: the agent processes) are
 in ``timings``.
+
+- ``collisions_under_faults``: colliding pair-steps (pairs of active agents, i.e. robots still
+  flying, closer than ``collision_eps``) of every ``deploy sim`` run above, by run, with its
+  minimum pairwise distance; ``collisions_under_faults_total`` their sum. Goal 0.
 """
 
 from __future__ import annotations
@@ -144,12 +153,23 @@ def _batched(checkpoint: str, env_cfg, episodes: int, seed: int, cbf: bool) -> d
     return run_episodes(env_cfg, pol, episodes, seed, 1)
 
 
+#: ``--on-miss`` of every ``deploy sim`` run (set by ``main``).
+ON_MISS = ["stop"]
+#: Per run: colliding pair-steps (per episode, summed) and the minimum pairwise distance.
+COLLISIONS: dict = {}
+
+
 def _deploy(checkpoint: str, out: Path, export_dir: Path, **kw) -> dict:
     from lgtc.deploy.runtime import DeployConfig, run_deploy
 
+    kw.setdefault("on_miss", ON_MISS[0])
     t = time.perf_counter()
     res = run_deploy(DeployConfig(checkpoint, out=str(out), export_dir=str(export_dir), **kw))
     r, m = res["runtime"], res["deploy-sim"]
+    COLLISIONS[out.name] = {
+        "colliding_pair_steps": float(sum(m["per_episode"]["collisions"])),
+        "min_pairwise_distance": round(r["min_pairwise_distance"], 4),
+    }
     print(
         f"[runtime] {kw}: demand satisfied {m['demand_satisfied']:.4f}, deadline-miss ticks "
         f"{r['miss_ticks']}/{r['ticks']}, stale {100 * r['stale_fraction']:.1f} %, set-point "
@@ -259,7 +279,7 @@ def quadrotor_figures(checkpoint: str, out: Path, episodes: int, seed: int, on_m
     if (
         base.is_file()
         and json.loads(base.read_text())["config"]["episodes"] == episodes
-        and on_miss == "hold"
+        and json.loads(base.read_text())["config"]["on_miss"] == on_miss
     ):
         ri = json.loads(base.read_text())
     else:
@@ -384,7 +404,8 @@ def _children_cpu() -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoint", required=True, help="run or checkpoint directory")
+    ap.add_argument("--checkpoint", default="docs/results/checkpoints/default",
+                    help="run or checkpoint directory (default: the recommended checkpoint)")  # fmt: skip
     ap.add_argument("--out", default=None, help="output directory (default: a temporary one)")
     ap.add_argument("--summary", default=None, help="also write the JSON line to this file")
     ap.add_argument("--parts", nargs="+", default=list(PARTS), choices=PARTS)
@@ -403,9 +424,10 @@ def main() -> None:
         "--on-miss",
         default="stop",
         choices=("hold", "stop"),
-        help="the quadrotor part's rule for a missed set-point (both runs)",
+        help="every deploy sim run's rule for a missed set-point",
     )
     args = ap.parse_args()
+    ON_MISS[0] = args.on_miss
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="lgtc-deploy-bench-"))
     out.mkdir(parents=True, exist_ok=True)
     result: dict = {"checkpoint": str(args.checkpoint), "out": str(out)}
@@ -442,6 +464,9 @@ def main() -> None:
                 "children_cpu_s": round(_children_cpu() - ch, 1),
             }
             print(f"[{part}] {timings[part]}")
+    result["collisions_under_faults"] = COLLISIONS
+    result["collisions_under_faults_total"] = sum(v["colliding_pair_steps"] for v in COLLISIONS.values())  # fmt: skip
+    result["on_miss"] = args.on_miss
     result["timings"] = timings
     result.update(
         cpu_count=os.cpu_count(), load_avg_1min_start=load0,

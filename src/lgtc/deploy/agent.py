@@ -90,6 +90,11 @@ class AgentSpec:
     task: dict | None = None
     """'auction': what a manifest would say of the task: ``dim``, ``n_kinds``,
     ``n_consumers``, ``kind_modes``, ``v_max``."""
+    silent_ticks: int = 0
+    """A neighbour silent for more than ``max_stale_ticks`` (out of ``S``) stays in the CBF
+    filter for up to this many ticks after its last message, at its last position with the
+    safety distance widened by ``v_max (dt + lag_tau)`` (a robot that misses its set-points
+    stops, ``on_miss='stop'``, within one tick of where it last said it was); 0: dropped."""
     exchange_guard_ms: float | None = None
     """The 'tick' clock (``DeployConfig.clock``): the exchange's deadline is this long after the
     tick's start (its publication), in place of ``exchange_ms``; None: the wall clock."""
@@ -369,7 +374,7 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
     missing_ids: list[int] = []
     act = np.zeros(n, np.float32)
     compute = 0.0
-    nbr_pos, used = np.zeros((0, n)), []
+    used: list = []
     for rnd in range(U):
         c0 = time.perf_counter()
         if ctx.auc is None:
@@ -402,7 +407,6 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
         nm = np.stack([u.data for u in used]) if used else np.zeros((0, D), np.float32)
         nw = np.full(len(used), 1.0 / max(1, len(used)), np.float32)
         bc = _broadcasts(ctx, st, tk, pos, sup, nm[:, :n]) if ctx.beacon else None
-        nbr_pos = nm[:, :n].astype(np.float64)
         if ctx.auc is not None:
             inbox = [ctx.auc.decode(w.sender, w.data, n) for w in used]
             act, _ = ctx.auc.command(pos, sup, tk.consumer_pos, tk.consumer_radius,
@@ -416,12 +420,16 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
         compute += time.perf_counter() - c0
     c0 = time.perf_counter()
     u = act.astype(np.float64)
+    silent = _silent(ctx, st, tk, latest, used)
+    obst = used + silent
+    margin = np.r_[np.zeros(len(used)), np.full(len(silent), ctx.vmax * (ctx.spec.dt + ctx.spec.lag_tau))]  # fmt: skip
+    o_pos = np.stack([w.data[:n] for w in obst]).astype(np.float64) if obst else np.zeros((0, n))
     if ctx.cbf is not None and ctx.spec.lag_tau > 0:  # the stopping points
-        nv = np.stack([w.vel for w in used]) if used else np.zeros((0, n))
+        nv = np.stack([w.vel for w in obst]) if obst else np.zeros((0, n))
         tau = ctx.spec.lag_tau  # z = p + tau v (lgtc.control.cbf.stopping_point)
-        u = filter_command(ctx.cbf, pos + tau * vel, u, nbr_pos + tau * nv)
+        u = filter_command(ctx.cbf, pos + tau * vel, u, o_pos + tau * nv, margin)
     elif ctx.cbf is not None:
-        u = filter_command(ctx.cbf, pos, u, nbr_pos)
+        u = filter_command(ctx.cbf, pos, u, o_pos, margin)
     compute += time.perf_counter() - c0
     ctx.robot.send_velocity(u)
     t_cmd = time.time()
@@ -430,7 +438,7 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
         "obs_ms": round(1e3 * (t_obs - tk.t_start), 3),
         "cmd_ms": round(1e3 * (t_cmd - tk.t_start), 3),
         "compute_ms": round(1e3 * compute, 3), "nbrs": len(ages),
-        "nbr_ids": [w.sender for w in used],
+        "nbr_ids": [w.sender for w in used], "silent_ids": [w.sender for w in silent],
         "ages": ages, "missing": len(missing_ids), "missing_ids": missing_ids, "lost": ctx.inbox.lost - lost0,
         "received": ctx.inbox.received - received0,
         "cbf_dev": round(float(np.abs(u - act).max()), 6),
@@ -440,6 +448,19 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
         "cpu_ms": round(1e3 * (time.process_time() - cpu0), 3),
     }  # fmt: skip
     return rec
+
+
+def _silent(ctx: _Ctx, st: _State, tk, latest: dict, used: list) -> list:
+    """The last messages of the senders out of ``S`` for silence (older than
+    ``max_stale_ticks``, at most ``silent_ticks`` old) that the filter still avoids."""
+    ids = {w.sender for w in used}
+    out = []
+    for s in sorted(latest):
+        m = latest[s]
+        age = tk.tick - m.tick
+        if s not in ids and m.episode == st.episode and ctx.spec.max_stale_ticks < age <= ctx.spec.silent_ticks:  # fmt: skip
+            out.append(m)
+    return out
 
 
 def _beacon_age(ctx: _Ctx, st: _State, tk) -> int | None:

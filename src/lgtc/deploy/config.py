@@ -73,10 +73,12 @@ class DeployConfig:
     sender is dropped from S."""
     setpoint_timeout_s: float = 0.5
     """An agent without a set-point on time for this long is landed (disabled)."""
-    on_miss: str = "hold"
-    """A set-point that misses the deadline: 'hold' the robot's last one (a Crazyflie
-    commander's behaviour), or 'stop' (command 0: it satisfies every CBF row while the pair
-    is safe, so the filter's guarantee survives the miss; docs/deploy.md §4)."""
+    on_miss: str = "stop"
+    """A set-point that misses the deadline: 'stop' (command 0: it satisfies every CBF row
+    while the pair is safe, so the filter's guarantee survives the miss, and a silent robot's
+    neighbours keep avoiding it where it last was until it is landed; docs/deploy.md §2), or
+    'hold' the robot's last one (a Crazyflie commander's behaviour: a dead agent's robot
+    drifts on at its last velocity until it is landed)."""
     rejoin_after_s: float = 1.0
     """A landed agent whose process is back is let in again no sooner than this after it was
     landed (a slow agent on a starved CPU would otherwise land and rejoin every half second,

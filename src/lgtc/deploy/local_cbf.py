@@ -52,10 +52,12 @@ class LocalCBF:
         return (4 * v + math.sqrt(16 * v**2 + 4 * g**2 * ds**2)) / (2 * g)
 
 
-def rows(cfg: LocalCBF, pos: np.ndarray, nbr_pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def rows(cfg: LocalCBF, pos: np.ndarray, nbr_pos: np.ndarray,
+         margin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """The constraint rows ``(a [C, n], b [C])`` of an agent at ``pos [n]`` with neighbours at
     ``nbr_pos [J, n]``: the walls closer than ``v_max dt``, then the neighbours within the
-    pruning radius, nearest first."""
+    pruning radius, nearest first. ``margin [J]`` (None: 0) widens a neighbour's safety
+    distance to ``d_s + margin_j`` (a silent one known only where it last was)."""
     n = len(pos)
     ra, rb = [], []
     if cfg.arena is not None:
@@ -68,20 +70,21 @@ def rows(cfg: LocalCBF, pos: np.ndarray, nbr_pos: np.ndarray) -> tuple[np.ndarra
     if len(nbr_pos):
         delta = pos[None] - np.asarray(nbr_pos, np.float64)  # [J, n]
         d2 = (delta * delta).sum(-1)
+        extra = np.zeros(len(d2)) if margin is None else np.asarray(margin, np.float64)
         for j in np.argsort(d2, kind="stable"):
-            if d2[j] < cfg.pruning_radius**2:
+            if d2[j] < (cfg.pruning_radius + extra[j]) ** 2:
                 ra.append(2.0 * delta[j])
-                rb.append(-(cfg.gamma / 2.0) * (d2[j] - cfg.safe_distance**2))
+                rb.append(-(cfg.gamma / 2.0) * (d2[j] - (cfg.safe_distance + extra[j]) ** 2))
     return np.asarray(ra, np.float64).reshape(len(ra), n), np.asarray(rb, np.float64)
 
 
-def filter_command(cfg: LocalCBF, pos, u_ref, nbr_pos) -> np.ndarray:
+def filter_command(cfg: LocalCBF, pos, u_ref, nbr_pos, margin=None) -> np.ndarray:
     """The filtered command ``[n]`` of one agent: own position ``pos [n]`` and command
     ``u_ref [n]``, the neighbours' positions ``nbr_pos [J, n]`` (or their stopping points and
-    its own, docs/deploy.md §4). ``|u| <= v_max``."""
+    its own, docs/deploy.md §4), ``margin [J]`` as in ``rows``. ``|u| <= v_max``."""
     pos = np.asarray(pos, np.float64)
     u = np.asarray(u_ref, np.float64)
-    a, b = rows(cfg, pos, np.asarray(nbr_pos, np.float64).reshape(-1, len(pos)))
+    a, b = rows(cfg, pos, np.asarray(nbr_pos, np.float64).reshape(-1, len(pos)), margin)
     if len(b):
         u = project(u, a, b, cfg.v_max, cfg.tol)[0]
     speed = float(np.sqrt((u * u).sum()))
