@@ -52,6 +52,12 @@ Figures (the last printed line is one JSON object with all of them):
 Every part's wall time and CPU time (this process, and its children: the agent processes) are
 in ``timings``.
 
+- ``presence_neighbours_over_beacon``: what the consumer beacon is worth against each agent
+  counting a consumer's presence and supply from its own and its neighbours' positions (and
+  supplies, as if the messages carried them): demand satisfied of the per-agent graphs in the
+  batched simulator (no filter, ``--presence-episodes`` (10) episodes, seeds ``--seed`` + k)
+  with each agent's own count over the same with the beacon's exact one (the env's ``Obs``);
+  ``presence_count_error``: the fraction of (agent, consumer, tick) whose own count differs.
 - ``collisions_under_faults``: colliding pair-steps (pairs of active agents, i.e. robots still
   flying, closer than ``collision_eps``) of every ``deploy sim`` run above, by run, with its
   minimum pairwise distance; ``collisions_under_faults_total`` their sum. Goal 0.
@@ -74,7 +80,7 @@ import torch
 
 from lgtc.threads import set_threads
 
-PARTS = ("export", "runtime", "kill", "faults", "quadrotor")
+PARTS = ("export", "presence", "runtime", "kill", "faults", "quadrotor")
 
 
 def export_figures(checkpoint: str, out: Path, episodes: int, reps: int, rounds: int) -> dict:
@@ -139,6 +145,80 @@ def export_figures(checkpoint: str, out: Path, episodes: int, reps: int, rounds:
         "onnx_speedup_vs_torch": round(t_torch / t_onnx, 3),
         "team_tick_ms_torch_n10": round(1e3 * t_torch, 4),
         "team_tick_ms_onnx_n10": round(1e3 * t_onnx, 4),
+    }
+
+
+def _agents_tick(agent, obs, x: np.ndarray, own_count: bool) -> tuple[np.ndarray, np.ndarray, int, int]:  # fmt: skip
+    """One team tick of the per-agent graphs (B = 1) with the consumers' broadcasts from the
+    beacon (``obs``'s) or, ``own_count``, each agent's count over itself and its neighbours;
+    ``(actions [N, n], state, differing counts, counts)``."""
+    from lgtc.deploy.agent import at_consumer_np
+    from lgtc.deploy.export import obs_broadcasts
+    from lgtc.models.graph import mask_support
+
+    o = obs.map(lambda v: v[0])
+    pos, sup = o.agent_pos.numpy(), o.agent_supply.numpy()
+    cpos, cdem, crad = o.consumer_pos.numpy(), o.consumer_demand.numpy(), o.consumer_radius.numpy()
+    mode = o.kind_mode.numpy().astype(np.int64)
+    active = o.active.numpy().astype(bool)
+    S = mask_support(o.S.unsqueeze(0), o.active.unsqueeze(0))[0].numpy()
+    bc = obs_broadcasts(o)
+    N, n = pos.shape
+    F = x.shape[-1]
+    msgs = {i: agent.message(pos[i], sup[i], mode, x[i] if F else None) for i in range(N) if active[i]}  # fmt: skip
+    act, xn, diff, total = np.zeros((N, n), np.float32), np.zeros_like(x), 0, 0
+    for i in msgs:
+        nb = [j for j in range(N) if S[i, j] > 0]
+        mine = bc
+        if own_count:
+            team = [i, *nb]
+            at = at_consumer_np(pos[team], cpos, crad)  # [1 + J, M]
+            pers = (mode == 1).astype(np.float32)
+            mine = {**bc, "consumer_present": at.sum(0).astype(np.float32)}
+            if "consumer_supply" in bc:
+                mine["consumer_supply"] = (at.T.astype(np.float32) @ (sup[team] * pers)).astype(np.float32)  # fmt: skip
+            diff += int((mine["consumer_present"] != bc["consumer_present"]).sum())
+            total += len(crad)
+        nm = np.stack([msgs[j] for j in nb]) if nb else np.zeros((0, len(msgs[i])), np.float32)
+        a, x_i = agent.step(pos[i], sup[i], cpos, cdem, crad, mode, nm, S[i, nb], x[i] if F else None, mine)  # fmt: skip
+        act[i] = a
+        if F:
+            xn[i] = x_i
+    return act, xn, diff, total
+
+
+def presence_figures(checkpoint: str, out: Path, episodes: int, seed: int) -> dict:
+    """The beacon against each agent's own count (module docstring)."""
+    import torch
+
+    from lgtc.deploy.export import OnnxAgent
+    from lgtc.env import ResourceEnv
+    from lgtc.eval.policy import load_networks
+
+    agent = OnnxAgent(_ensure_export(checkpoint, out))
+    if "consumer_present" not in agent.manifest.get("broadcasts", []):
+        print("[presence] the network does not read the presence count: skipped")
+        return {"presence_neighbours_over_beacon": None}
+    env_cfg = load_networks(checkpoint).cfg.env
+    res: dict = {}
+    for own in (False, True):
+        ds, diff, total = [], 0, 0
+        for ep in range(episodes):
+            env = ResourceEnv(env_cfg, 1, seed=seed + ep)
+            x = np.zeros((env_cfg.n_agents, agent.manifest["state_dim"]), np.float32)
+            for _ in range(env_cfg.max_steps):
+                a, x, d, t = _agents_tick(agent, env.observe(), x, own)
+                diff, total = diff + d, total + t
+                env.step(torch.from_numpy(a).to(env.pos.dtype).unsqueeze(0))
+            ds.append(float(env.demand_satisfied()[0]))
+        res[own] = (float(np.mean(ds)), diff / max(total, 1))
+        print(f"[presence] {'own count' if own else 'beacon'}: demand satisfied {res[own][0]:.4f}")
+    return {
+        "presence_neighbours_over_beacon": round(res[True][0] / res[False][0], 4),
+        "demand_satisfied_beacon": round(res[False][0], 4),
+        "demand_satisfied_own_count": round(res[True][0], 4),
+        "presence_count_error": round(res[True][1], 4),
+        "presence_episodes": episodes,
     }
 
 
@@ -420,6 +500,7 @@ def main() -> None:
     ap.add_argument("--kill-duration-s-discharge", type=float, default=35.0)
     ap.add_argument("--stall-s", type=float, default=1.0, help="stall duration (s)")
     ap.add_argument("--quadrotor-episodes", type=int, default=10)
+    ap.add_argument("--presence-episodes", type=int, default=10)
     ap.add_argument(
         "--on-miss",
         default="stop",
@@ -435,6 +516,7 @@ def main() -> None:
     a, ck = args, args.checkpoint
     jobs = {
         "export": lambda: export_figures(ck, out, a.episodes, a.reps, a.rounds),
+        "presence": lambda: presence_figures(ck, out, a.presence_episodes, a.seed),
         "runtime": lambda: runtime_figures(ck, out, a.runtime_episodes, a.seed),
         "kill": lambda: {
             **kill_figures(ck, out, "task", a.kill_s, a.kill_duration_s, a.seed),

@@ -51,10 +51,14 @@ def test_numpy_filter_equals_the_torch_filter(n):
 
 
 def test_the_agent_process_imports_no_torch():
+    """What ``python -m lgtc.deploy.agent`` imports (``_preload``: the graphs' runtime, the
+    filter, the auction, the transport) needs none of the core install's heavy dependencies:
+    the ``robot`` extra (onnxruntime, numpy, eclipse-zenoh) is enough."""
+    heavy = ("torch", "scipy", "numba", "tyro", "matplotlib", "qpsolvers", "tensorboard")
     code = (
         "import sys, lgtc.deploy.agent as a; a._preload(); "
         "import lgtc.deploy.transport, lgtc.deploy.faults; "
-        "print('torch' in sys.modules)"
+        f"print([m for m in {heavy!r} if m in sys.modules])"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "False"
+    assert out.stdout.strip() == "[]"
