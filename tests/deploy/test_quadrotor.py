@@ -56,18 +56,16 @@ def _head_on(tau: float, margin: float, offset: float) -> float:
     """Two quadrotors 1.2 m apart commanded at v_max straight at each other, each filtering
     its own command with the agent's local CBF (its stopping point and the other's when
     ``tau > 0``); the smallest distance between the bodies over 3 s at the physics rate."""
-    import torch
+    from lgtc.control.cbf import CBFConfig, stopping_point
+    from lgtc.deploy.local_cbf import LocalCBF, filter_command
 
-    from lgtc.control.cbf import CBFConfig, CBFFilter, stopping_point
-    from lgtc.deploy.agent import _filtered
-
-    cbf = CBFFilter(CBFConfig(safe_distance=CBFConfig().safe_distance + margin))
+    cbf = LocalCBF(safe_distance=CBFConfig().safe_distance + margin)
     q = QuadrotorTeam(np.array([[-0.6, offset], [0.6, -offset]]))
     u_ref = np.array([[1.0, 0.0], [-1.0, 0.0]])
     dmin = np.inf
     for _ in range(60):
         z = stopping_point(q.positions(), q.state()[1][:, :2], tau)
-        u = np.stack([_filtered(cbf, z[i], u_ref[i], z[[1 - i]], torch) for i in range(2)])
+        u = np.stack([filter_command(cbf, z[i], u_ref[i], z[[1 - i]]) for i in range(2)])
         for _k in range(25):  # one 50 ms tick at the 500 Hz physics rate
             p = q.advance(u, 0.002)
             dmin = min(dmin, float(np.linalg.norm(p[0] - p[1])))

@@ -185,22 +185,33 @@ def test_the_auction_runs_in_each_agent_process(checkpoint, tmp_path):
 def test_message_loss_and_latency(checkpoint, tmp_path):
     out = tmp_path / "loss"
     cfg = DeployConfig(checkpoint, out=str(out), steps=24, message_loss=0.3, latency_ms=2.0,
-                       max_stale_ticks=2, gif=False, seed=2)  # fmt: skip
+                       max_stale_ticks=2, gif=False, seed=2, clock="tick")  # fmt: skip
     r = run_deploy(cfg)["runtime"]
     assert r["exit_codes"] == [0, 0, 0, 0] and not r["processes_left"]
     recs = [x for i in range(4) for x in _records(out, i)]
     lost = sum(x["lost"] for x in recs)
     assert lost == r["messages_lost"] > 0
-    # the drop rate of the messages received is about 0.3 (independent draws; on the wall
-    # clock a late agent skips ticks, so the count of messages is not 3 per agent-tick)
+    # the drop rate of the messages received is about 0.3 (independent draws; the count of
+    # messages an agent receives in its tick varies, on the wall clock a late agent skips ticks)
     received = sum(x["received"] for x in recs)
-    assert received > 150
+    assert received > 200  # of the 4 x 3 x 24 = 288 sent
     rate = lost / received
     assert 0.15 < rate < 0.45, rate
     ages = [a for x in recs for a in x["ages"]]
     assert max(ages) <= 2  # the lost-message rule: stale up to max_stale_ticks, then dropped
     assert any(a > 0 for a in ages)  # lost messages were replaced by stale ones
     assert r["stale_fraction"] > 0
+
+
+def test_the_wall_clock_run(checkpoint, tmp_path):
+    """The default clock (a robot's): the run ends cleanly with every tick simulated, however
+    late the agents are on this machine (what is late is the benchmark's to measure)."""
+    out = tmp_path / "wall"
+    res = run_deploy(DeployConfig(checkpoint, out=str(out), steps=12, gif=False, seed=1))
+    r = res["runtime"]
+    assert r["exit_codes"] == [0, 0, 0, 0] and not r["processes_left"] and r["errors"] == []
+    assert len(_sim(out)) == r["ticks"] == 12 and 0 < r["agent_ticks"] <= 4 * 12
+    assert 0 <= res["deploy-sim"]["demand_satisfied"] <= 1
 
 
 def _sim(out: Path) -> list[dict]:

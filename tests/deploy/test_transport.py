@@ -137,13 +137,14 @@ def test_sim_robot_over_zenoh_on_loopback():
 
 
 def test_cbf_fast_path_equals_the_filter():
-    """The agent's shortcut (no constraint can be active) gives the filter's own result."""
+    """The agent's filter (its own row, NumPy) gives the batched filter's result for it."""
     import torch
 
     from lgtc.control.cbf import CBFConfig, CBFFilter
-    from lgtc.deploy.agent import _filtered
+    from lgtc.deploy.local_cbf import LocalCBF, filter_command
 
     f = CBFFilter(CBFConfig())
+    mine = LocalCBF.from_fields(CBFConfig().__dict__)
     rng = np.random.default_rng(0)
     for _ in range(300):
         pos = rng.uniform(-1, 1, 2)
@@ -156,7 +157,7 @@ def test_cbf_fast_path_equals_the_filter():
         g = torch.zeros(1, L, L, dtype=torch.float64)
         g[0, 0, 1:] = 1
         ref = f.filter(p, ur, g)[0, 0].numpy()
-        np.testing.assert_allclose(_filtered(f, pos, u, nb, torch), ref, atol=1e-12)
+        np.testing.assert_allclose(filter_command(mine, pos, u, nb), ref, atol=1e-12)
 
 
 def test_a_round_waits_only_for_possible_neighbours():

@@ -89,9 +89,10 @@ class DeployConfig:
     """How long to wait for every agent process to be up."""
     clock: str = "wall"
     """'wall': every deadline and timeout on the wall clock (a robot's run; the benchmark's).
-    'tick': the simulator's time is t dt: the set-point timeout and the rejoin hold-off are
+    'tick': the simulator's time is t dt (ticks follow each other as soon as the running agents
+    have answered): the set-point timeout and the rejoin hold-off are
     counted in ticks, a running agent's set-point is waited for (up to tick_guard_s), a
-    restarted process until it announced itself, and each agent waits for its neighbours'
+    restarted or resumed process until it is heard from, and each agent waits for its neighbours'
     messages up to tick_exchange_ms from its tick's start; what happens in which tick no
     longer depends on the machine's speed (the tests' clock; docs/deploy.md §2)."""
     tick_guard_s: float = 60.0

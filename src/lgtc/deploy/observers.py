@@ -147,7 +147,7 @@ class FaultInjector(Observer):
             i = f.agent
             if action in ("cont", "start"):  # the process is back (its fault began earlier)
                 if action == "cont":
-                    self.procs.signal(i, signal.SIGCONT)
+                    self._resume(sim, i)
                 else:
                     self._restart(sim, i)
                 self.window[i] = True
@@ -162,6 +162,16 @@ class FaultInjector(Observer):
             c = consumer_at(env.pos[0, i].numpy(), env.consumer_pos[0].numpy(), env.radius[0].numpy())  # fmt: skip
             self.records.append({"fault": _KIND[type(f)], "agent": i, "tick": tick, "time_s": tick * sim.dt, "consumer": c})  # fmt: skip
             self.cover.append([])
+
+    def _resume(self, sim: Simulator, i: int) -> None:
+        """SIGCONT agent ``i``; with the 'tick' clock the simulator waits until it is heard
+        from again (a set-point of the tick it resumes on, or, landed, its announcement)."""
+        import time
+
+        t0 = time.time()
+        self.procs.signal(i, signal.SIGCONT)
+        if sim.tick_clock:
+            sim.cmds.wait_announced(i, t0, time.time() + sim.cfg.tick_guard_s, any_sample=True)
 
     def _restart(self, sim: Simulator, i: int) -> None:
         """A fresh process for agent ``i``; with the 'tick' clock the simulator waits until it

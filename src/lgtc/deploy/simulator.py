@@ -17,7 +17,8 @@ The clock (``DeployConfig.clock``). 'wall': as above, every time is the wall clo
 hold-off are counted in ticks, a set-point is waited for as long as the agent's process runs
 (not killed, not stopped; up to ``tick_guard_s``), and a restarted process is waited for
 until it has announced itself. Nothing measured in ticks then depends on how fast the
-machine is (the tests run so); a tick takes as long as its slowest agent.
+machine is (the tests run so); a tick takes as long as its slowest agent (no pacing: ticks
+follow each other as soon as every running agent has answered).
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ class Commands:
         self.ready: set[int] = set()
         self.announced: dict[int, float] = {}
         """Agent -> when it last announced itself (``ready``), for the rejoin rule."""
+        self.heard: dict[int, float] = {}
+        """Agent -> when its last set-point or announcement arrived."""
         self.n, self.dim = n, dim
 
     def on_cmd(self, sample) -> None:
@@ -51,6 +54,7 @@ class Commands:
             prev = self.latest.get(i)
             if prev is None or (c.episode, c.tick) >= (prev[0], prev[1]):
                 self.latest[i] = (c.episode, c.tick, c.u[: self.dim], time.time())
+            self.heard[i] = time.time()
             self.cond.notify_all()
 
     def on_ready(self, sample) -> None:
@@ -59,7 +63,7 @@ class Commands:
         with self.cond:
             i = index_of(sample.key_expr)
             self.ready.add(i)
-            self.announced[i] = time.time()
+            self.announced[i] = self.heard[i] = time.time()
             self.cond.notify_all()
 
     def wait(self, episode: int, tick: int, agents: list[int], deadline: float,
@@ -81,10 +85,12 @@ class Commands:
                 self.cond.wait(max(1e-4, min(max(deadline - now, 0.005), 0.05)))
             return got if patient is not None else {i: t for i, t in got.items() if t <= deadline}
 
-    def wait_announced(self, agent: int, since: float, guard: float) -> bool:
-        """Wait until ``agent`` announced itself after the wall time ``since`` (or ``guard``)."""
+    def wait_announced(self, agent: int, since: float, guard: float, any_sample: bool = False) -> bool:  # fmt: skip
+        """Wait until ``agent`` announced itself (``any_sample``: or sent a set-point) after the
+        wall time ``since``, or until the wall time ``guard``."""
+        seen = self.heard if any_sample else self.announced
         with self.cond:
-            while self.announced.get(agent, -1.0) <= since:
+            while seen.get(agent, -1.0) <= since:
                 left = guard - time.time()
                 if left <= 0:
                     return False
@@ -220,7 +226,8 @@ class Simulator:
 
         rb, ep, N = self.robots, self.ep, self.N
         env = rb.env
-        sleep_until(T)
+        if not self.tick_clock:  # the 'tick' clock runs as fast as the agents answer
+            sleep_until(T)
         self._notify("tick_start", t)
         rejoined = self._rejoin(t)
         late = time.time() - T
