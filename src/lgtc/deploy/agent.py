@@ -333,6 +333,8 @@ class _State:
     """The episode's first tick as seen by this agent."""
     beacon: object = None
     """The newest consumer beacon of the episode (``MsgSample`` of sender ``BEACON``)."""
+    counted: tuple[int, int] = (0, 0)
+    """The inbox's (lost, received) counts at the previous record."""
 
 
 class _Ctx:
@@ -369,7 +371,7 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
     n, F, U = ctx.n, ctx.F, ctx.U
     pos, sup = ctx.robot.read_pose(), ctx.robot.read_supply()
     vel = ctx.robot.read_velocity() if ctx.spec.lag_tau > 0 else np.zeros(n)
-    lost0, received0 = ctx.inbox.lost, ctx.inbox.received
+    lost0, received0 = st.counted  # since the previous record: every message is counted once
     ages: list[int] = []
     missing_ids: list[int] = []
     act = np.zeros(n, np.float32)
@@ -433,6 +435,7 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
     compute += time.perf_counter() - c0
     ctx.robot.send_velocity(u)
     t_cmd = time.time()
+    st.counted = (ctx.inbox.lost, ctx.inbox.received)
     rec = {
         "ep": st.episode, "tick": tk.tick,
         "obs_ms": round(1e3 * (t_obs - tk.t_start), 3),
@@ -440,7 +443,7 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
         "compute_ms": round(1e3 * compute, 3), "nbrs": len(ages),
         "nbr_ids": [w.sender for w in used], "silent_ids": [w.sender for w in silent],
         "ages": ages, "missing": len(missing_ids), "missing_ids": missing_ids, "lost": ctx.inbox.lost - lost0,
-        "received": ctx.inbox.received - received0,
+        "received": ctx.inbox.received - received0,  # (lost ones included)
         "cbf_dev": round(float(np.abs(u - act).max()), 6),
         "beacon_age": _beacon_age(ctx, st, tk),
         **({} if ctx.auc is None else {"won": ctx.auc.core.consumer}),
