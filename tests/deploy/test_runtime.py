@@ -185,7 +185,7 @@ def test_the_auction_runs_in_each_agent_process(checkpoint, tmp_path):
 def test_message_loss_and_latency(checkpoint, tmp_path):
     out = tmp_path / "loss"
     cfg = DeployConfig(checkpoint, out=str(out), steps=24, message_loss=0.3, latency_ms=2.0,
-                       max_stale_ticks=2, gif=False, seed=2, clock="tick")  # fmt: skip
+                       max_stale_ticks=2, gif=False, seed=2, clock="tick", tick_exchange_ms=50.0)  # fmt: skip
     r = run_deploy(cfg)["runtime"]
     assert r["exit_codes"] == [0, 0, 0, 0] and not r["processes_left"]
     recs = [x for i in range(4) for x in _records(out, i)]
