@@ -6,7 +6,9 @@ decentralized multi-process runtime against the batched simulator, and quadrotor
 The checkpoint defaults to the recommended one, ``docs/results/checkpoints/default`` (a
 presence-reading network: the consumers' beacon is part of the runtime's messages). Every
 ``deploy sim`` run here uses ``--on-miss`` (default ``stop``: a robot without a set-point
-hovers, and its neighbours keep avoiding it where it last was until it is landed).
+hovers, and its neighbours keep avoiding it where it last was until it is landed) and
+``--clock`` (default ``wall``; ``tick``: the deadlines in ticks, so the ratios measure the
+protocol, not the machine's load; the deadline figures are then 0 by construction).
 
 Figures (the last printed line is one JSON object with all of them):
 
@@ -233,8 +235,9 @@ def _batched(checkpoint: str, env_cfg, episodes: int, seed: int, cbf: bool) -> d
     return run_episodes(env_cfg, pol, episodes, seed, 1)
 
 
-#: ``--on-miss`` of every ``deploy sim`` run (set by ``main``).
+#: ``--on-miss`` and ``--clock`` of every ``deploy sim`` run (set by ``main``).
 ON_MISS = ["stop"]
+CLOCK = ["wall"]
 #: Per run: colliding pair-steps (per episode, summed) and the minimum pairwise distance.
 COLLISIONS: dict = {}
 
@@ -243,6 +246,7 @@ def _deploy(checkpoint: str, out: Path, export_dir: Path, **kw) -> dict:
     from lgtc.deploy.runtime import DeployConfig, run_deploy
 
     kw.setdefault("on_miss", ON_MISS[0])
+    kw.setdefault("clock", CLOCK[0])
     t = time.perf_counter()
     res = run_deploy(DeployConfig(checkpoint, out=str(out), export_dir=str(export_dir), **kw))
     r, m = res["runtime"], res["deploy-sim"]
@@ -507,8 +511,15 @@ def main() -> None:
         choices=("hold", "stop"),
         help="every deploy sim run's rule for a missed set-point",
     )
+    ap.add_argument(
+        "--clock",
+        default="wall",
+        choices=("wall", "tick"),
+        help="every deploy sim run's clock: 'wall' (the runtime's timing on this machine) or "
+        "'tick' (deadlines in ticks: the protocol's fidelity whatever the machine's load)",
+    )
     args = ap.parse_args()
-    ON_MISS[0] = args.on_miss
+    ON_MISS[0], CLOCK[0] = args.on_miss, args.clock
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="lgtc-deploy-bench-"))
     out.mkdir(parents=True, exist_ok=True)
     result: dict = {"checkpoint": str(args.checkpoint), "out": str(out)}
@@ -548,7 +559,7 @@ def main() -> None:
             print(f"[{part}] {timings[part]}")
     result["collisions_under_faults"] = COLLISIONS
     result["collisions_under_faults_total"] = sum(v["colliding_pair_steps"] for v in COLLISIONS.values())  # fmt: skip
-    result["on_miss"] = args.on_miss
+    result["on_miss"], result["clock"] = args.on_miss, args.clock
     result["timings"] = timings
     result.update(
         cpu_count=os.cpu_count(), load_avg_1min_start=load0,
