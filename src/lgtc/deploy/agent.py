@@ -93,8 +93,8 @@ class AgentSpec:
     silent_ticks: int = 0
     """A neighbour silent for more than ``max_stale_ticks`` (out of ``S``) stays in the CBF
     filter for up to this many ticks after its last message, at its last position with the
-    safety distance widened by ``v_max (dt + lag_tau)`` (a robot that misses its set-points
-    stops, ``on_miss='stop'``, within one tick of where it last said it was); 0: dropped."""
+    safety distance widened (``_margins``; a robot that misses its set-points stops,
+    ``on_miss='stop'``, near where it last said it was); 0: dropped."""
     exchange_guard_ms: float | None = None
     """The 'tick' clock (``DeployConfig.clock``): the exchange's deadline is this long after the
     tick's start (its publication), in place of ``exchange_ms``; None: the wall clock."""
@@ -424,7 +424,7 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
     u = act.astype(np.float64)
     silent = _silent(ctx, st, tk, latest, used)
     obst = used + silent
-    margin = np.r_[np.zeros(len(used)), np.full(len(silent), ctx.vmax * (ctx.spec.dt + ctx.spec.lag_tau))]  # fmt: skip
+    margin = _margins(ctx, ages, [tk.tick - w.tick for w in silent])
     o_pos = np.stack([w.data[:n] for w in obst]).astype(np.float64) if obst else np.zeros((0, n))
     if ctx.cbf is not None and ctx.spec.lag_tau > 0:  # the stopping points
         nv = np.stack([w.vel for w in obst]) if obst else np.zeros((0, n))
@@ -451,6 +451,19 @@ def _act(ctx: _Ctx, st: _State, tk, t_obs: float, cpu0: float) -> dict:
         "cpu_ms": round(1e3 * (time.process_time() - cpu0), 3),
     }  # fmt: skip
     return rec
+
+
+def _margins(ctx: _Ctx, ages: list[int], silent_ages: list[int]) -> np.ndarray:
+    """``[J]`` how much the filter widens the safety distance to each obstacle [choice]: 0 for
+    this tick's message (exact: the batched filter); for a message ``a >= 1`` ticks old, what
+    the sender may have moved since, ``v_max dt min(a, max_stale_ticks + 1)`` (plus ``tau
+    v_max`` for the stopping points): the used stale ones and the silent ones (capped: a
+    silent robot that missed its set-points has stopped; one alive but unheard is beyond
+    what the filter can know)."""
+    cap = ctx.spec.max_stale_ticks + 1
+    a = np.asarray([*ages, *silent_ages], np.float64)
+    m = ctx.vmax * (ctx.spec.dt * np.minimum(a, cap) + ctx.spec.lag_tau)
+    return np.where(a > 0, m, 0.0)
 
 
 def _silent(ctx: _Ctx, st: _State, tk, latest: dict, used: list) -> list:
