@@ -80,6 +80,9 @@ class AgentSpec:
     """Where ``agent_<i>.jsonl`` goes."""
     idle_timeout_s: float = 30.0
     """Exit when no tick arrives for this long (the simulator is gone)."""
+    startup_timeout_s: float = 240.0
+    """Exit when the first tick has not come this long after the agent is up (longer than the
+    supervisor waits for the slowest agent, ``DeployConfig.startup_timeout_s``)."""
     allow_lan: bool = False
     """Allow non-loopback endpoints (a LAN deployment)."""
     method: str = "network"
@@ -277,7 +280,7 @@ def run_agent(spec: AgentSpec, me: int) -> int:
                 if len(list(session.info.peers_zid())) >= spec.n_agents:
                     ready.put(b"1")
                 tk = robot.wait_tick(0.1, stop)
-                if time.monotonic() - t_ready > spec.idle_timeout_s * 4:
+                if time.monotonic() - t_ready > spec.startup_timeout_s:
                     raise TimeoutError("no tick from the simulator")
             last_tick_at = time.monotonic()
             cpu0 = time.process_time()

@@ -296,6 +296,7 @@ def agent_spec(cfg: DeployConfig, env_cfg, export_dir: Path, log_dir: Path, port
         log_dir=str(log_dir.resolve()),
         exchange_guard_ms=cfg.tick_exchange_ms if cfg.clock == "tick" else None,
         method=cfg.method, auction=auction, task=task,
+        startup_timeout_s=cfg.startup_timeout_s + 60.0,
         silent_ticks=math.ceil(cfg.setpoint_timeout_s / env_cfg.dt) + 2 if cfg.on_miss == "stop" else 0,
     )  # fmt: skip
 
