@@ -1,7 +1,14 @@
 """From a checkpoint to robots, measured (docs/deploy.md): ONNX parity and speed, the
 decentralized multi-process runtime against the batched simulator, and quadrotor dynamics.
 
-    .venv/bin/python benchmarks/deploy.py --checkpoint RUN_DIR [--out DIR] [--parts ...]
+    .venv/bin/python benchmarks/deploy.py [--checkpoint RUN_DIR] [--out DIR] [--parts ...]
+
+The checkpoint defaults to the recommended one, ``docs/results/checkpoints/default`` (a
+presence-reading network: the consumers' beacon is part of the runtime's messages). Every
+``deploy sim`` run here uses ``--on-miss`` (default ``stop``: a robot without a set-point
+hovers, and its neighbours keep avoiding it where it last was until it is landed) and
+``--clock`` (default ``wall``; ``tick``: the deadlines in ticks, so the ratios measure the
+protocol, not the machine's load; the deadline figures are then 0 by construction).
 
 Figures (the last printed line is one JSON object with all of them):
 
@@ -46,6 +53,16 @@ Figures (the last printed line is one JSON object with all of them):
 
 Every part's wall time and CPU time (this process, and its children: the agent processes) are
 in ``timings``.
+
+- ``presence_neighbours_over_beacon``: what the consumer beacon is worth against each agent
+  counting a consumer's presence and supply from its own and its neighbours' positions (and
+  supplies, as if the messages carried them): demand satisfied of the per-agent graphs in the
+  batched simulator (no filter, ``--presence-episodes`` (10) episodes, seeds ``--seed`` + k)
+  with each agent's own count over the same with the beacon's exact one (the env's ``Obs``);
+  ``presence_count_error``: the fraction of (agent, consumer, tick) whose own count differs.
+- ``collisions_under_faults``: colliding pair-steps (pairs of active agents, i.e. robots still
+  flying, closer than ``collision_eps``) of every ``deploy sim`` run above, by run, with its
+  minimum pairwise distance; ``collisions_under_faults_total`` their sum. Goal 0.
 """
 
 from __future__ import annotations
@@ -65,7 +82,7 @@ import torch
 
 from lgtc.threads import set_threads
 
-PARTS = ("export", "runtime", "kill", "faults", "quadrotor")
+PARTS = ("export", "presence", "runtime", "kill", "faults", "quadrotor")
 
 
 def export_figures(checkpoint: str, out: Path, episodes: int, reps: int, rounds: int) -> dict:
@@ -133,6 +150,80 @@ def export_figures(checkpoint: str, out: Path, episodes: int, reps: int, rounds:
     }
 
 
+def _agents_tick(agent, obs, x: np.ndarray, own_count: bool) -> tuple[np.ndarray, np.ndarray, int, int]:  # fmt: skip
+    """One team tick of the per-agent graphs (B = 1) with the consumers' broadcasts from the
+    beacon (``obs``'s) or, ``own_count``, each agent's count over itself and its neighbours;
+    ``(actions [N, n], state, differing counts, counts)``."""
+    from lgtc.deploy.agent import at_consumer_np
+    from lgtc.deploy.export import obs_broadcasts
+    from lgtc.models.graph import mask_support
+
+    o = obs.map(lambda v: v[0])
+    pos, sup = o.agent_pos.numpy(), o.agent_supply.numpy()
+    cpos, cdem, crad = o.consumer_pos.numpy(), o.consumer_demand.numpy(), o.consumer_radius.numpy()
+    mode = o.kind_mode.numpy().astype(np.int64)
+    active = o.active.numpy().astype(bool)
+    S = mask_support(o.S.unsqueeze(0), o.active.unsqueeze(0))[0].numpy()
+    bc = obs_broadcasts(o)
+    N, n = pos.shape
+    F = x.shape[-1]
+    msgs = {i: agent.message(pos[i], sup[i], mode, x[i] if F else None) for i in range(N) if active[i]}  # fmt: skip
+    act, xn, diff, total = np.zeros((N, n), np.float32), np.zeros_like(x), 0, 0
+    for i in msgs:
+        nb = [j for j in range(N) if S[i, j] > 0]
+        mine = bc
+        if own_count:
+            team = [i, *nb]
+            at = at_consumer_np(pos[team], cpos, crad)  # [1 + J, M]
+            pers = (mode == 1).astype(np.float32)
+            mine = {**bc, "consumer_present": at.sum(0).astype(np.float32)}
+            if "consumer_supply" in bc:
+                mine["consumer_supply"] = (at.T.astype(np.float32) @ (sup[team] * pers)).astype(np.float32)  # fmt: skip
+            diff += int((mine["consumer_present"] != bc["consumer_present"]).sum())
+            total += len(crad)
+        nm = np.stack([msgs[j] for j in nb]) if nb else np.zeros((0, len(msgs[i])), np.float32)
+        a, x_i = agent.step(pos[i], sup[i], cpos, cdem, crad, mode, nm, S[i, nb], x[i] if F else None, mine)  # fmt: skip
+        act[i] = a
+        if F:
+            xn[i] = x_i
+    return act, xn, diff, total
+
+
+def presence_figures(checkpoint: str, out: Path, episodes: int, seed: int) -> dict:
+    """The beacon against each agent's own count (module docstring)."""
+    import torch
+
+    from lgtc.deploy.export import OnnxAgent
+    from lgtc.env import ResourceEnv
+    from lgtc.eval.policy import load_networks
+
+    agent = OnnxAgent(_ensure_export(checkpoint, out))
+    if "consumer_present" not in agent.manifest.get("broadcasts", []):
+        print("[presence] the network does not read the presence count: skipped")
+        return {"presence_neighbours_over_beacon": None}
+    env_cfg = load_networks(checkpoint).cfg.env
+    res: dict = {}
+    for own in (False, True):
+        ds, diff, total = [], 0, 0
+        for ep in range(episodes):
+            env = ResourceEnv(env_cfg, 1, seed=seed + ep)
+            x = np.zeros((env_cfg.n_agents, agent.manifest["state_dim"]), np.float32)
+            for _ in range(env_cfg.max_steps):
+                a, x, d, t = _agents_tick(agent, env.observe(), x, own)
+                diff, total = diff + d, total + t
+                env.step(torch.from_numpy(a).to(env.pos.dtype).unsqueeze(0))
+            ds.append(float(env.demand_satisfied()[0]))
+        res[own] = (float(np.mean(ds)), diff / max(total, 1))
+        print(f"[presence] {'own count' if own else 'beacon'}: demand satisfied {res[own][0]:.4f}")
+    return {
+        "presence_neighbours_over_beacon": round(res[True][0] / res[False][0], 4),
+        "demand_satisfied_beacon": round(res[False][0], 4),
+        "demand_satisfied_own_count": round(res[True][0], 4),
+        "presence_count_error": round(res[True][1], 4),
+        "presence_episodes": episodes,
+    }
+
+
 def _batched(checkpoint: str, env_cfg, episodes: int, seed: int, cbf: bool) -> dict:
     from lgtc.control.cbf import CBFConfig, CBFFilter, SafePolicy
     from lgtc.eval.policy import load_networks
@@ -144,12 +235,25 @@ def _batched(checkpoint: str, env_cfg, episodes: int, seed: int, cbf: bool) -> d
     return run_episodes(env_cfg, pol, episodes, seed, 1)
 
 
+#: ``--on-miss`` and ``--clock`` of every ``deploy sim`` run (set by ``main``).
+ON_MISS = ["stop"]
+CLOCK = ["wall"]
+#: Per run: colliding pair-steps (per episode, summed) and the minimum pairwise distance.
+COLLISIONS: dict = {}
+
+
 def _deploy(checkpoint: str, out: Path, export_dir: Path, **kw) -> dict:
     from lgtc.deploy.runtime import DeployConfig, run_deploy
 
+    kw.setdefault("on_miss", ON_MISS[0])
+    kw.setdefault("clock", CLOCK[0])
     t = time.perf_counter()
     res = run_deploy(DeployConfig(checkpoint, out=str(out), export_dir=str(export_dir), **kw))
     r, m = res["runtime"], res["deploy-sim"]
+    COLLISIONS[out.name] = {
+        "colliding_pair_steps": float(sum(m["per_episode"]["collisions"])),
+        "min_pairwise_distance": round(r["min_pairwise_distance"], 4),
+    }
     print(
         f"[runtime] {kw}: demand satisfied {m['demand_satisfied']:.4f}, deadline-miss ticks "
         f"{r['miss_ticks']}/{r['ticks']}, stale {100 * r['stale_fraction']:.1f} %, set-point "
@@ -259,7 +363,7 @@ def quadrotor_figures(checkpoint: str, out: Path, episodes: int, seed: int, on_m
     if (
         base.is_file()
         and json.loads(base.read_text())["config"]["episodes"] == episodes
-        and on_miss == "hold"
+        and json.loads(base.read_text())["config"]["on_miss"] == on_miss
     ):
         ri = json.loads(base.read_text())
     else:
@@ -384,7 +488,8 @@ def _children_cpu() -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoint", required=True, help="run or checkpoint directory")
+    ap.add_argument("--checkpoint", default="docs/results/checkpoints/default",
+                    help="run or checkpoint directory (default: the recommended checkpoint)")  # fmt: skip
     ap.add_argument("--out", default=None, help="output directory (default: a temporary one)")
     ap.add_argument("--summary", default=None, help="also write the JSON line to this file")
     ap.add_argument("--parts", nargs="+", default=list(PARTS), choices=PARTS)
@@ -399,13 +504,22 @@ def main() -> None:
     ap.add_argument("--kill-duration-s-discharge", type=float, default=35.0)
     ap.add_argument("--stall-s", type=float, default=1.0, help="stall duration (s)")
     ap.add_argument("--quadrotor-episodes", type=int, default=10)
+    ap.add_argument("--presence-episodes", type=int, default=10)
     ap.add_argument(
         "--on-miss",
         default="stop",
         choices=("hold", "stop"),
-        help="the quadrotor part's rule for a missed set-point (both runs)",
+        help="every deploy sim run's rule for a missed set-point",
+    )
+    ap.add_argument(
+        "--clock",
+        default="wall",
+        choices=("wall", "tick"),
+        help="every deploy sim run's clock: 'wall' (the runtime's timing on this machine) or "
+        "'tick' (deadlines in ticks: the protocol's fidelity whatever the machine's load)",
     )
     args = ap.parse_args()
+    ON_MISS[0], CLOCK[0] = args.on_miss, args.clock
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="lgtc-deploy-bench-"))
     out.mkdir(parents=True, exist_ok=True)
     result: dict = {"checkpoint": str(args.checkpoint), "out": str(out)}
@@ -413,6 +527,7 @@ def main() -> None:
     a, ck = args, args.checkpoint
     jobs = {
         "export": lambda: export_figures(ck, out, a.episodes, a.reps, a.rounds),
+        "presence": lambda: presence_figures(ck, out, a.presence_episodes, a.seed),
         "runtime": lambda: runtime_figures(ck, out, a.runtime_episodes, a.seed),
         "kill": lambda: {
             **kill_figures(ck, out, "task", a.kill_s, a.kill_duration_s, a.seed),
@@ -442,6 +557,9 @@ def main() -> None:
                 "children_cpu_s": round(_children_cpu() - ch, 1),
             }
             print(f"[{part}] {timings[part]}")
+    result["collisions_under_faults"] = COLLISIONS
+    result["collisions_under_faults_total"] = sum(v["colliding_pair_steps"] for v in COLLISIONS.values())  # fmt: skip
+    result["on_miss"], result["clock"] = args.on_miss, args.clock
     result["timings"] = timings
     result.update(
         cpu_count=os.cpu_count(), load_avg_1min_start=load0,

@@ -46,7 +46,9 @@ def test_payload_round_trips():
     np.testing.assert_array_equal(o.consumer_pos, [[1, 2], [3, 4]])
     np.testing.assert_array_equal(o.consumer_radius, [0.15, 0.2])
     m = unpack_msg(pack_msg(0, 4, 1, 3, 9.0, np.arange(5, dtype=np.float32)))
-    assert (m.tick, m.round, m.sender) == (4, 1, 3) and m.data.dtype == np.float32
+    assert (m.tick, m.round, m.sender) == (4, 1, 3) and m.data.dtype == np.float64
+    big = np.array([2**30 + 1, -1, 2**52], np.int64)  # an auction table's integers: exact
+    np.testing.assert_array_equal(unpack_msg(pack_msg(0, 1, 0, 2, 0.0, big)).data, big)
     c = unpack_cmd(pack_cmd(1, 8, [0.3, -0.4]))
     assert c.tick == 8 and list(c.u) == [0.3, -0.4]
 
@@ -135,13 +137,14 @@ def test_sim_robot_over_zenoh_on_loopback():
 
 
 def test_cbf_fast_path_equals_the_filter():
-    """The agent's shortcut (no constraint can be active) gives the filter's own result."""
+    """The agent's filter (its own row, NumPy) gives the batched filter's result for it."""
     import torch
 
     from lgtc.control.cbf import CBFConfig, CBFFilter
-    from lgtc.deploy.agent import _filtered
+    from lgtc.deploy.local_cbf import LocalCBF, filter_command
 
     f = CBFFilter(CBFConfig())
+    mine = LocalCBF.from_fields(CBFConfig().__dict__)
     rng = np.random.default_rng(0)
     for _ in range(300):
         pos = rng.uniform(-1, 1, 2)
@@ -154,7 +157,7 @@ def test_cbf_fast_path_equals_the_filter():
         g = torch.zeros(1, L, L, dtype=torch.float64)
         g[0, 0, 1:] = 1
         ref = f.filter(p, ur, g)[0, 0].numpy()
-        np.testing.assert_allclose(_filtered(f, pos, u, nb, torch), ref, atol=1e-12)
+        np.testing.assert_allclose(filter_command(mine, pos, u, nb), ref, atol=1e-12)
 
 
 def test_a_round_waits_only_for_possible_neighbours():

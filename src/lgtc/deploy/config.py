@@ -13,6 +13,8 @@ from lgtc.validation import is_int, is_number, requirer
 SCENARIOS = ("task", "discharge")
 ON_MISS = ("hold", "stop")
 DYNAMICS = ("integrator", "quadrotor")
+CLOCKS = ("wall", "tick")
+METHODS = ("network", "auction")
 _require = requirer("DeployConfig")
 
 
@@ -21,7 +23,11 @@ class DeployConfig:
     """A ``deploy sim`` run."""
 
     checkpoint: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="CHECKPOINT")]
-    """Run or checkpoint directory of the policy."""
+    """Run or checkpoint directory of the policy (with --method auction: of the task)."""
+    method: str = "network"
+    """What each agent process runs: 'network', the checkpoint's policy exported as ONNX;
+    'auction', the consensus auction (lgtc.control.auction, AuctionConfig's defaults) over the
+    same messages, P control to the won consumer, the same CBF filter (docs/deploy.md §2)."""
     out: str = "deploy"
     """Output directory (results.json, episode.gif, logs, the export)."""
     export_dir: str | None = None
@@ -67,10 +73,12 @@ class DeployConfig:
     sender is dropped from S."""
     setpoint_timeout_s: float = 0.5
     """An agent without a set-point on time for this long is landed (disabled)."""
-    on_miss: str = "hold"
-    """A set-point that misses the deadline: 'hold' the robot's last one (a Crazyflie
-    commander's behaviour), or 'stop' (command 0: it satisfies every CBF row while the pair
-    is safe, so the filter's guarantee survives the miss; docs/deploy.md §4)."""
+    on_miss: str = "stop"
+    """A set-point that misses the deadline: 'stop' (command 0: it satisfies every CBF row
+    while the pair is safe, so the filter's guarantee survives the miss, and a silent robot's
+    neighbours keep avoiding it where it last was until it is landed; docs/deploy.md §2), or
+    'hold' the robot's last one (a Crazyflie commander's behaviour: a dead agent's robot
+    drifts on at its last velocity until it is landed)."""
     rejoin_after_s: float = 1.0
     """A landed agent whose process is back is let in again no sooner than this after it was
     landed (a slow agent on a starved CPU would otherwise land and rejoin every half second,
@@ -79,10 +87,25 @@ class DeployConfig:
     """Write OUT/episode.gif of the first episode."""
     startup_timeout_s: float = 180.0
     """How long to wait for every agent process to be up."""
+    clock: str = "wall"
+    """'wall': every deadline and timeout on the wall clock (a robot's run; the benchmark's).
+    'tick': the simulator's time is t dt (ticks follow each other as soon as the running agents
+    have answered): the set-point timeout and the rejoin hold-off are
+    counted in ticks, a running agent's set-point is waited for (up to tick_guard_s), a
+    restarted or resumed process until it is heard from, and each agent waits for its neighbours'
+    messages up to tick_exchange_ms from its tick's start; what happens in which tick no
+    longer depends on the machine's speed (the tests' clock; docs/deploy.md §2)."""
+    tick_guard_s: float = 60.0
+    """'tick' clock: the longest wait for a running agent's set-point or a restart (then a
+    miss, as on the wall clock)."""
+    tick_exchange_ms: float = 500.0
+    """'tick' clock: the agents' exchange deadline (ms after the tick's start)."""
 
     def __post_init__(self) -> None:
         _require(self.scenario in SCENARIOS, "scenario", f"one of {SCENARIOS}", self.scenario)
         _require(self.dynamics in DYNAMICS, "dynamics", f"one of {DYNAMICS}", self.dynamics)
+        _require(self.clock in CLOCKS, "clock", f"one of {CLOCKS}", self.clock)
+        _require(self.method in METHODS, "method", f"one of {METHODS}", self.method)
         _require(self.on_miss in ON_MISS, "on_miss", f"one of {ON_MISS}", self.on_miss)
         _require(is_int(self.episodes) and self.episodes >= 1, "episodes", "an integer >= 1", self.episodes)  # fmt: skip
         _require(is_int(self.seed), "seed", "an integer", self.seed)
@@ -94,7 +117,7 @@ class DeployConfig:
             "message_loss", "a number in [0, 1)", self.message_loss,
         )  # fmt: skip
         for name in ("latency_ms", "exchange_ms", "setpoint_timeout_s", "startup_timeout_s",
-                     "cbf_lag_margin", "rejoin_after_s"):  # fmt: skip
+                     "cbf_lag_margin", "rejoin_after_s", "tick_guard_s", "tick_exchange_ms"):  # fmt: skip
             v = getattr(self, name)
             _require(is_number(v) and v >= 0, name, "a finite number >= 0", v)
         _require(is_int(self.max_stale_ticks) and self.max_stale_ticks >= 0, "max_stale_ticks", "an integer >= 0", self.max_stale_ticks)  # fmt: skip
