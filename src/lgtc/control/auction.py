@@ -18,8 +18,9 @@ Each agent keeps a table per slot: the winning bid, the winner's index and the e
    ``inbox_size`` nearest senders), each aged by one tick; "best" is the highest bid, ties to
    the lower winner index, and the entry's age the least among those holding it. Entries
    older than ``bid_timeout_ticks`` (a winner that vanished), of a slot whose consumer no
-   longer requires its kind (served), or naming the agent itself (its own claim is its own
-   word) are dropped;
+   longer requires its kind (served), naming the agent itself (its own claim is its own
+   word), or naming a sender of the inbox whose own message does not claim that slot (it
+   released it) are dropped;
 2. *release*: an agent whose claim is outbid, closed, no longer worth anything to it, or
    whose value changed by more than ``revalue_tol`` (its supply drained, the demand changed),
    drops it;
@@ -146,7 +147,10 @@ def slot_bids(
     M, K = demand.shape
     v = slot_values(supply, demand, J)  # [L]
     diff = consumer_pos - pos  # [M, n]
-    dist = np.sqrt((diff * diff).sum(-1))  # [M]
+    sq = diff[:, 0] * diff[:, 0]
+    for c in range(1, diff.shape[1]):
+        sq = sq + diff[:, c] * diff[:, c]
+    dist = np.sqrt(sq)  # [M]
     score = v / np.repeat(1.0 + cfg.travel_weight * dist, K * J)
     bids = np.where(v > cfg.tol, quantize(score), 0)
     open_ = np.repeat(demand.reshape(-1) > cfg.tol, J)
@@ -209,9 +213,17 @@ def select_inbox(pos: np.ndarray, inbox: Sequence[Message], k: int | None) -> li
     """The ``k`` messages of the nearest senders (ties to the lower index); all if None."""
     if k is None or len(inbox) <= k:
         return list(inbox)
-    d2 = np.array([((m.pos - pos) ** 2).sum() for m in inbox])
+    d2 = np.array([_sq(m.pos - pos) for m in inbox])
     order = np.lexsort((np.array([m.sender for m in inbox]), d2))
     return [inbox[o] for o in order[:k]]
+
+
+def _sq(d: np.ndarray) -> float:
+    """``|d|^2`` summed coordinate by coordinate in order (the batched form's float64)."""
+    out = d[0] * d[0]
+    for c in range(1, len(d)):
+        out = out + d[c] * d[c]
+    return float(out)
 
 
 class AgentAuction:
@@ -276,7 +288,10 @@ class AgentAuction:
         ages = [self.age + 1] + [m.age + 1 for m in inbox]
         key, age = np.stack(keys), np.stack(ages)  # [1 + k, L]
         winner = np.where(key >= 0, KEY_BASE - 1 - key % KEY_BASE, -1)
-        key = np.where((age > T) | ~open_ | (winner == i), -1, key)
+        retracted = np.zeros_like(key, dtype=bool)  # a heard winner's own word overrides
+        for m in inbox:
+            retracted |= (winner == m.sender) & (m.winner != m.sender)
+        key = np.where((age > T) | ~open_ | (winner == i) | retracted, -1, key)
         best = key.max(0)
         best_age = np.where(key == best, age, np.iinfo(np.int64).max).min(0)
         self.bid = np.where(best >= 0, best // KEY_BASE, 0)

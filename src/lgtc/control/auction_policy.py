@@ -54,77 +54,124 @@ def batched_bids(
     [B, N, L]``, ``open [B, L]``."""
     B, N, K = supply.shape
     M, J = demand.shape[1], cfg.slots_per_kind
+    flat = demand.reshape(B, M * K)
+    open_ = (flat > cfg.tol).repeat_interleave(J, dim=1)  # [B, L]
+    mk = torch.nonzero((flat > cfg.tol).any(0)).squeeze(-1)  # the (m, k) open somewhere
     j = torch.arange(J, dtype=torch.float64)
-    so = supply[:, :, None, :, None]  # [B, N, 1, K, 1]
-    v = (demand[:, None, :, :, None] - j * so).clamp_min(0.0)
-    v = torch.minimum(v, so).reshape(B, N, M, K * J)
-    diff = consumer_pos[:, None] - pos[:, :, None]  # [B, N, M, n]
-    dist = (diff * diff).sum(-1).sqrt()  # [B, N, M]
-    score = v / (1.0 + cfg.travel_weight * dist)[..., None]
+    so = supply[:, :, mk % K, None]  # [B, N, P, 1]
+    v = (flat[:, None, mk, None] - j * so).clamp_min(0.0)  # [B, N, P, J]
+    v = torch.minimum(v, so)
+    dist = sq_dist(consumer_pos[:, None], pos[:, :, None]).sqrt()  # [B, N, M]
+    score = v / (1.0 + cfg.travel_weight * dist[:, :, mk // K, None])
     if bool((score * BID_SCALE >= MAX_BID).any()):
-        raise ValueError(f"a score of {float(score.max())!r} is invalid: accepted values are < 2^10")
-    bids = torch.where(v > cfg.tol, (score * BID_SCALE).floor().long(), 0)
-    open_ = (demand.reshape(B, M * K) > cfg.tol).repeat_interleave(J, dim=1)
-    return bids.reshape(B, N, -1), v.reshape(B, N, -1), open_
+        raise ValueError(
+            f"a score of {float(score.max())!r} is invalid: accepted values are < 2^10"
+        )
+    cols = (mk[:, None] * J + torch.arange(J)).reshape(-1)  # [P J]
+    bids = torch.zeros(B, N, M * K * J, dtype=torch.long)
+    bids[:, :, cols] = torch.where(v > cfg.tol, (score * BID_SCALE).floor().long(), 0).reshape(
+        B, N, -1
+    )
+    values = torch.zeros(B, N, M * K * J, dtype=torch.float64)
+    values[:, :, cols] = v.reshape(B, N, -1)
+    return bids, values, open_
 
 
-def inbox(pos: torch.Tensor, S: torch.Tensor, active: torch.Tensor, k: int | None) -> torch.Tensor:
+def sq_dist(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """``|x - y|^2`` over the last axis, summed coordinate by coordinate in order (the same
+    float64 value as NumPy's sum of a short axis; a reduction over a tiny axis is slow)."""
+    d = x - y
+    out = d[..., 0] * d[..., 0]
+    for c in range(1, d.shape[-1]):
+        out = out + d[..., c] * d[..., c]
+    return out
+
+
+def inbox(
+    pos: torch.Tensor, sent_pos: torch.Tensor, S: torch.Tensor, active: torch.Tensor,
+    sent: torch.Tensor, k: int | None,
+) -> torch.Tensor:  # fmt: skip
     """``[B, N, k']`` the senders each agent merges (-1: none): its neighbours in ``S``, the
-    ``k`` nearest (ties to the lower index; all if None)."""
+    ``k`` nearest (ties to the lower index; all if None) by the position each message carries
+    (``sent_pos [B, N, n]``, where the sender was when it sent) from the receiver's ``pos``.
+    The order within a row is not the distance's (the merge does not depend on it). Only
+    the senders that sent on the previous tick (``sent [B, N]``) count."""
     B, N, _ = pos.shape
-    nb = (S > 0) & active[:, None, :] & active[:, :, None]
+    nb = (S > 0) & (active & sent)[:, None, :] & active[:, :, None]
     nb &= ~torch.eye(N, dtype=torch.bool, device=pos.device)
-    diff = pos[:, None, :, :] - pos[:, :, None, :]  # [B, N (receiver), N (sender), n]
-    d2 = torch.where(nb, (diff * diff).sum(-1), math.inf)
     kk = N - 1 if k is None else min(k, N - 1)
-    d2s, order = torch.sort(d2, dim=-1, stable=True)
-    order, d2s = order[..., :kk], d2s[..., :kk]
-    return torch.where(torch.isfinite(d2s), order, -1)
+    if kk == 0:
+        return torch.full((B, N, 0), -1, dtype=torch.long)
+    if kk < N - 1:  # the k nearest: all closer than the k-th distance, then its ties by index
+        d2 = torch.where(nb, sq_dist(sent_pos[:, None, :, :], pos[:, :, None, :]), math.inf)
+        kth = d2.topk(kk, dim=-1, largest=False).values[..., -1:]  # [B, N, 1]
+        eq = d2 == kth
+        need = kk - (d2 < kth).sum(-1, keepdim=True)
+        nb = nb & ((d2 < kth) | (eq & (eq.cumsum(-1) <= need)))
+    score = nb * (N - torch.arange(N, dtype=torch.float32))  # the chosen, lower index first
+    val, idx = score.topk(kk, dim=-1)
+    return torch.where(val > 0, idx, -1)
 
 
-def merge(sent: torch.Tensor, senders: torch.Tensor) -> torch.Tensor:
+def merge(sent: torch.Tensor, senders: torch.Tensor, sent_claim: torch.Tensor) -> torch.Tensor:
     """The max-consensus of every agent's slots: ``sent [B, N, L]`` the words as received
-    (aged, filtered), ``senders [B, N, k]``; the receiver's own word is ``sent`` too. Entries
-    that name the receiver are left out of its max (its claim is its own word)."""
+    (aged, filtered), ``senders [B, N, k]``, ``sent_claim [B, N]`` the slot each sender's
+    message claims (-1: none); the receiver's own word is ``sent`` too. Left out of a
+    receiver's max: the entries that name itself (its claim is its own word) and those that
+    name a sender of its inbox on a slot that sender's message does not claim (released).
+    Only the slots with an entry somewhere are reduced (the others stay empty)."""
     B, N, L = sent.shape
     k = senders.shape[-1]
     cols = torch.nonzero((sent >= 0).any(1).any(0)).squeeze(-1)  # slots with any entry
-    if cols.numel() == 0 or k == 0:
-        return torch.where(_names_self(sent), -1, sent)
     out = torch.full_like(sent, -1)
-    s = sent[:, :, cols]  # [B, N, L']
+    if cols.numel() == 0:
+        return out
+    s = torch.cat([sent[:, :, cols], torch.full((B, 1, len(cols)), -1, dtype=torch.long)], 1)
+    src = torch.where(senders >= 0, senders, N)  # -1 -> the empty row N
     b = torch.arange(B)[:, None, None]
-    best = torch.empty_like(s)
+    best = s[:, :N].clone()
     step = max(1, _CHUNK // max(1, B * k * len(cols)))
-    for a in range(0, N, step):
-        idx = senders[:, a : a + step]  # [B, c, k]
-        got = s[b, idx.clamp_min(0)]  # [B, c, k, L']
-        got = torch.where((idx >= 0)[..., None], got, -1)
-        best[:, a : a + step] = torch.maximum(got.amax(2), s[:, a : a + step])
-    out[:, :, cols] = best
-    return _own_authority(out, sent, senders)
+    for a in range(0, N if k else 0, step):
+        got = s[b, src[:, a : a + step]]  # [B, c, k, L']
+        best[:, a : a + step] = torch.maximum(got.amax(2), best[:, a : a + step])
+    out[:, :, cols] = _authority(best, s, src, cols, sent_claim)
+    return out
 
 
-def _names_self(word: torch.Tensor) -> torch.Tensor:
-    """``[B, N, L]`` where agent ``i``'s word names ``i``."""
-    N = word.shape[1]
+def _winner(word: torch.Tensor) -> torch.Tensor:
+    """The winner a word names (meaningless where empty)."""
+    return KEY_BASE - 1 - (word >> AGE_BITS) % KEY_BASE
+
+
+def _authority(
+    best: torch.Tensor, s: torch.Tensor, src: torch.Tensor, cols: torch.Tensor,
+    sent_claim: torch.Tensor,
+) -> torch.Tensor:  # fmt: skip
+    """Where the max names the receiver itself, or a sender of its inbox on a slot the
+    sender's message does not claim, the max over the entries that pass both rules instead;
+    ``s [B, N + 1, L']`` the received words of the columns ``cols`` (row N empty), ``src
+    [B, N, k]`` (N: no sender)."""
+    B, N, _ = best.shape
+    w = _winner(best).clamp(0, N - 1)
     me = torch.arange(N)[None, :, None]
-    return (word >= 0) & (KEY_BASE - 1 - (word >> AGE_BITS) % KEY_BASE == me)
-
-
-def _own_authority(best: torch.Tensor, sent: torch.Tensor, senders: torch.Tensor) -> torch.Tensor:
-    """Where the max names the receiver itself, the max over the other entries instead (its
-    own word and its inbox's)."""
-    fix = torch.nonzero(_names_self(best))  # [P, 3] (b, i, l)
-    if fix.numel() == 0:
+    claim_w = sent_claim.gather(1, w.reshape(B, -1)).reshape(w.shape)
+    suspect = (best >= 0) & ((w == me) | (claim_w != cols))
+    b, i, l = torch.nonzero(suspect, as_tuple=True)
+    if b.numel() == 0:
         return best
-    b, i, l = fix.unbind(-1)
-    src = torch.cat([i[:, None], senders[b, i]], dim=1)  # [P, 1 + k]
-    got = sent[b[:, None], src.clamp_min(0), l[:, None]]  # [P, 1 + k]
-    win = KEY_BASE - 1 - (got >> AGE_BITS) % KEY_BASE
-    got = torch.where((src >= 0) & (got >= 0) & (win != i[:, None]), got, -1)
-    best = best.clone()
-    best[b, i, l] = got.amax(-1)
+    heard = src[b, i]  # [P, k]
+    named = w[b, i, l]
+    keep = (named == i) | (heard == named[:, None]).any(-1)
+    b, i, l = b[keep], i[keep], l[keep]
+    if b.numel() == 0:
+        return best
+    frm = torch.cat([i[:, None], src[b, i]], dim=1)  # [P, 1 + k]
+    got = s[b[:, None], frm, l[:, None]]  # [P, 1 + k]
+    gw = _winner(got)
+    in_box = (gw[:, :, None] == frm[:, None, 1:]).any(-1)  # the named winner sent to i
+    released = in_box & (sent_claim[b[:, None], gw.clamp(0, N - 1)] != cols[l][:, None])
+    ok = (got >= 0) & (gw != i[:, None]) & ~released
+    best[b, i, l] = torch.where(ok, got, -1).amax(-1)
     return best
 
 
@@ -154,6 +201,9 @@ class AuctionPolicy:
         self.claim_bid = torch.zeros(B, N, dtype=torch.long)
         self.claim_value = torch.zeros(B, N, dtype=torch.float64)
         self.was_active = torch.zeros(B, N, dtype=torch.bool)
+        self.sent_pos = torch.zeros(B, N, self.env_cfg.dim, dtype=torch.float64)
+        self.has_sent = torch.zeros(B, N, dtype=torch.bool)
+        self.sent_claim = torch.full((B, N), -1, dtype=torch.long)
 
     def _clear(self, rows: torch.Tensor) -> None:
         """Fresh agents ``rows [B, N]`` (a new episode, a joining agent): empty tables."""
@@ -190,9 +240,13 @@ class AuctionPolicy:
         bids, values, open_ = batched_bids(
             pos, obs.agent_supply.double().cpu(), obs.consumer_pos.double().cpu(), demand, self.cfg
         )  # fmt: skip
-        senders = inbox(pos, obs.S.cpu(), active, self.cfg.inbox_size)
-        best = merge(self._as_received(open_), senders)
+        self.has_sent &= ~new_episode[:, None]
+        senders = inbox(pos, self.sent_pos, obs.S.cpu(), active, self.has_sent, self.cfg.inbox_size)
+        best = merge(self._as_received(open_), senders, self.sent_claim)
         self._claims(best, bids, values, open_, active)
+        self.sent_pos = torch.where(active[..., None], pos, self.sent_pos)
+        self.has_sent = active.clone()
+        self.sent_claim = torch.where(active, self.claim, -1)
         self.ticks += 1
         self.sent += float(active.sum())
         self.received += float((senders >= 0).sum())
@@ -274,7 +328,7 @@ class AuctionPolicy:
         first = act.long().argmax(-1)  # [B]
         ref = key[torch.arange(key.shape[0]), first]  # [B, L]
         same = ((key == ref[:, None]) | ~act[..., None]).all(-1).all(-1)
-        _, win, _ = unpack(ref)
+        _, win, _ = unpack(self.word[torch.arange(key.shape[0]), first])
         B, L = ref.shape
         claim_of = self.claim.gather(1, win.clamp_min(0))  # [B, L]
         ok = (win < 0) | (claim_of == torch.arange(L))
