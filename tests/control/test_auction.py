@@ -245,7 +245,7 @@ def test_bad_configuration_names_the_field_and_the_accepted_values(field, value,
 
 
 def test_the_policys_gain_must_not_overshoot():
-    with pytest.raises(ValueError, match="AuctionConfig.gain.*1/dt = 20"):
+    with pytest.raises(ValueError, match=r"AuctionConfig.gain.*1/dt = 20"):
         AuctionPolicy(EnvConfig(), AuctionConfig(gain=25.0))
 
 

@@ -144,7 +144,7 @@ def slot_bids(
     consumer still requires the slot's kind (``demand > tol``), ``bids`` 0 where the value is
     at most ``tol``. ``pos [n]``, ``supply [K]``, ``consumer_pos [M, n]``, ``demand [M, K]``."""
     J = cfg.slots_per_kind
-    M, K = demand.shape
+    _M, K = demand.shape
     v = slot_values(supply, demand, J)  # [L]
     diff = consumer_pos - pos  # [M, n]
     sq = diff[:, 0] * diff[:, 0]
@@ -343,12 +343,12 @@ def greedy_allocation(bids: np.ndarray) -> np.ndarray:
     repeatedly the highest remaining bid wins (ties to the lower agent, then the lower slot),
     its agent and slot leave. Returns each agent's slot ``[N]`` (-1: none)."""
     b = np.array(bids, dtype=np.int64)
-    N, L = b.shape
+    N, _L = b.shape
     out = np.full(N, -1, np.int64)
     while (b > 0).any():
         top = b.max()
-        i, l = np.argwhere(b == top)[0]  # row-major: lowest agent, then lowest slot
-        out[i] = l
+        i, slot = np.argwhere(b == top)[0]  # row-major: lowest agent, then lowest slot
+        out[i] = slot
         b[i, :] = 0
-        b[:, l] = 0
+        b[:, slot] = 0
     return out

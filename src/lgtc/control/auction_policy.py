@@ -120,7 +120,7 @@ def merge(sent: torch.Tensor, senders: torch.Tensor, sent_claim: torch.Tensor) -
     receiver's max: the entries that name itself (its claim is its own word) and those that
     name a sender of its inbox on a slot that sender's message does not claim (released).
     Only the slots with an entry somewhere are reduced (the others stay empty)."""
-    B, N, L = sent.shape
+    B, N, _L = sent.shape
     k = senders.shape[-1]
     cols = torch.nonzero((sent >= 0).any(1).any(0)).squeeze(-1)  # slots with any entry
     out = torch.full_like(sent, -1)
@@ -156,22 +156,22 @@ def _authority(
     me = torch.arange(N)[None, :, None]
     claim_w = sent_claim.gather(1, w.reshape(B, -1)).reshape(w.shape)
     suspect = (best >= 0) & ((w == me) | (claim_w != cols))
-    b, i, l = torch.nonzero(suspect, as_tuple=True)
+    b, i, c = torch.nonzero(suspect, as_tuple=True)
     if b.numel() == 0:
         return best
     heard = src[b, i]  # [P, k]
-    named = w[b, i, l]
+    named = w[b, i, c]
     keep = (named == i) | (heard == named[:, None]).any(-1)
-    b, i, l = b[keep], i[keep], l[keep]
+    b, i, c = b[keep], i[keep], c[keep]
     if b.numel() == 0:
         return best
     frm = torch.cat([i[:, None], src[b, i]], dim=1)  # [P, 1 + k]
-    got = s[b[:, None], frm, l[:, None]]  # [P, 1 + k]
+    got = s[b[:, None], frm, c[:, None]]  # [P, 1 + k]
     gw = _winner(got)
     in_box = (gw[:, :, None] == frm[:, None, 1:]).any(-1)  # the named winner sent to i
-    released = in_box & (sent_claim[b[:, None], gw.clamp(0, N - 1)] != cols[l][:, None])
+    released = in_box & (sent_claim[b[:, None], gw.clamp(0, N - 1)] != cols[c][:, None])
     ok = (got >= 0) & (gw != i[:, None]) & ~released
-    best[b, i, l] = torch.where(ok, got, -1).amax(-1)
+    best[b, i, c] = torch.where(ok, got, -1).amax(-1)
     return best
 
 
@@ -265,7 +265,7 @@ class AuctionPolicy:
         open_: torch.Tensor, active: torch.Tensor,
     ) -> None:  # fmt: skip
         """Release and bid (``auction.AgentAuction.round``) for the active agents."""
-        B, N, L = best.shape
+        B, N, _L = best.shape
         me = torch.arange(N)[None, :].expand(B, N)
         key = torch.where(best >= 0, best >> AGE_BITS, -1)  # [B, N, L]
         c = self.claim.clamp_min(0)[..., None]
@@ -329,7 +329,7 @@ class AuctionPolicy:
         ref = key[torch.arange(key.shape[0]), first]  # [B, L]
         same = ((key == ref[:, None]) | ~act[..., None]).all(-1).all(-1)
         _, win, _ = unpack(self.word[torch.arange(key.shape[0]), first])
-        B, L = ref.shape
+        _B, L = ref.shape
         claim_of = self.claim.gather(1, win.clamp_min(0))  # [B, L]
         ok = (win < 0) | (claim_of == torch.arange(L))
         return same & ok.all(-1)
