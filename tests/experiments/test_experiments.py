@@ -83,7 +83,7 @@ def test_scaling_end_to_end_and_replot(ckpt, tmp_path):
     d = read_json(path, "scaling")
     for sweep, key, vals in (("agents", "n_agents", [3, 4]), ("consumers", "n_consumers", [1, 2])):
         s = d["sweeps"][sweep]
-        assert set(s["methods"]) == {"lgtc-ippo", "expert"}
+        assert set(s["methods"]) == {"lgtc-ippo", "expert", "auction"}
         for rows in s["methods"].values():
             assert [r[key] for r in rows] == vals
             assert all(len(r["per_episode"]["return_per_agent"]) == 2 for r in rows)
@@ -110,8 +110,9 @@ def test_scaling_large_team_options(ckpt, tmp_path):
     s = d["sweeps"]["agents"]
     assert s["fixed"] == {"consumers_per_agent": 0.25} and s["skipped"] == {"expert": [12]}
     sizes = {name: [(r["n_agents"], r["n_consumers"]) for r in rows] for name, rows in s["methods"].items()}  # fmt: skip
-    assert sizes == {"lgtc-ippo": [(5, 1), (12, 3)], "expert": [(5, 1)], "heuristic": [(5, 1), (12, 3)]}  # fmt: skip
-    assert set(d["sweeps"]["consumers"]["methods"]) == {"lgtc-ippo", "expert", "heuristic"}
+    assert sizes == {"lgtc-ippo": [(5, 1), (12, 3)], "expert": [(5, 1)], "heuristic": [(5, 1), (12, 3)],
+                     "auction": [(5, 1), (12, 3)]}  # fmt: skip
+    assert set(d["sweeps"]["consumers"]["methods"]) == {"lgtc-ippo", "expert", "heuristic", "auction"}
     rows = [r for sw in d["sweeps"].values() for rs in sw["methods"].values() for r in rs]
     assert all(r["steps"] == 4 and len(r["per_episode"]["demand_satisfied"]) == 2 for r in rows)
     # 'auto' is the exact solver at these sizes: proven optimal, no gap
@@ -125,14 +126,17 @@ def test_scaling_large_team_options(ckpt, tmp_path):
     assert "Sweep over N (M = N / 4)" in text and "| 12 | " in text and "| - | - |" in text
     # the bounded solver at N = 12: its gaps, honestly (the optimum is not always proven)
     args = ScalingArgs(agents=(12,), consumers=(3,), trials=2, batch_size=2, steps=3,
-                       assign_solver="bounded", expert=False, heuristic=True)  # fmt: skip
+                       assign_solver="bounded", expert=False, heuristic=True, cbf=True)  # fmt: skip
     b = read_json(scaling_command(str(ckpt), args, out=str(tmp_path / "b")), "scaling")
     rows = [r for sw in b["sweeps"].values() for rs in sw["methods"].values() for r in rs]
     assert all(0 <= r["assign_optimal_fraction"] <= 1 for r in rows)
     for k in ("assign_gap_reset", "assign_gap_abs"):
         assert all(0 <= r[f"{k}_mean"] <= r[f"{k}_max"] for r in rows)
     assert 0 <= b["assign_gap_reset_max"] == max(r["assign_gap_reset_max"] for r in rows) < 1
-    assert set(b["sweeps"]["agents"]["methods"]) == {"lgtc-ippo", "heuristic"}
+    names = {"lgtc-ippo", "heuristic", "auction"}
+    assert set(b["sweeps"]["agents"]["methods"]) == names | {f"{n}+cbf" for n in names}
+    for n in names:  # the filter: no pair closer than collision_eps (the start is apart)
+        assert all(r["collisions"] == 0 for r in b["sweeps"]["agents"]["methods"][f"{n}+cbf"])
     for bad, field in (({"consumers_per_agent": 1.5}, "consumers_per_agent"),
                        ({"assign_solver": "milp"}, "assign_solver"),
                        ({"expert_max_agents": 0}, "expert_max_agents"), ({"steps": 0}, "steps"),

@@ -65,18 +65,44 @@ def compare(
 
 
 def _print_table(results: dict[str, dict]) -> None:
-    print(f"{'method':<12} {'return/agent':>18} {'demand satisfied':>18} {'collisions':>12}")
+    """One row per method: return per agent, demand satisfied, colliding pair-steps per
+    episode (``collisions``: pairs closer than ``collision_eps``, summed over the steps)."""
+    print(f"{'method':<16} {'return/agent':>18} {'demand satisfied':>18} {'collisions':>12}")
     for name, r in results.items():  # a space before every column, whatever the widths
         ret = f"{r['return_per_agent']:.3f} ± {r['return_per_agent_std']:.3f}"
         dem = f"{r['demand_satisfied']:.3f} ± {r['demand_satisfied_std']:.3f}"
-        print(f"{name:<12} {ret:>18} {dem:>18} {r['collisions']:>12.2f}")
+        print(f"{name:<16} {ret:>18} {dem:>18} {r['collisions']:>12.2f}")
 
 
 def _baselines(env_cfg: EnvConfig, avoid: bool = True) -> dict[str, Policy]:
+    """The references of every comparison: the centralized expert, the greedy heuristic and
+    the decentralized consensus auction (docs/auction.md)."""
+    from lgtc.control.auction_policy import AuctionPolicy
     from lgtc.control.expert import Expert
     from lgtc.control.heuristic import NearestDemandHeuristic
 
-    return {"expert": Expert(env_cfg, avoid=avoid), "heuristic": NearestDemandHeuristic(env_cfg)}
+    return {
+        "expert": Expert(env_cfg, avoid=avoid),
+        "heuristic": NearestDemandHeuristic(env_cfg),
+        "auction": AuctionPolicy(env_cfg),
+    }
+
+
+#: The suffix of a method's row run through the decentralized CBF filter.
+CBF_SUFFIX = "+cbf"
+
+
+def with_cbf(policies: dict[str, Policy], env_cfg: EnvConfig) -> dict[str, Policy]:
+    """Every policy, and beside it the same policy through the decentralized CBF filter
+    (``lgtc.control.cbf.SafePolicy``, each agent filtering its command with its neighbours'
+    positions, as a robot runs it) under the name ``<name>+cbf``."""
+    from lgtc.control.cbf import CBFConfig, CBFFilter, SafePolicy
+
+    out: dict[str, Policy] = {}
+    for name, pol in policies.items():
+        out[name] = pol
+        out[name + CBF_SUFFIX] = SafePolicy(pol, CBFFilter(CBFConfig.from_env(env_cfg)))
+    return out
 
 
 def eval_command(
@@ -91,9 +117,11 @@ def eval_command(
     device: str = "cpu",
     assign_solver: str | None = None,
     events: bool = True,
+    cbf: bool = False,
 ) -> dict[str, dict]:
-    """Evaluate a checkpoint (deterministic policy) against the expert and the heuristic on
-    the same seeded episodes: mean return per agent, demand satisfied, collisions.
+    """Evaluate a checkpoint (deterministic policy) against the expert, the heuristic and the
+    consensus auction (docs/auction.md) on the same seeded episodes: mean return per agent,
+    demand satisfied, colliding pair-steps per episode.
 
     Args:
         checkpoint: a run directory (its latest checkpoint) or a checkpoint directory.
@@ -102,7 +130,7 @@ def eval_command(
         batch_size: environments stepped together.
         n_agents: evaluate at another N (same weights); default: the training task's.
         n_consumers: evaluate at another M; default: the training task's.
-        baselines: also run the expert and the heuristic.
+        baselines: also run the expert, the heuristic and the auction.
         output: optional JSON file for the results.
         device: 'cpu', 'cuda' or 'auto' (cuda when available): the environments and the
             network; the Eq. QP solver and the expert's QPs run on the CPU.
@@ -111,6 +139,8 @@ def eval_command(
             exponentially with N).
         events: False: evaluate on the training task without its mid-episode events
             (``EnvConfig.event_kinds = ()``: the default task of a run trained with events).
+        cbf: also run every method (the checkpoint's policy and every baseline) through the
+            decentralized CBF filter, as a robot runs it: a ``<method>+cbf`` row beside each.
     """
     dev = resolve_device(device)
     policy, cfg = policy_from_checkpoint(checkpoint)
@@ -124,6 +154,8 @@ def eval_command(
     policies = {cfg.algo: policy}
     if baselines:
         policies.update(_baselines(env_cfg))
+    if cbf:
+        policies = with_cbf(policies, env_cfg)
     res = compare(env_cfg, policies, episodes, seed, batch_size, dev)
     _print_table(res)
     if output:
@@ -167,9 +199,10 @@ def expert_command(
     avoid: bool = True,
     animation: str | None = None,
 ) -> dict:
-    """Evaluate the centralized expert and the greedy heuristic on the same episodes.
+    """Evaluate the centralized expert, the greedy heuristic and the consensus auction on the
+    same episodes.
 
-    Runs both policies on the default task (with the given team sizes) for ``episodes``
+    Runs the policies on the default task (with the given team sizes) for ``episodes``
     episodes, seeded identically, and prints the mean (and std over episodes) of the return
     per agent, the demand satisfied and the collisions per episode of each.
 
@@ -183,7 +216,8 @@ def expert_command(
         animation: If set, a .gif or .mp4 path: an animation of the expert's first episode.
 
     Returns:
-        ``{"expert": metrics, "heuristic": metrics, "config": {...}}`` with the metrics dicts
+        ``{"expert": metrics, "heuristic": metrics, "auction": metrics, "config": {...}}`` with
+        the metrics dicts
         of ``lgtc.eval.rollout.run_episodes`` (without the per-episode lists).
     """
     env_cfg = EnvConfig(n_agents=n_agents, n_consumers=n_consumers)
@@ -195,7 +229,7 @@ def expert_command(
         f"N={n_agents} M={n_consumers}, {episodes} episodes of {env_cfg.max_steps} steps, "
         f"seed {seed}, avoidance {'on' if avoid else 'off'}"
     )
-    print(f"{'':22s}{'expert':>22s}{'heuristic':>22s}")
+    print(f"{'':22s}" + "".join(f"{name:>22s}" for name in results))
     for label, key in _ROWS:
         cells = [f"{r[key]:10.4f} ± {r[key + '_std']:<8.4f}" for r in results.values()]
         print(f"{label:22s}" + "".join(f"{c:>22s}" for c in cells))
@@ -227,8 +261,8 @@ def demo_command(
 ) -> Path:
     """Train the best recipe (``lgtc.algos.presets``: 'guided-presence-ippo', taught by the
     centralized expert on episodes with one team or demand event each; docs/design.md,
-    adaptation) within a CPU budget, evaluate it against the expert and the heuristic on the
-    same episodes of the default task (N=10, M=4, 2 kinds per consumer; without the training
+    adaptation) within a CPU budget, evaluate it against the expert, the heuristic and the
+    consensus auction (docs/auction.md) on the same episodes of the default task (N=10, M=4, 2 kinds per consumer; without the training
     events), and write the learning curve, a bar chart of demand satisfied, an animation and
     the figures as JSON into one new folder under ``out``.
 

@@ -1,5 +1,6 @@
-"""The adaptation suite (issue 21): episodes with one event at a random time, the learned
-policies, the expert and the heuristic on the same episodes.
+"""The adaptation suite (docs/design.md, adaptation): episodes with one event at a random
+time, the learned policies, the expert, the heuristic and the consensus auction
+(docs/auction.md) on the same episodes.
 
 Scenarios (``lgtc.env.events``): ``drain``, ``loss``, ``loss2``, ``join`` and ``demand`` on the
 checkpoint's training task (``steps`` steps, the event in ``event_window * steps``), and
@@ -49,6 +50,7 @@ import tyro
 from tyro.conf import Positional
 
 from lgtc.checkpoint import atomic_write_text
+from lgtc.control.auction_policy import AuctionPolicy
 from lgtc.control.cbf import CBFConfig, CBFFilter, SafePolicy
 from lgtc.control.expert import Expert
 from lgtc.control.heuristic import NearestDemandHeuristic
@@ -88,8 +90,11 @@ class AdaptArgs:
     """Episodes stepped together (the env is batched)."""
     heuristic: bool = True
     """Also run the nearest-demand heuristic."""
+    auction: bool = True
+    """Also run the decentralized consensus auction (docs/auction.md)."""
     cbf: bool = False
-    """Filter the learned policies' commands with the decentralized CBF."""
+    """Also run every method through the decentralized CBF filter, as a robot runs it: a
+    ``<method>+cbf`` row beside each (the unfiltered expert stays the reference)."""
     battery_kind: int | None = None
     """Discharge scenario: the battery kind (default: the first persistent kind)."""
     discharge_demand: float = 1.0
@@ -262,6 +267,28 @@ def summarize(runs: dict[str, dict], dt: float, hold: int) -> dict[str, dict]:
     return out
 
 
+def _makers(nets: dict, a: AdaptArgs) -> dict:
+    """``label -> (EnvConfig -> Policy)`` of the methods of a scenario: the expert (the
+    reference), the heuristic and the auction where asked, the checkpoints' policies; with
+    ``cbf`` each beside its filtered run."""
+    makers: dict = {"expert": lambda c: Expert(c)}
+    if a.heuristic:
+        makers["heuristic"] = lambda c: NearestDemandHeuristic(c)
+    if a.auction:
+        makers["auction"] = lambda c: AuctionPolicy(c)
+    for label, n in nets.items():
+        makers[label] = lambda c, n=n: n.net_policy()
+    if not a.cbf:
+        return makers
+
+    def filtered(make):
+        return lambda c: SafePolicy(make(c), CBFFilter(CBFConfig.from_env(c)))
+
+    return {
+        k: v for label, m in makers.items() for k, v in ((label, m), (label + "+cbf", filtered(m)))
+    }
+
+
 def run_adapt(
     checkpoints: tuple[str, ...], a: AdaptArgs = AdaptArgs(), verbose: bool = True
 ) -> dict:
@@ -279,15 +306,8 @@ def run_adapt(
     for i, name in enumerate(a.scenarios):
         cfg, battery = scenario_env(train_env, name, a)
         seed = a.seed + 1000 * i
-        makers: dict = {"expert": lambda c: Expert(c)}
-        if a.heuristic:
-            makers["heuristic"] = lambda c: NearestDemandHeuristic(c)
-        for label, n in nets.items():
-            makers[label] = (
-                (lambda c, n=n: SafePolicy(n.net_policy(), CBFFilter(CBFConfig.from_env(c))))
-                if a.cbf else (lambda c, n=n: n.net_policy())
-            )  # fmt: skip
         runs, cost = {}, {}
+        makers = _makers(nets, a)
         for label, make in makers.items():
             t0, c0 = time.perf_counter(), time.process_time()
             on_reset = None if battery is None else _discharge_reset(a, battery, seed)
@@ -307,7 +327,7 @@ def run_adapt(
             for label, m in summary.items():
                 med = m["recover_median_s"]
                 print(
-                    f"[adapt] {name:<9} {label:<24} events {m['events']}  re-cover "
+                    f"[adapt] {name:<9} {label:<28} events {m['events']}  re-cover "
                     f"{fmt(m['recover_rate'], '.2f')}  median "
                     f"{'never' if med is None else f'{med:.2f} s'}  demand after / expert "
                     f"{fmt(m['demand_after_over_expert'], '.3f')}  collisions "
@@ -330,9 +350,10 @@ def adapt_command(
     out: str = "docs/results/adapt",
     summary: str | None = None,
 ) -> Path:
-    """The adaptation suite (issue 21): one event per episode (drain, loss, loss2, join,
-    demand, the paper's discharge scene), the checkpoints' policies, the expert and the
-    heuristic on the same held-out episodes. Writes ``out/results.json`` (every event's
+    """The adaptation suite (docs/design.md, adaptation): one event per episode (drain, loss,
+    loss2, join, demand, the paper's discharge scene), the checkpoints' policies, the expert,
+    the heuristic and the consensus auction on the same held-out episodes (``--cbf``: each
+    also through the decentralized CBF filter). Writes ``out/results.json`` (every event's
     re-cover time), ``out/table.md``, ``out/recover_times.png`` (the distributions beside the
     expert's) and the keys of every scenario and method in ``summary``. Returns the JSON path.
 

@@ -7,14 +7,16 @@ task's ``EnvConfig`` with only ``n_agents`` / ``n_consumers`` replaced. By defau
 stays exact: the env's 'exact' Eq. QP solver is used and the fraction of (episode, step) pairs
 whose assignment was proven optimal is recorded (``assign_optimal_fraction``; 1.0 expected).
 
-Large teams (issue 22.5; the defaults above are unchanged): ``consumers_per_agent`` makes the
+Large teams (docs/results.md; the defaults above are unchanged): ``consumers_per_agent`` makes the
 N sweep's M grow with N (0.25: M = N / 4), ``assign_solver='auto'`` keeps the exact solver up
 to ``EnvConfig.assign_exact_max_agents`` agents and the bounded one above it, and every row
 then says how far from proven optimal its assignments were (``assign_optimal_fraction``,
 ``assign_gap_mean``, ``assign_gap_max``: the solver's proven relative gap, 0 where exact);
 ``expert_max_agents`` leaves the expert out above a size (its joint CBF-QP costs about 0.2 s
 a tick at N = 100 and 30 s at N = 300, one core), ``heuristic`` adds the greedy baseline
-(``lgtc.control.heuristic``) at every size, ``steps`` shortens the episodes and ``device``
+(``lgtc.control.heuristic``) at every size, the consensus auction (docs/auction.md) runs at
+every size unless ``auction`` is off, ``cbf`` adds each method through the decentralized CBF
+filter, ``steps`` shortens the episodes and ``device``
 puts the environments and the network on a GPU.
 """
 
@@ -31,11 +33,13 @@ import torch
 import tyro
 from tyro.conf import Positional
 
+from lgtc.control.auction_policy import AuctionPolicy
 from lgtc.control.expert import Expert
 from lgtc.control.heuristic import NearestDemandHeuristic
 from lgtc.env import EnvConfig, Policy, ResourceEnv
 from lgtc.env.config import ASSIGN_SOLVERS
 from lgtc.env.graph import pairwise_dist
+from lgtc.eval.commands import with_cbf
 from lgtc.eval.policy import Networks, load_networks
 from lgtc.eval.rollout import run_episodes
 from lgtc.experiments.common import read_json, write_json
@@ -89,6 +93,12 @@ class ScalingArgs:
     heuristic: bool = False
     """Also run the greedy nearest-demand heuristic (``lgtc.control.heuristic``) at every
     size."""
+    auction: bool = True
+    """Also run the decentralized consensus auction (``lgtc.control.auction_policy``,
+    docs/auction.md) at every size (no size limit: it needs no central solver)."""
+    cbf: bool = False
+    """Also run every method through the decentralized CBF filter, as a robot runs it
+    (``lgtc.control.cbf.SafePolicy``): a ``<method>+cbf`` row beside each."""
     steps: int | None = None
     """Steps of each episode (its first ``steps``; at most the task's ``max_steps``); None: the
     whole episode."""
@@ -191,21 +201,24 @@ def evaluate(
 
 def _methods(nets: Networks, env_cfg: EnvConfig, args: ScalingArgs, dev) -> dict[str, Policy]:
     """The methods run at one size: the policy (on ``dev``), the expert where it is asked and
-    ``expert_max_agents`` allows it, the heuristic where asked."""
+    ``expert_max_agents`` allows it, the heuristic and the auction where asked; with ``cbf``
+    each beside its filtered run."""
     methods: dict[str, Policy] = {nets.label: nets.net_policy()}
     cap = args.expert_max_agents
     if args.expert and (cap is None or env_cfg.n_agents <= cap):
         methods["expert"] = Expert(env_cfg)
     if args.heuristic:
         methods["heuristic"] = NearestDemandHeuristic(env_cfg)
-    return methods
+    if args.auction:
+        methods["auction"] = AuctionPolicy(env_cfg)
+    return with_cbf(methods, env_cfg) if args.cbf else methods
 
 
 def _say(sweep: str, n: int, m: int, name: str, r: dict) -> None:
     print(
-        f"[scaling] {sweep:>9} N={n:<3} M={m:<3} {name:<10} return/agent "
+        f"[scaling] {sweep:>9} N={n:<3} M={m:<3} {name:<14} return/agent "
         f"{r['return_per_agent']:7.3f} ± {r['return_per_agent_std']:.3f}  "
-        f"demand {r['demand_satisfied']:.3f}  optimal {r['assign_optimal_fraction']:.3f}  "
+        f"demand {r['demand_satisfied']:.3f}  collisions {r['collisions']:.1f}  optimal {r['assign_optimal_fraction']:.3f}  "
         f"gap at reset {100 * r['assign_gap_reset_mean']:.2f} %  ({r['wall_s']:.1f} s)",
         flush=True,
     )
@@ -278,6 +291,8 @@ def _summary(
         "consumers_per_agent": args.consumers_per_agent,
         "expert_max_agents": args.expert_max_agents,
         "heuristic": args.heuristic,
+        "auction": args.auction,
+        "cbf": args.cbf,
         "episode_steps": base.max_steps if args.steps is None else args.steps,
         "device": args.device,
         "sweeps": results,
