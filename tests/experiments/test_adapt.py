@@ -139,3 +139,16 @@ def test_a_training_run_with_events_resumes_bit_for_bit(tiny_config, tmp_path):
     for k in ("pos", "active", "event_step", "event_kind", "event_agents", "demand0"):
         assert torch.equal(getattr(ea, k), getattr(eb, k))
     assert (ea.event_kind >= 0).all()  # every training episode has an event
+
+
+def test_the_suite_runs_the_auction_and_with_cbf_every_method_filtered():
+    from lgtc.experiments.adapt import run_adapt
+
+    a = AdaptArgs(scenarios=("loss",), episodes=2, steps=40, batch_size=2, cbf=True)
+    res = run_adapt(("docs/results/checkpoints/lgtc-ippo-guided-s2",), a, verbose=False)
+    methods = res["scenarios"]["loss"]["methods"]
+    names = {"expert", "heuristic", "auction", "lgtc-ippo-guided-s2"}
+    assert set(methods) == names | {f"{n}+cbf" for n in names}
+    for n in names:
+        assert methods[f"{n}+cbf"]["collisions"] == 0
+    assert methods["auction"]["events"] == 2

@@ -308,7 +308,7 @@ def demo_command(
     res = compare(task, {cfg.algo: policy, **_baselines(task)}, episodes, 10_000 + seed, 25)
     _print_table(res)
     learning_curve({cfg.spec.label: folder / "run" / "progress.csv"}, folder / "learning_curve.png",
-                   reference={"expert": res["expert"]["demand_satisfied"], "heuristic": res["heuristic"]["demand_satisfied"]})  # fmt: skip
+                   reference={k: res[k]["demand_satisfied"] for k in ("expert", "heuristic", "auction")})  # fmt: skip
     bar_chart({k: v["demand_satisfied"] for k, v in res.items()}, {k: v["demand_satisfied_std"] for k, v in res.items()},
               folder / "demand_satisfied.png", title=f"Default task, {episodes} episodes")  # fmt: skip
     record_episode(task, NetPolicy(tr.policy), 10_000 + seed, folder / "episode.gif")
