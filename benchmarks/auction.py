@@ -116,7 +116,10 @@ def size_row(base: EnvConfig, nets, n: int, m: int, a) -> dict:
     row["auction"] = {**_run(env_cfg, meas, a, episodes, batch), **meas.stats(env_cfg)}
     row["auction+cbf"] = _run(env_cfg, SafePolicy(AuctionPolicy(env_cfg), cbf), a, episodes, batch)
     if n <= a.others_max:
-        for name, pol in (("heuristic", NearestDemandHeuristic(env_cfg)), ("learned", nets.net_policy())):
+        for name, pol in (
+            ("heuristic", NearestDemandHeuristic(env_cfg)),
+            ("learned", nets.net_policy()),
+        ):
             row[name] = _run(env_cfg, pol, a, episodes, batch)
             row[name + "+cbf"] = _run(env_cfg, SafePolicy(pol, cbf), a, episodes, batch)
     if n <= a.expert_max:

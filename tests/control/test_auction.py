@@ -83,8 +83,8 @@ def test_fixed_bids_converge_within_the_bound_to_the_sequential_greedy_allocatio
     n, L = int(rng.integers(4, 14)), int(rng.integers(3, 12))
     adj, diam = random_graph(rng, n, 0.35)
     bids = rng.integers(1, 1000, (n, L)) * (rng.random((n, L)) < 0.7)  # some slots unwanted
-    cfg = AuctionConfig(inbox_size=None, bid_timeout_ticks=50)
-    agents = [AgentAuction(i, L, 1, replace(cfg, slots_per_kind=1)) for i in range(n)]
+    cfg = AuctionConfig(slots_per_kind=1, inbox_size=None, bid_timeout_ticks=50)
+    agents = [AgentAuction(i, L, 1, cfg) for i in range(n)]
     first = run_rounds(agents, adj, bids, diam * min(n, L) + 5)
     assert first is not None and first <= diam * min(n, L)  # CBAA: diameter x tasks
     claims = np.array([a.claim for a in agents])
@@ -228,7 +228,7 @@ def test_message_round_trips_through_bytes_and_dicts():
 @pytest.mark.parametrize(
     ("field", "value", "accepted"),
     [
-        ("slots_per_kind", 0, "integers >= 1"),
+        ("slots_per_kind", 0, "None or integers >= 1"),
         ("travel_weight", -1.0, "finite numbers >= 0"),
         ("bid_timeout_ticks", 255, r"integers in \[1, 254\]"),
         ("inbox_size", 0, "None or integers >= 1"),
@@ -242,6 +242,14 @@ def test_bad_configuration_names_the_field_and_the_accepted_values(field, value,
         ValueError, match=rf"AuctionConfig\.{field}=.*accepted values are {accepted}"
     ):
         AuctionConfig(**{field: value})
+
+
+def test_the_default_slots_come_from_the_team_sizes():
+    assert AuctionConfig().resolved(10, 4, 4).slots_per_kind == 2
+    assert AuctionConfig().resolved(40, 4, 4).slots_per_kind == 5
+    assert AuctionConfig(slots_per_kind=3).resolved(40, 4, 4).slots_per_kind == 3
+    with pytest.raises(ValueError, match="AuctionConfig.slots_per_kind=None.*resolved"):
+        AgentAuction(0, 4, 4, AuctionConfig())
 
 
 def test_the_policys_gain_must_not_overshoot():
@@ -267,7 +275,7 @@ def _agent_inputs(pol: AuctionPolicy, env: ResourceEnv, obs, b: int):
 def test_the_batched_policy_equals_one_agent_auction_per_agent():
     ev = {"event_kinds": ("loss", "join", "demand"), "event_prob": 1.0, "event_window": (0.1, 0.3)}
     env_cfg = EnvConfig(n_agents=12, n_consumers=4, max_steps=60, **ev)
-    cfg = AuctionConfig(inbox_size=4, bid_timeout_ticks=6)
+    cfg = AuctionConfig(inbox_size=4, bid_timeout_ticks=6).resolved(12, 4, env_cfg.n_kinds)
     env = ResourceEnv(env_cfg, batch_size=3, dtype=torch.float64, seed=5)
     pol = AuctionPolicy(env_cfg, cfg)
     K, B, N = env_cfg.n_kinds, 3, 12

@@ -112,7 +112,12 @@ def test_scaling_large_team_options(ckpt, tmp_path):
     sizes = {name: [(r["n_agents"], r["n_consumers"]) for r in rows] for name, rows in s["methods"].items()}  # fmt: skip
     assert sizes == {"lgtc-ippo": [(5, 1), (12, 3)], "expert": [(5, 1)], "heuristic": [(5, 1), (12, 3)],
                      "auction": [(5, 1), (12, 3)]}  # fmt: skip
-    assert set(d["sweeps"]["consumers"]["methods"]) == {"lgtc-ippo", "expert", "heuristic", "auction"}
+    assert set(d["sweeps"]["consumers"]["methods"]) == {
+        "lgtc-ippo",
+        "expert",
+        "heuristic",
+        "auction",
+    }
     rows = [r for sw in d["sweeps"].values() for rs in sw["methods"].values() for r in rs]
     assert all(r["steps"] == 4 and len(r["per_episode"]["demand_satisfied"]) == 2 for r in rows)
     # 'auto' is the exact solver at these sizes: proven optimal, no gap

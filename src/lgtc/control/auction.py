@@ -36,9 +36,10 @@ departs from the proof's conditions and what holds then.
 from __future__ import annotations
 
 import json
+import math
 import struct
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -55,6 +56,10 @@ MAX_BID = 2**30
 #: Bits of the age in that word; ``bid_timeout_ticks`` is below ``2^AGE_BITS - 1``.
 AGE_BITS = 8
 MAX_TIMEOUT = 2**AGE_BITS - 2
+#: The winners of one consumer park this far apart on their ring (the CBF's safety distance),
+#: the ring within ``PARK_MAX`` of the consumer's radius.
+PARK_SPACING = 0.11
+PARK_MAX = 0.9
 _require = requirer("AuctionConfig")
 
 
@@ -62,9 +67,11 @@ _require = requirer("AuctionConfig")
 class AuctionConfig:
     """The consensus auction's rules (docs/auction.md)."""
 
-    slots_per_kind: int = 2
+    slots_per_kind: int | None = None
     """Agents each consumer may win per kind it demands (slot ``j`` is worth ``clip(r - j so,
-    0, so)`` to an agent carrying ``so``); 1: one agent per (consumer, kind)."""
+    0, so)`` to an agent carrying ``so``); 1: one agent per (consumer, kind). None: from the
+    team's sizes, ``max(2, ceil(2 N / (M K)))`` slots (twice as many slots as agents: a
+    small supply per agent needs several per kind), see ``resolved``."""
     travel_weight: float = 1.0
     """Score = value / (1 + travel_weight * distance): how much a far consumer's bid is
     discounted (0: distance ignored)."""
@@ -89,8 +96,8 @@ class AuctionConfig:
 
     def __post_init__(self) -> None:
         _require(
-            is_int(self.slots_per_kind) and self.slots_per_kind >= 1,
-            "slots_per_kind", "integers >= 1", self.slots_per_kind,
+            self.slots_per_kind is None or (is_int(self.slots_per_kind) and self.slots_per_kind >= 1),
+            "slots_per_kind", "None or integers >= 1", self.slots_per_kind,
         )  # fmt: skip
         _require(
             is_number(self.travel_weight) and self.travel_weight >= 0,
@@ -115,8 +122,21 @@ class AuctionConfig:
         )  # fmt: skip
         _require(is_number(self.gain) and self.gain > 0, "gain", "finite numbers > 0", self.gain)
 
+    def resolved(self, n_agents: int, n_consumers: int, n_kinds: int) -> AuctionConfig:
+        """This config with ``slots_per_kind`` set (its default from the sizes if None): every
+        agent of a team must use the same."""
+        if self.slots_per_kind is not None:
+            return self
+        J = max(2, math.ceil(2 * n_agents / (n_consumers * n_kinds)))
+        return replace(self, slots_per_kind=J)
+
     def n_slots(self, n_consumers: int, n_kinds: int) -> int:
-        """``L = M K J``, the slots of the tables."""
+        """``L = M K J``, the slots of the tables (``slots_per_kind`` resolved)."""
+        if self.slots_per_kind is None:
+            raise ValueError(
+                "AuctionConfig.slots_per_kind=None is invalid here: accepted values are "
+                "integers >= 1 (AuctionConfig.resolved sets it from the team's sizes)"
+            )
         return n_consumers * n_kinds * self.slots_per_kind
 
 
@@ -335,7 +355,14 @@ def park_point(
     ang = 2 * np.pi * rank / n
     off = np.zeros_like(centre)
     off[0], off[1] = np.cos(ang), np.sin(ang)
-    return centre + park_radius * float(consumer_radius[m]) * off
+    return centre + ring_radius(n, float(consumer_radius[m]), park_radius) * off
+
+
+def ring_radius(n: int, radius: float, park_radius: float) -> float:
+    """The parking ring of ``n >= 2`` winners: ``park_radius R``, widened so that neighbours
+    on it are ``PARK_SPACING`` apart, at most ``PARK_MAX R`` (inside the area)."""
+    need = PARK_SPACING / (2 * np.sin(np.pi / n))
+    return float(min(max(park_radius * radius, need), PARK_MAX * radius))
 
 
 def greedy_allocation(bids: np.ndarray) -> np.ndarray:

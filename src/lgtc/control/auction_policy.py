@@ -18,7 +18,15 @@ import math
 
 import torch
 
-from lgtc.control.auction import AGE_BITS, BID_SCALE, KEY_BASE, MAX_BID, AuctionConfig
+from lgtc.control.auction import (
+    AGE_BITS,
+    BID_SCALE,
+    KEY_BASE,
+    MAX_BID,
+    PARK_MAX,
+    PARK_SPACING,
+    AuctionConfig,
+)
 from lgtc.control.common import p_control, require
 from lgtc.env.config import PERSISTENT, EnvConfig
 from lgtc.env.core import ResourceEnv
@@ -184,7 +192,8 @@ class AuctionPolicy:
 
     def __init__(self, env_cfg: EnvConfig, cfg: AuctionConfig | None = None) -> None:
         self.env_cfg = env_cfg
-        self.cfg = cfg if cfg is not None else AuctionConfig()
+        c = cfg if cfg is not None else AuctionConfig()
+        self.cfg = c.resolved(env_cfg.n_agents, env_cfg.n_consumers, env_cfg.n_kinds)
         require(
             self.cfg.gain * env_cfg.dt <= 1, "AuctionConfig.gain",
             f"a number in (0, 1/dt = {1 / env_cfg.dt:g}]", self.cfg.gain,
@@ -313,7 +322,9 @@ class AuctionPolicy:
         rank = (held & (torch.arange(K * J) < off[..., None])).sum(-1)
         centre = cpos.gather(1, m[..., None].expand(B, N, cpos.shape[-1]))
         ang = 2 * math.pi * rank.double() / n.double()
-        ring = self.cfg.park_radius * radius.gather(1, m)
+        r = radius.gather(1, m)
+        need = PARK_SPACING / (2 * torch.sin(math.pi / n.clamp_min(2).double()))
+        ring = torch.minimum(torch.maximum(self.cfg.park_radius * r, need), PARK_MAX * r)
         goal = centre.clone()
         goal[..., 0] += torch.where(n > 1, ring * ang.cos(), 0.0)
         goal[..., 1] += torch.where(n > 1, ring * ang.sin(), 0.0)
