@@ -7,7 +7,6 @@ from __future__ import annotations
 import subprocess
 import sys
 from collections import deque
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -248,7 +247,7 @@ def test_the_default_slots_come_from_the_team_sizes():
     assert AuctionConfig().resolved(10, 4, 4).slots_per_kind == 2
     assert AuctionConfig().resolved(40, 4, 4).slots_per_kind == 5
     assert AuctionConfig(slots_per_kind=3).resolved(40, 4, 4).slots_per_kind == 3
-    with pytest.raises(ValueError, match="AuctionConfig.slots_per_kind=None.*resolved"):
+    with pytest.raises(ValueError, match=r"AuctionConfig.slots_per_kind=None.*resolved"):
         AgentAuction(0, 4, 4, AuctionConfig())
 
 
