@@ -21,15 +21,18 @@ reward):
 - ``tick_cpu_ms``: CPU (``time.process_time``) of one auction tick for the team, the mean over
   the episode's ticks (the policy call only, not the env step or the filter).
 
-At the largest size with ``M = N / 4``: ``learned_tick_cpu_ms`` and ``auction_tick_cpu_ms``,
-both on the same observations, ``--reps`` ticks each, and their ratio. Then, unless
+At ``N = --tick-size`` (1,000) with ``M = N / 4``: ``learned_tick_cpu_ms`` and
+``auction_tick_cpu_ms``, both on the same observations, ``--reps`` ticks each, and their
+ratio. Then, unless
 ``--adapt-episodes 0``, the adaptation suite (``lgtc.experiments.adapt``, its scenarios and
 seeds, ``--adapt-episodes`` per scenario) for the auction, the expert, the heuristic and the
-checkpoint's policy. Writes ``--out`` (docs/results/auction.json) atomically and prints its
-keys on the last line.
+checkpoint's policy. Writes ``--out`` (docs/results/auction.json) atomically after every size
+and at the end (``--update``: into the file's rows, the sizes run now replaced; ``runs`` lists
+every invocation's arguments) and prints its keys on the last line.
 
     python benchmarks/auction.py [--sizes 10 40 80 300 1000] [--episodes 10] [--batch 10]
         [--big-episodes 10] [--big-from 300] [--steps 200] [--adapt-episodes 100]
+        [--tick-size 1000] [--update]
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ import json
 import statistics
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import torch
 
@@ -161,9 +165,25 @@ def adapt_rates(a) -> dict:
     }
 
 
+def _write(path: str, out: dict) -> None:
+    atomic_write_text(path, json.dumps(out, indent=1))
+
+
+def _start(a) -> dict:
+    """The output so far: with ``--update``, the file's, its rows of the sizes run now dropped."""
+    fresh = {"benchmark": "auction", "checkpoint": a.checkpoint, "sizes": [], "runs": []}
+    if not (a.update and Path(a.out).is_file()):
+        return fresh
+    old = json.loads(Path(a.out).read_text())
+    if old.get("checkpoint") != a.checkpoint:
+        raise SystemExit(f"--update: {a.out} is of checkpoint {old.get('checkpoint')!r}")
+    old["sizes"] = [r for r in old["sizes"] if r["n_agents"] not in a.sizes]
+    return old
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--sizes", type=int, nargs="+", default=[10, 40, 80, 300, 1000])
+    p.add_argument("--sizes", type=int, nargs="*", default=[10, 40, 80, 300, 1000])
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--batch", type=int, default=10)
     p.add_argument("--big-from", type=int, default=300, help="sizes from here: --big-*")
@@ -173,28 +193,32 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=10**6)
     p.add_argument("--others-max", type=int, default=80)
     p.add_argument("--expert-max", type=int, default=10)
+    p.add_argument("--tick-size", type=int, default=1000, help="0: no tick comparison")
     p.add_argument("--reps", type=int, default=5)
     p.add_argument("--adapt-episodes", type=int, default=100)
     p.add_argument("--checkpoint", default=CKPT)
+    p.add_argument("--update", action="store_true", help="merge into --out's sizes")
     p.add_argument("--out", default="docs/results/auction.json")
     a = p.parse_args()
     set_threads(1)
     nets = load_networks(a.checkpoint)
     base = replace(nets.cfg.env, assign_solver="auto", event_kinds=())
     t0 = time.process_time()
-    rows = [size_row(base, nets, n, m, a) for n in a.sizes for m in sorted({4, max(1, n // 4)})]
-    out = {
-        "benchmark": "auction",
-        "checkpoint": a.checkpoint,
-        "config": {k: getattr(AuctionConfig(), k) for k in AuctionConfig.__dataclass_fields__},
-        "args": vars(a),
-        "sizes": rows,
-        "tick": tick_ratio(base, nets, max(a.sizes), a),
-    }
+    out = _start(a)
+    out["config"] = {k: getattr(AuctionConfig(), k) for k in AuctionConfig.__dataclass_fields__}
+    out["runs"].append(vars(a))
+    for n in a.sizes:  # written after every size: a long run leaves what it measured
+        for m in sorted({4, max(1, n // 4)}):
+            out["sizes"].append(size_row(base, nets, n, m, a))
+            out["sizes"].sort(key=lambda r: (r["n_agents"], r["n_consumers"]))
+            _write(a.out, out)
+    if a.tick_size:
+        out["tick"] = tick_ratio(base, nets, a.tick_size, a)
     if a.adapt_episodes:
         out["adapt"] = adapt_rates(a)
-    out["cpu_s"] = time.process_time() - t0
-    atomic_write_text(a.out, json.dumps(out, indent=1))
+        out["adapt_episodes"] = a.adapt_episodes
+    out["runs"][-1]["cpu_s"] = time.process_time() - t0
+    _write(a.out, out)
     print(json.dumps(sorted(out)))
 
 
