@@ -18,8 +18,9 @@ Each agent keeps a table per slot: the winning bid, the winner's index and the e
    ``inbox_size`` nearest senders), each aged by one tick; "best" is the highest bid, ties to
    the lower winner index, and the entry's age the least among those holding it. Entries
    older than ``bid_timeout_ticks`` (a winner that vanished), of a slot whose consumer no
-   longer requires its kind (served), or naming the agent itself (its own claim is its own
-   word) are dropped;
+   longer requires its kind (served), naming the agent itself (its own claim is its own
+   word), or naming a sender of the inbox whose own message does not claim that slot (it
+   released it) are dropped;
 2. *release*: an agent whose claim is outbid, closed, no longer worth anything to it, or
    whose value changed by more than ``revalue_tol`` (its supply drained, the demand changed),
    drops it;
@@ -35,9 +36,10 @@ departs from the proof's conditions and what holds then.
 from __future__ import annotations
 
 import json
+import math
 import struct
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -54,6 +56,10 @@ MAX_BID = 2**30
 #: Bits of the age in that word; ``bid_timeout_ticks`` is below ``2^AGE_BITS - 1``.
 AGE_BITS = 8
 MAX_TIMEOUT = 2**AGE_BITS - 2
+#: The winners of one consumer park this far apart on their ring (the CBF's safety distance),
+#: the ring within ``PARK_MAX`` of the consumer's radius.
+PARK_SPACING = 0.11
+PARK_MAX = 0.9
 _require = requirer("AuctionConfig")
 
 
@@ -61,9 +67,11 @@ _require = requirer("AuctionConfig")
 class AuctionConfig:
     """The consensus auction's rules (docs/auction.md)."""
 
-    slots_per_kind: int = 2
+    slots_per_kind: int | None = None
     """Agents each consumer may win per kind it demands (slot ``j`` is worth ``clip(r - j so,
-    0, so)`` to an agent carrying ``so``); 1: one agent per (consumer, kind)."""
+    0, so)`` to an agent carrying ``so``); 1: one agent per (consumer, kind). None: from the
+    team's sizes, ``max(2, ceil(2 N / (M K)))`` slots (twice as many slots as agents: a
+    small supply per agent needs several per kind), see ``resolved``."""
     travel_weight: float = 1.0
     """Score = value / (1 + travel_weight * distance): how much a far consumer's bid is
     discounted (0: distance ignored)."""
@@ -88,8 +96,8 @@ class AuctionConfig:
 
     def __post_init__(self) -> None:
         _require(
-            is_int(self.slots_per_kind) and self.slots_per_kind >= 1,
-            "slots_per_kind", "integers >= 1", self.slots_per_kind,
+            self.slots_per_kind is None or (is_int(self.slots_per_kind) and self.slots_per_kind >= 1),
+            "slots_per_kind", "None or integers >= 1", self.slots_per_kind,
         )  # fmt: skip
         _require(
             is_number(self.travel_weight) and self.travel_weight >= 0,
@@ -114,8 +122,21 @@ class AuctionConfig:
         )  # fmt: skip
         _require(is_number(self.gain) and self.gain > 0, "gain", "finite numbers > 0", self.gain)
 
+    def resolved(self, n_agents: int, n_consumers: int, n_kinds: int) -> AuctionConfig:
+        """This config with ``slots_per_kind`` set (its default from the sizes if None): every
+        agent of a team must use the same."""
+        if self.slots_per_kind is not None:
+            return self
+        J = max(2, math.ceil(2 * n_agents / (n_consumers * n_kinds)))
+        return replace(self, slots_per_kind=J)
+
     def n_slots(self, n_consumers: int, n_kinds: int) -> int:
-        """``L = M K J``, the slots of the tables."""
+        """``L = M K J``, the slots of the tables (``slots_per_kind`` resolved)."""
+        if self.slots_per_kind is None:
+            raise ValueError(
+                "AuctionConfig.slots_per_kind=None is invalid here: accepted values are "
+                "integers >= 1 (AuctionConfig.resolved sets it from the team's sizes)"
+            )
         return n_consumers * n_kinds * self.slots_per_kind
 
 
@@ -143,10 +164,13 @@ def slot_bids(
     consumer still requires the slot's kind (``demand > tol``), ``bids`` 0 where the value is
     at most ``tol``. ``pos [n]``, ``supply [K]``, ``consumer_pos [M, n]``, ``demand [M, K]``."""
     J = cfg.slots_per_kind
-    M, K = demand.shape
+    _M, K = demand.shape
     v = slot_values(supply, demand, J)  # [L]
     diff = consumer_pos - pos  # [M, n]
-    dist = np.sqrt((diff * diff).sum(-1))  # [M]
+    sq = diff[:, 0] * diff[:, 0]
+    for c in range(1, diff.shape[1]):
+        sq = sq + diff[:, c] * diff[:, c]
+    dist = np.sqrt(sq)  # [M]
     score = v / np.repeat(1.0 + cfg.travel_weight * dist, K * J)
     bids = np.where(v > cfg.tol, quantize(score), 0)
     open_ = np.repeat(demand.reshape(-1) > cfg.tol, J)
@@ -209,9 +233,17 @@ def select_inbox(pos: np.ndarray, inbox: Sequence[Message], k: int | None) -> li
     """The ``k`` messages of the nearest senders (ties to the lower index); all if None."""
     if k is None or len(inbox) <= k:
         return list(inbox)
-    d2 = np.array([((m.pos - pos) ** 2).sum() for m in inbox])
+    d2 = np.array([_sq(m.pos - pos) for m in inbox])
     order = np.lexsort((np.array([m.sender for m in inbox]), d2))
     return [inbox[o] for o in order[:k]]
+
+
+def _sq(d: np.ndarray) -> float:
+    """``|d|^2`` summed coordinate by coordinate in order (the batched form's float64)."""
+    out = d[0] * d[0]
+    for c in range(1, len(d)):
+        out = out + d[c] * d[c]
+    return float(out)
 
 
 class AgentAuction:
@@ -276,7 +308,10 @@ class AgentAuction:
         ages = [self.age + 1] + [m.age + 1 for m in inbox]
         key, age = np.stack(keys), np.stack(ages)  # [1 + k, L]
         winner = np.where(key >= 0, KEY_BASE - 1 - key % KEY_BASE, -1)
-        key = np.where((age > T) | ~open_ | (winner == i), -1, key)
+        retracted = np.zeros_like(key, dtype=bool)  # a heard winner's own word overrides
+        for m in inbox:
+            retracted |= (winner == m.sender) & (m.winner != m.sender)
+        key = np.where((age > T) | ~open_ | (winner == i) | retracted, -1, key)
         best = key.max(0)
         best_age = np.where(key == best, age, np.iinfo(np.int64).max).min(0)
         self.bid = np.where(best >= 0, best // KEY_BASE, 0)
@@ -320,7 +355,14 @@ def park_point(
     ang = 2 * np.pi * rank / n
     off = np.zeros_like(centre)
     off[0], off[1] = np.cos(ang), np.sin(ang)
-    return centre + park_radius * float(consumer_radius[m]) * off
+    return centre + ring_radius(n, float(consumer_radius[m]), park_radius) * off
+
+
+def ring_radius(n: int, radius: float, park_radius: float) -> float:
+    """The parking ring of ``n >= 2`` winners: ``park_radius R``, widened so that neighbours
+    on it are ``PARK_SPACING`` apart, at most ``PARK_MAX R`` (inside the area)."""
+    need = PARK_SPACING / (2 * np.sin(np.pi / n))
+    return float(min(max(park_radius * radius, need), PARK_MAX * radius))
 
 
 def greedy_allocation(bids: np.ndarray) -> np.ndarray:
@@ -328,12 +370,12 @@ def greedy_allocation(bids: np.ndarray) -> np.ndarray:
     repeatedly the highest remaining bid wins (ties to the lower agent, then the lower slot),
     its agent and slot leave. Returns each agent's slot ``[N]`` (-1: none)."""
     b = np.array(bids, dtype=np.int64)
-    N, L = b.shape
+    N, _L = b.shape
     out = np.full(N, -1, np.int64)
     while (b > 0).any():
         top = b.max()
-        i, l = np.argwhere(b == top)[0]  # row-major: lowest agent, then lowest slot
-        out[i] = l
+        i, slot = np.argwhere(b == top)[0]  # row-major: lowest agent, then lowest slot
+        out[i] = slot
         b[i, :] = 0
-        b[:, l] = 0
+        b[:, slot] = 0
     return out
