@@ -1,5 +1,6 @@
 """The ``lgtc`` command line (tyro): ``lgtc {train,eval,render,expert,demo,reproduce,export,
-sweep} --help``, ``lgtc experiment {compare,scaling,clustering,discharge,report,replot} --help``
+sweep} --help``, ``lgtc experiment {compare,scaling,clustering,discharge,adapt,adapt-seeds,adapt-movers,
+consensus,report,replot} --help``
 and ``lgtc deploy sim --help``.
 
 A user error (a bad flag value, an unknown command, a missing or corrupt run directory, N < M,
@@ -268,10 +269,14 @@ def compare_default(argv: list[str]):
 
 
 def experiment_main(argv: list[str]) -> None:
-    """``lgtc experiment {compare,scaling,clustering,discharge,adapt,report,replot}``."""
+    """``lgtc experiment {compare,scaling,clustering,discharge,adapt,adapt-seeds,adapt-movers,
+    consensus,report,replot}``."""
     from lgtc.experiments.adapt import adapt_command
+    from lgtc.experiments.adapt_movers import adapt_movers_command
+    from lgtc.experiments.adapt_seeds import adapt_seeds_command
     from lgtc.experiments.clustering import clustering_command
     from lgtc.experiments.compare import compare_command, compare_command_for
+    from lgtc.experiments.consensus import consensus_command
     from lgtc.experiments.discharge import discharge_command
     from lgtc.experiments.reproduce import replot_command, report_command
     from lgtc.experiments.scaling import scaling_command
@@ -285,6 +290,9 @@ def experiment_main(argv: list[str]) -> None:
         "clustering": clustering_command,
         "discharge": discharge_command,
         "adapt": adapt_command,
+        "adapt-seeds": adapt_seeds_command,
+        "adapt-movers": adapt_movers_command,
+        "consensus": consensus_command,
         "report": report_command,
         "replot": replot_command,
     }
@@ -364,7 +372,7 @@ def _main(args: list[str]) -> None:
         commands,
         args,
         description="lgtc: LGTC-IPPO and friends. Also: lgtc experiment {compare,scaling,"
-        "clustering,discharge,report,replot} --help, lgtc sweep --help, lgtc deploy sim --help",
+        "clustering,discharge,adapt,adapt-seeds,adapt-movers,consensus,report,replot} --help, lgtc sweep --help, lgtc deploy sim --help",
     )
 
 

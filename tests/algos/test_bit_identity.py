@@ -5,8 +5,6 @@ with the old code (commit 0766ddc) on one machine.
 
 Floats differ across CPUs and torch builds, so the comparison runs only where the digests
 were recorded (same CPU model, instruction set and torch version; skipped elsewhere).
-``benchmarks/trainer_hashes.py`` checks more kinds of run, larger ones, and resuming from the
-committed checkpoints the same way.
 """
 
 from __future__ import annotations

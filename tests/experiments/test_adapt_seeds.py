@@ -1,17 +1,14 @@
-"""``benchmarks/adapt_seeds.py``: merging suite summaries of the same episodes, and the targets
-over seeds."""
+"""``lgtc experiment adapt-seeds``: merging suite summaries of the same episodes, the targets
+over seeds, and the command writing them into a results file."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
+import json
 
 import pytest
 
-_PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "adapt_seeds.py"
-_spec = importlib.util.spec_from_file_location("adapt_seeds", _PATH)
-seeds = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(seeds)
+from lgtc.cli import main
+from lgtc.experiments import adapt_seeds as seeds
 
 
 def _m(rate: float, median: float | None, demand: float, wall: float = 1.0) -> dict:
@@ -50,10 +47,34 @@ def test_a_seed_never_re_covering_fails_the_median_target():
 def test_a_training_run_is_read_at_its_last_row_against_15_cpu_minutes(tmp_path):
     f = tmp_path / "progress.csv"
     f.write_text("iteration,env_steps,wall_s,cpu_s\n1,6144,10.0,9.0\n2,12288,960.0,906.0\n")
-    label, r = seeds.training(f"gp-s0={f}")
+    label, r = seeds.training_run(f"gp-s0={f}")
     assert label == "gp-s0" and (r["iterations"], r["env_steps"]) == (2, 12288)
     assert (r["cpu_min"], r["wall_min"], r["le_15_cpu_min"]) == (15.1, 16.0, False)
     f.write_text("iteration,env_steps,wall_s,cpu_s\n1,6144,10.0,900.0\n")
-    assert seeds.training(f"x={f}")[1]["le_15_cpu_min"]  # 15.0 CPU-min holds
-    with pytest.raises(SystemExit, match="LABEL=PATH"):
-        seeds.training(str(f))
+    assert seeds.training_run(f"x={f}")[1]["le_15_cpu_min"]  # 15.0 CPU-min holds
+    with pytest.raises(ValueError, match="LABEL=PATH"):
+        seeds.training_run(str(f))
+
+
+def test_the_command_merges_into_a_results_file_keeping_its_other_keys(tmp_path, capsys):
+    a, b, into = tmp_path / "a.json", tmp_path / "b.json", tmp_path / "adapt.json"
+    a.write_text(json.dumps(_summary({"expert": _m(1.0, 0.25, 1.0), "r-s0": _m(0.96, 0.5, 0.95)})))
+    b.write_text(json.dumps(_summary({"r-s1": _m(0.98, 2.5, 0.91)})))
+    into.write_text(json.dumps({"scenarios": {"kept": True}}))
+    progress = tmp_path / "progress.csv"
+    progress.write_text("iteration,env_steps,wall_s,cpu_s\n1,6144,60.0,600.0\n")
+    main(["experiment", "adapt-seeds", str(a), str(b), "--into", str(into),
+          "--training", f"r-s0={progress}"])  # fmt: skip
+    doc = json.loads(into.read_text())
+    assert doc["scenarios"] == {"kept": True}
+    assert doc["seeds"]["source"] == [str(a), str(b)]
+    r = doc["seeds"]["recipes"]["r"]
+    assert r["loss"]["seeds"] == 2 and r["loss"]["recover_rate"]["worst"] == 0.96
+    assert r["targets"] == {"recover_rate_ge_0.95": True, "median_le_3s": True,
+                            "demand_after_ge_0.9": True}  # fmt: skip
+    assert doc["training"]["runs"]["r-s0"]["cpu_min"] == 10.0
+    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert last == {"expert": doc["seeds"]["recipes"]["expert"]["targets"], "r": r["targets"]}
+    with pytest.raises(SystemExit) as e:
+        main(["experiment", "adapt-seeds", str(a), "--training", "no-equals-sign"])
+    assert e.value.code == 2

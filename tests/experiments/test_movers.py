@@ -1,18 +1,14 @@
-"""``benchmarks/adapt_movers.py`` on a hand-made recording: the mover, its cluster change and
+"""``lgtc experiment adapt-movers`` on a hand-made recording: the mover, its cluster change and
 when its state moves against when it leaves (the paper's Fig. 7 question over many events)."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
+import json
 
 import numpy as np
 import pytest
 
-_PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "adapt_movers.py"
-_spec = importlib.util.spec_from_file_location("adapt_movers", _PATH)
-movers = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(movers)
+from lgtc.experiments import adapt_movers as movers
 
 
 def _recording(state_switch: int) -> dict:
@@ -64,3 +60,26 @@ def test_no_re_cover_gives_no_figures():
     rec = _recording(state_switch=5)
     rec["cov"][4:, 0, 1] = False  # nobody ever reaches consumer 1
     assert movers.event_figures(rec, 0, 3, hold=1, dt=0.05) is None
+
+
+def test_the_command_runs_a_checkpoint_on_the_suite_and_writes_every_event(
+    tmp_path, tiny_config, capsys
+):
+    from lgtc.algos.runner import train
+    from lgtc.cli import main
+    from lgtc.env import EnvConfig
+
+    env = EnvConfig(n_agents=4, n_consumers=2, n_kinds=2, max_steps=12, kinds_per_consumer=1)
+    train(tiny_config(tmp_path / "run", total=64, env=env))
+    out = tmp_path / "movers.json"
+    main(["experiment", "adapt-movers", "loss", str(tmp_path / "run"), "--episodes", "4",
+          "--net", "value", "--out", str(out)])  # fmt: skip
+    printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    res = json.loads(out.read_text())
+    assert printed == {k: res[k] for k in ("scenario", "checkpoint", "net", "summary")}
+    assert (res["scenario"], res["net"]) == ("loss", "value")
+    assert res["summary"] == movers.summarize(res["events"])
+    assert res["summary"]["recovered_events"] == len(res["events"]) <= 4
+    with pytest.raises(SystemExit) as e:  # not a scenario of the suite
+        main(["experiment", "adapt-movers", "nope", str(tmp_path / "run")])
+    assert e.value.code == 2

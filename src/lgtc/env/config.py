@@ -20,6 +20,9 @@ ASSIGN_SOLVERS = ("exact", "scip", "bounded", "auto")
 GLOBAL_SHARES = ("team", "own")
 GLOBAL_SHAPES = ("linear", "squared")
 SYNC_RULES = ("all_releasing", "share_present", "split_present")
+#: Mid-episode event kinds and ``drain`` / ``loss`` target rules (``lgtc.env.events``).
+EVENT_KINDS = ("drain", "loss", "loss2", "join", "demand")
+EVENT_TARGETS = ("covering", "random")
 
 
 @dataclass(frozen=True)
@@ -428,8 +431,6 @@ class EnvConfig:
         )
 
     def _check_events(self) -> None:
-        from lgtc.env.events import EVENT_KINDS, EVENT_TARGETS
-
         kinds = self.event_kinds
         _require(
             isinstance(kinds, tuple) and all(k in EVENT_KINDS for k in kinds),

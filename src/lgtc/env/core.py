@@ -22,13 +22,7 @@ from typing import Any
 import torch
 
 from lgtc.env.config import PERSISTENT, EnvConfig
-from lgtc.env.delivery import (
-    at_consumer,
-    consumer_index,
-    ordered_release,
-    ordered_release_at,
-    per_consumer,
-)
+from lgtc.env.delivery import at_consumer, consumer_index, outstanding, received, release
 from lgtc.env.events import (
     EVENT_STATE,
     alloc_events,
@@ -109,7 +103,9 @@ class ResourceEnv:
         self.gen.manual_seed(0 if seed is None else seed)
         modes = torch.tensor(self.cfg.kind_modes, dtype=torch.long, device=self.device)
         self.kind_mode = modes  # [K]
-        self._pers = (modes == PERSISTENT).to(dtype)  # [K]
+        #: [K] bool: the persistent kinds (docs/semantics.md §1)
+        self.persistent = modes == PERSISTENT
+        self._pers = self.persistent.to(dtype)  # [K]
         self._inst = 1.0 - self._pers
         N = self.cfg.n_agents
         self._upper = torch.ones(N, N, dtype=torch.bool, device=self.device).triu(1)  # i < j
@@ -228,10 +224,7 @@ class ResourceEnv:
         self.collisions[idx] = 0
         self._draw_drains(idx)
         draw_events(self, idx)
-        at = at_consumer(self._dist(idx), self.radius[idx], self.active[idx])
-        out, deliv = self._outstanding(at, self.supply[idx], idx)
-        self.outstanding[idx] = out
-        self.pers_delivered[idx] = deliv.sum((2, 3))
+        self.refresh_outstanding(idx)
         self._reassign(idx)
 
     def reset_where(self, mask: torch.Tensor) -> Obs:
@@ -291,15 +284,19 @@ class ResourceEnv:
     def _outstanding(
         self, at: torch.Tensor, supply: torch.Tensor, idx: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Outstanding demand ``[b, M, K]`` and persistent delivery ``[b, N, M, K]`` for all
-        environments, or for ``idx`` (``at`` and ``supply`` then hold those rows only); with
-        ``at`` a consumer index ``[b, N]`` (the 'sparse' form) the delivery is ``[b, N, K]``."""
+        """``delivery.outstanding`` for all environments, or for ``idx`` (``at`` and ``supply``
+        then hold those rows only)."""
         de0 = self.demand0 if idx is None else self.demand0[idx]
         rem = self.remaining if idx is None else self.remaining[idx]
-        deliv = self._release(at, supply * self._pers, de0 * self._pers)
-        got = self._per_consumer(at, deliv)
-        out = rem * self._inst + (de0 * self._pers - got).clamp_min(0.0)
-        return out, deliv
+        return outstanding(at, supply, de0, rem, self._pers)
+
+    def refresh_outstanding(self, idx: torch.Tensor) -> None:
+        """Recompute ``outstanding`` and ``pers_delivered`` of environments ``idx`` from their
+        positions and supplies (after a reset or an event, ``lgtc.env.events``)."""
+        at = at_consumer(self._dist(idx), self.radius[idx], self.active[idx])
+        out, deliv = self._outstanding(at, self.supply[idx], idx)
+        self.outstanding[idx] = out
+        self.pers_delivered[idx] = deliv.sum((2, 3))
 
     # ----- the delivery in either form (``delivery``): ``at`` is at_consumer's one-hot
     # [b, N, M] (dense) or consumer_index's [b, N] (sparse), and quantities [b, N, M, K] or
@@ -318,16 +315,6 @@ class ResourceEnv:
         if self._sparse():
             return consumer_index(dist, self.radius, self.active)
         return at_consumer(dist, self.radius, self.active)
-
-    def _release(self, at: torch.Tensor, supply: torch.Tensor, need: torch.Tensor) -> torch.Tensor:
-        """``ordered_release`` of the agents' ``supply [b, N, K]`` at their consumers."""
-        if at.dim() == 2:
-            return ordered_release_at(at, supply, need)
-        return ordered_release(at.unsqueeze(-1).to(self.dtype) * supply.unsqueeze(2), need)
-
-    def _per_consumer(self, at: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        """What the consumers receive, ``[b, M, K]``."""
-        return per_consumer(at, x, self.cfg.n_consumers) if at.dim() == 2 else x.sum(1)
 
     @staticmethod
     def _per_agent(at: torch.Tensor, x: torch.Tensor, kinds: bool = True) -> torch.Tensor:
@@ -502,9 +489,9 @@ class ResourceEnv:
         required = (self.requirement() > SATISFIED_TOL).any(-1)  # [B, M]
 
         # Instantaneous kinds: delivered in full on arrival, in agent-index order.
-        q = self._release(at, self.supply * self._inst, self.remaining * self._inst)
+        q = release(at, self.supply * self._inst, self.remaining * self._inst)
         rem_prev = self.remaining
-        self.remaining = (self.remaining - self._per_consumer(at, q)).clamp_min(0.0)
+        self.remaining = (self.remaining - received(at, q, self.cfg.n_consumers)).clamp_min(0.0)
         self.supply = self.supply - self._per_agent(at, q)
         self._contribute(at, q)
         completed = (
@@ -575,8 +562,10 @@ class ResourceEnv:
             "terms": terms,
             "released": self._per_agent(at, q),  # [B, N, K] instantaneous released per agent
             "delivered_persistent": self._per_agent(at, deliv),  # [B, N, K]
-            "released_at": self._per_consumer(at, q),  # [B, M, K] received per consumer
-            "delivered_at": self._per_consumer(at, deliv),  # [B, M, K] persistent received
+            "released_at": received(at, q, self.cfg.n_consumers),  # [B, M, K] received per consumer
+            "delivered_at": received(
+                at, deliv, self.cfg.n_consumers
+            ),  # [B, M, K] persistent received
             "assignment": assign_used,  # [B, N] used for rw_id on this step
             "assign_optimal": self.assign_optimal.clone(),
             "collisions": n_coll,

@@ -113,3 +113,35 @@ def per_consumer(consumer: torch.Tensor, x: torch.Tensor, M: int) -> torch.Tenso
     flat = (torch.arange(B, device=x.device).unsqueeze(1) * M + consumer.clamp_min(0))[at]
     out = x.new_zeros(B * M, K).index_add_(0, flat, x[at])
     return out.view(B, M, K)
+
+
+# ----- either form: ``at`` is at_consumer's one-hot [b, N, M] (dense) or consumer_index's
+# [b, N] (sparse); quantities are [b, N, M, K] or [b, N, K] accordingly
+def release(at: torch.Tensor, supply: torch.Tensor, need: torch.Tensor) -> torch.Tensor:
+    """``ordered_release`` of the agents' ``supply [b, N, K]`` at their consumers ``at``."""
+    if at.dim() == 2:
+        return ordered_release_at(at, supply, need)
+    return ordered_release(at.unsqueeze(-1).to(supply.dtype) * supply.unsqueeze(2), need)
+
+
+def received(at: torch.Tensor, x: torch.Tensor, M: int) -> torch.Tensor:
+    """What the consumers receive, ``[b, M, K]``, of the agents' quantities ``x``."""
+    return per_consumer(at, x, M) if at.dim() == 2 else x.sum(1)
+
+
+def outstanding(
+    at: torch.Tensor,
+    supply: torch.Tensor,
+    demand0: torch.Tensor,
+    remaining: torch.Tensor,
+    pers: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Outstanding demand ``[b, M, K]`` and the persistent delivery (``[b, N, M, K]``, or
+    ``[b, N, K]`` with ``at`` a consumer index) of the agents' ``supply [b, N, K]`` at ``at``,
+    from the dealt demand ``demand0 [b, M, K]``, the open instantaneous demand ``remaining``
+    and ``pers [K]`` (1.0 on a persistent kind, 0.0 on an instantaneous one;
+    docs/semantics.md §1)."""
+    deliv = release(at, supply * pers, demand0 * pers)
+    got = received(at, deliv, demand0.shape[1])
+    out = remaining * (1.0 - pers) + (demand0 * pers - got).clamp_min(0.0)
+    return out, deliv

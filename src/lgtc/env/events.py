@@ -30,18 +30,15 @@ random stream (and its trajectories) are unchanged.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import torch
 
+from lgtc.env.config import EVENT_KINDS, EnvConfig
 from lgtc.env.delivery import at_consumer
+from lgtc.env.graph import pairwise_dist
 from lgtc.env.rewards import SATISFIED_TOL
 
-if TYPE_CHECKING:
-    from lgtc.env.core import ResourceEnv
-
-EVENT_KINDS = ("drain", "loss", "loss2", "join", "demand")
-EVENT_TARGETS = ("covering", "random")
 #: The event state of ``ResourceEnv`` (saved by ``state_dict``).
 EVENT_STATE = (
     "event_step", "event_kind", "event_agents", "event_consumer", "event_score",
@@ -49,7 +46,38 @@ EVENT_STATE = (
 )  # fmt: skip
 
 
-def alloc_events(env: ResourceEnv) -> None:
+class EventEnv(Protocol):
+    """What the events read and write of ``lgtc.env.core.ResourceEnv`` (the environment
+    passes itself): its ``B`` environments of ``N`` agents, ``M`` consumers and ``K`` kinds."""
+
+    cfg: EnvConfig
+    B: int
+    device: torch.device
+    dtype: torch.dtype
+    gen: torch.Generator
+    persistent: torch.Tensor  # [K] bool
+    steps: torch.Tensor  # [B]
+    pos: torch.Tensor  # [B, N, dim]
+    active: torch.Tensor  # [B, N]
+    supply: torch.Tensor  # [B, N, K]
+    consumer_pos: torch.Tensor  # [B, M, dim]
+    radius: torch.Tensor  # [B, M]
+    demand0: torch.Tensor  # [B, M, K]
+    remaining: torch.Tensor  # [B, M, K]
+    event_step: torch.Tensor
+    event_kind: torch.Tensor
+    event_agents: torch.Tensor
+    event_consumer: torch.Tensor
+    event_score: torch.Tensor
+    event_demand: torch.Tensor
+    event_done: torch.Tensor
+
+    def requirement(self) -> torch.Tensor: ...
+
+    def refresh_outstanding(self, idx: torch.Tensor) -> None: ...
+
+
+def alloc_events(env: EventEnv) -> None:
     """The event tensors: step ``[B]`` (-1: none), kind ``[B]`` (index in ``EVENT_KINDS``;
     -1: none), the agents taken or joined ``[B, 2]`` (-1: none), the consumer that appears
     ``[B]`` (-1), the agents' random order ``[B, N]``, its held demand ``[B, K]`` and whether
@@ -73,7 +101,7 @@ def _edge_points(gen: torch.Generator, n: int, N: int, dim: int) -> torch.Tensor
     return pts.scatter(-1, axis, side)
 
 
-def draw_events(env: ResourceEnv, idx: torch.Tensor) -> None:
+def draw_events(env: EventEnv, idx: torch.Tensor) -> None:
     """Draw the event of each new episode ``idx`` (after the scene is loaded, before the first
     assignment) and set up the ``join`` / ``demand`` kinds' initial state. Nothing is drawn
     when ``event_kinds`` is empty."""
@@ -117,7 +145,7 @@ def draw_events(env: ResourceEnv, idx: torch.Tensor) -> None:
         env.remaining[b, m] = 0.0
 
 
-def hidden_consumers(env: ResourceEnv, idx: torch.Tensor) -> torch.Tensor:
+def hidden_consumers(env: EventEnv, idx: torch.Tensor) -> torch.Tensor:
     """``[len(idx)]`` the consumer of a pending ``demand`` event in environments ``idx`` (not
     appeared yet), -1 where none: ``ResourceEnv._reassign`` solves Eq. QP without it."""
     none = torch.full((len(idx),), -1, dtype=torch.long, device=env.device)
@@ -127,12 +155,14 @@ def hidden_consumers(env: ResourceEnv, idx: torch.Tensor) -> torch.Tensor:
     return torch.where(pending, env.event_consumer[idx], none)
 
 
-def _pick(env: ResourceEnv, b: torch.Tensor, eligible: torch.Tensor, count: int) -> torch.Tensor:
+def _pick(env: EventEnv, b: torch.Tensor, eligible: torch.Tensor, count: int) -> torch.Tensor:
     """``[len(b), count]`` agents taken in environments ``b`` among ``eligible [len(b), N]``
     (-1 where fewer are eligible): see the module's ``event_target`` rule."""
     score = env.event_score[b].clone()
     if env.cfg.event_target == "covering":
-        at = at_consumer(env._dist(b), env.radius[b], env.active[b])  # [b, N, M]
+        at = at_consumer(
+            pairwise_dist(env.pos[b], env.consumer_pos[b]), env.radius[b], env.active[b]
+        )  # [b, N, M]
         needs = (env.requirement()[b] > SATISFIED_TOL).any(-1)  # [b, M]
         alone = (at & ((at.sum(1) == 1) & needs).unsqueeze(1)).any(-1)  # [b, N]
         score = score + 2.0 * alone.to(score.dtype)  # scores are in [0, 1)
@@ -141,13 +171,13 @@ def _pick(env: ResourceEnv, b: torch.Tensor, eligible: torch.Tensor, count: int)
     return torch.where(top.values >= 0, top.indices, torch.full_like(top.indices, -1))
 
 
-def apply_events(env: ResourceEnv) -> torch.Tensor:
+def apply_events(env: EventEnv) -> torch.Tensor:
     """Apply the events due at the current step; ``[B]`` bool where one took place."""
     fired = torch.zeros(env.B, dtype=torch.bool, device=env.device)
     due = (env.steps == env.event_step) & (env.event_kind >= 0)
     if not due.any():
         return fired
-    pers = env._pers > 0  # [K]
+    pers = env.persistent  # [K]
     for k, name in enumerate(EVENT_KINDS):
         b = (due & (env.event_kind == k)).nonzero().squeeze(-1)
         if not b.numel():
@@ -174,8 +204,5 @@ def apply_events(env: ResourceEnv) -> torch.Tensor:
     env.event_done |= fired
     b = fired.nonzero().squeeze(-1)
     if b.numel():
-        at = at_consumer(env._dist(b), env.radius[b], env.active[b])
-        out, deliv = env._outstanding(at, env.supply[b], b)
-        env.outstanding[b] = out
-        env.pers_delivered[b] = deliv.sum((2, 3))
+        env.refresh_outstanding(b)
     return fired

@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from lgtc.algos import TrainConfig, Trainer
 from lgtc.algos.config import load_train_config, upgrade_config_dict
@@ -16,10 +15,8 @@ from lgtc.checkpoint import CheckpointError, atomic_write_text, resolve_checkpoi
 from lgtc.configio import to_dict
 from lgtc.eval.policy import NetPolicy
 from lgtc.eval.rollout import run_episodes
+from lgtc.experiments.compare_args import CompareArgs
 from lgtc.threads import set_threads
-
-if TYPE_CHECKING:
-    from lgtc.experiments.compare import CompareArgs
 
 FORMAT = "lgtc-compare-run-v1"
 METRICS = ("return_per_agent", "demand_satisfied", "collisions")

@@ -1,4 +1,5 @@
-"""Does the agent that moves change cluster? The paper's Fig. 7 over many events (issue 21).
+"""``lgtc experiment adapt-movers``: does the agent that moves change cluster? The paper's
+Fig. 7 over many events (docs/experiments, the adaptation page).
 
 On the adaptation suite's episodes of a scenario (its seeds, batches and event rule), for a
 checkpoint's deterministic policy: the first consumer that the event left needing an agent
@@ -22,15 +23,16 @@ active at both steps:
 If the consensus carries the reallocation, the mover's state changes more than the stayers'
 and its state cluster changes (kept mates < 0.5) while theirs stays.
 
-    PYTHONPATH=src python benchmarks/adapt_movers.py loss CHECKPOINT [--net value]
+    lgtc experiment adapt-movers loss CHECKPOINT [--net value] [--out movers.json]
 """
 
 from __future__ import annotations
 
-import argparse
 import json
+from typing import Literal
 
 import numpy as np
+from tyro.conf import Positional
 
 from lgtc.eval.metrics import (
     adjusted_rand_index,
@@ -41,7 +43,7 @@ from lgtc.eval.metrics import (
 from lgtc.eval.policy import load_networks
 from lgtc.eval.rollout import Step, run_episodes
 from lgtc.experiments.adapt import SCENARIOS, AdaptArgs, _discharge_reset, scenario_env
-from lgtc.experiments.common import StateTracker, agents_at, coverage
+from lgtc.experiments.common import StateTracker, agents_at, coverage, write_json
 from lgtc.threads import set_threads
 
 
@@ -164,22 +166,29 @@ def summarize(events: list[dict]) -> dict:
     }  # fmt: skip
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("scenario", choices=SCENARIOS)
-    p.add_argument("checkpoint")
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--net", choices=("policy", "value"), default="policy")
-    p.add_argument("--out", default=None, help="also write every event's figures here (JSON)")
-    args = p.parse_args()
+def adapt_movers_command(
+    scenario: Positional[Literal["drain", "loss", "loss2", "join", "demand", "discharge"]],
+    checkpoint: Positional[str],
+    episodes: int = 100,
+    net: Literal["policy", "value"] = "policy",
+    out: str | None = None,
+) -> dict:
+    """Does the agent that moves change cluster (the module's figures, on the adaptation
+    suite's episodes of ``scenario``)? Prints the summary as one JSON object; returns every
+    event's figures and the summary.
+
+    Args:
+        scenario: a scenario of the adaptation suite.
+        checkpoint: a run directory (its latest checkpoint) or a checkpoint directory of a
+            network with an LGTC state.
+        episodes: the suite's episodes (one event each).
+        net: whose states are clustered: the policy network's (which drives the action) or
+            the value network's (which the paper plots).
+        out: also write every event's figures here (JSON).
+    """
     set_threads(1)
-    res = movers(args.scenario, args.checkpoint, args.episodes, args.net)
+    res = movers(scenario, checkpoint, episodes, net)
     print(json.dumps({k: res[k] for k in ("scenario", "checkpoint", "net", "summary")}))
-    if args.out:
-        from lgtc.experiments.common import write_json
-
-        write_json(args.out, res)
-
-
-if __name__ == "__main__":
-    main()
+    if out:
+        write_json(out, res)
+    return res

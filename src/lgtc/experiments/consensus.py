@@ -1,4 +1,5 @@
-"""Does the cluster consensus carry information? (issue 21.3)
+"""``lgtc experiment consensus``: does the cluster consensus carry information?
+(docs/experiments, the consensus page)
 
 A chain of 5 agents along the arena's diagonal, 0.6 apart (the communication radius C = 1
 links neighbours only, so agent k is k hops from agent 0), the consumers of a sampled scene,
@@ -15,30 +16,26 @@ agent ``k`` hops away changed at all by the last tick, the mean ``max |dx|`` per
 in which agent 0's selected consumer (the argmax gate) flipped at some tick, and the mean
 change of agent 0's action (which the readout takes from the input directly).
 
-    PYTHONPATH=src python benchmarks/consensus_probe.py [CKPT ...] [--out docs/results/adapt/consensus.json]
+    lgtc experiment consensus CKPT [CKPT ...] [--out docs/results/adapt/consensus.json]
 """
 
 from __future__ import annotations
 
-import argparse
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import torch
+from tyro.conf import Positional
 
 from lgtc.env import EnvConfig, ResourceEnv
 from lgtc.env.scenario import Scene, sample_scene
 from lgtc.eval.policy import load_networks
 from lgtc.experiments.common import write_json
 from lgtc.threads import set_threads
+from lgtc.validation import is_int
 
-CHECKPOINTS = (
-    "docs/results/checkpoints/lgtc-ippo-guided-s2",
-    "docs/results/checkpoints/lgtc-ippo-default-s2",
-    "docs/results/checkpoints/lgtc-ippo-n20-s0",
-    "docs/results/checkpoints/lgtc-ippo-s1",
-)
+#: Agents on the chain.
 CHAIN = 5
 
 
@@ -68,12 +65,18 @@ def cell_numbers(net) -> dict:
 
 
 def probe(ckpt: str, kind: str, scenes: int, ticks: int, seed: int) -> dict:
+    """The figures of one checkpoint and perturbation ``kind`` ('supply' or 'demand'; the
+    module's docstring)."""
     nets = load_networks(ckpt)
     net = nets.policy
     cfg = replace(nets.cfg.env, n_agents=CHAIN, kinds_per_agent=1)
     env = ResourceEnv(cfg, batch_size=scenes, seed=seed)
     obs = env.set_scene(chain_scenes(cfg, scenes, seed))
-    assert int((obs.S[0] > 0).sum()) == 2 * (CHAIN - 1), "the chain links neighbours only"
+    if int((obs.S[0] > 0).sum()) != 2 * (CHAIN - 1):
+        raise ValueError(
+            f"checkpoint={ckpt!r}: its task's communication radius links more than the chain's "
+            "neighbours (0.6 apart): accepted values are tasks with a radius in [0.6, 1.2)"
+        )
     with torch.no_grad():
         _, _, aux0 = net(obs, None)
         b = torch.arange(scenes)
@@ -114,22 +117,35 @@ def probe(ckpt: str, kind: str, scenes: int, ticks: int, seed: int) -> dict:
     }
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    p.add_argument("checkpoints", nargs="*", default=list(CHECKPOINTS))
-    p.add_argument("--scenes", type=int, default=50)
-    p.add_argument("--ticks", type=int, default=30)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="docs/results/adapt/consensus.json")
-    a = p.parse_args()
+def consensus_command(
+    checkpoints: Positional[tuple[str, ...]],
+    scenes: int = 50,
+    ticks: int = 30,
+    seed: int = 0,
+    out: str = "docs/results/adapt/consensus.json",
+) -> dict:
+    """Does the cluster consensus carry information (the module's probe: one input of agent 0
+    on a 5-agent chain changed, how far the change travels)? Prints a line per checkpoint and
+    perturbation; writes ``out``; returns its content.
+
+    Args:
+        checkpoints: run directories (their latest checkpoint) or checkpoint directories.
+        scenes: sampled scenes per checkpoint.
+        ticks: environment ticks the network runs on the constant observation.
+        seed: seed of the scenes.
+        out: the JSON file written.
+    """
+    if not checkpoints:
+        raise ValueError("checkpoints is empty: accepted values are one or more checkpoints")
+    for name, v in (("scenes", scenes), ("ticks", ticks)):
+        if not (is_int(v) and v >= 1):
+            raise ValueError(f"{name}={v!r} is invalid: accepted values are integers >= 1")
     set_threads(1)
-    res: dict = {"scenes": a.scenes, "ticks": a.ticks, "seed": a.seed, "runs": {}}
+    res: dict = {"scenes": scenes, "ticks": ticks, "seed": seed, "runs": {}}
     t0, c0 = time.perf_counter(), time.process_time()
-    for ckpt in a.checkpoints:
+    for ckpt in checkpoints:
         name = Path(ckpt).name
-        res["runs"][name] = {
-            k: probe(ckpt, k, a.scenes, a.ticks, a.seed) for k in ("supply", "demand")
-        }
+        res["runs"][name] = {k: probe(ckpt, k, scenes, ticks, seed) for k in ("supply", "demand")}
         for k, r in res["runs"][name].items():
             share = " ".join(f"{v:.2f}" for v in r["state_changed_share_per_hop"])
             size = " ".join(f"{v:.1e}" for v in r["state_change_mean_per_hop"])
@@ -138,9 +154,6 @@ def main() -> None:
                   f"agent 0's action moved {r['action_change_agent0']:.3f}; per-hop gain bound "
                   f"max {r.get('hop_gain_bound_max', float('nan')):.3f}")  # fmt: skip
     res["wall_s"], res["cpu_s"] = time.perf_counter() - t0, time.process_time() - c0
-    write_json(a.out, res)
-    print(f"wrote {a.out} ({res['wall_s']:.1f} s wall, {res['cpu_s']:.1f} s CPU)")
-
-
-if __name__ == "__main__":
-    main()
+    write_json(out, res)
+    print(f"wrote {out} ({res['wall_s']:.1f} s wall, {res['cpu_s']:.1f} s CPU)")
+    return res

@@ -1,32 +1,29 @@
-"""Issue 21's targets over seeds, from a summary of ``lgtc experiment adapt``.
+"""``lgtc experiment adapt-seeds``: the adaptation suite's targets over seeds, from summaries
+of ``lgtc experiment adapt`` (docs/experiments, the adaptation page).
 
 Groups the summary's methods by recipe (the label without its ``-s<seed>`` suffix), and per
-recipe and scenario prints the mean and the worst seed of the re-cover rate, the median
+recipe and scenario gives the mean and the worst seed of the re-cover rate, the median
 re-cover time and the demand after the event over the expert's, and whether the targets hold
 (re-cover rate >= 0.95 and median <= 3 s in every scenario, demand after >= 0.9 of the
 expert's in every scenario; every seed counted). Writes the result under ``"seeds"`` into
-``--into`` (default: the first summary), atomically.
+``into`` (default: the first summary), atomically.
 
 Several summaries (suite runs on the same episodes: the same ``args``) are merged first; their
 expert figures must agree, and a label found in two of them must carry the same figures.
-
-    python benchmarks/adapt_seeds.py docs/results/adapt_seeds.json --into docs/results/adapt.json
-    python benchmarks/adapt_seeds.py A.json B.json C.json --into docs/results/adapt.json
-
-``--training LABEL=RUN/progress.csv`` (repeatable) also records a training run's CPU and wall
-minutes (its last row's ``cpu_s`` / ``wall_s``) under ``"training"``, against the issue's
-15 CPU-minutes per seed.
+``training LABEL=RUN/progress.csv`` also records a training run's CPU and wall minutes (its
+last row's ``cpu_s`` / ``wall_s``) under ``"training"``, against 15 CPU-minutes per seed.
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import re
 import statistics
 from collections import defaultdict
 from pathlib import Path
+
+from tyro.conf import Positional
 
 from lgtc.checkpoint import atomic_write_text
 
@@ -87,14 +84,14 @@ def merge(summaries: list[dict]) -> dict:
     return out
 
 
-def training(spec: str) -> tuple[str, dict]:
+def training_run(spec: str) -> tuple[str, dict]:
     """``LABEL=PATH`` of a run's ``progress.csv``: its CPU and wall minutes at the last row."""
     label, sep, path = spec.partition("=")
     if not sep or not label or not path:
-        raise SystemExit(f"--training {spec!r} is invalid: accepted values are LABEL=PATH")
+        raise ValueError(f"training={spec!r} is invalid: accepted values are LABEL=PATH")
     rows = list(csv.DictReader(Path(path).read_text().splitlines()))
     if not rows:
-        raise SystemExit(f"--training {spec!r}: {path} has no iteration")
+        raise ValueError(f"training={spec!r}: {path} has no iteration")
     last = rows[-1]
     cpu = float(last["cpu_s"]) / 60
     return label, {
@@ -104,14 +101,7 @@ def training(spec: str) -> tuple[str, dict]:
     }  # fmt: skip
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("summary", nargs="+")
-    p.add_argument("--into", default=None)
-    p.add_argument("--training", action="append", default=[], metavar="LABEL=PROGRESS_CSV")
-    a = p.parse_args()
-    runs = dict(training(t) for t in a.training)
-    res = by_recipe(merge([json.loads(Path(f).read_text()) for f in a.summary]))
+def _print(res: dict, runs: dict) -> None:
     for recipe, scenarios in res.items():
         for scenario, r in scenarios.items():
             if scenario == "targets":
@@ -124,17 +114,37 @@ def main() -> None:
                 f"worst {rr['worst']:.2f}  worst median {'never' if med is None else med}  "
                 f"demand after mean {da['mean']:.3f} worst {da['worst']:.3f}"
             )
-    into = Path(a.into or a.summary[0])
-    doc = json.loads(into.read_text()) if into.exists() else {}
-    source = a.summary[0] if len(a.summary) == 1 else a.summary
+    for label, r in runs.items():
+        print(f"training {label}: {r['cpu_min']:.1f} CPU-min ({r['wall_min']:.1f} wall)")
+
+
+def adapt_seeds_command(
+    summaries: Positional[tuple[str, ...]],
+    into: str | None = None,
+    training: tuple[str, ...] = (),
+) -> Path:
+    """The adaptation suite's targets over seeds (``lgtc experiment adapt`` summaries of the
+    same episodes, merged), written under ``"seeds"`` into ``into``. Prints one line per
+    recipe and scenario, then the targets per recipe as one JSON object. Returns ``into``.
+
+    Args:
+        summaries: summary JSON files of ``lgtc experiment adapt`` (its ``--summary``).
+        into: the JSON file the result is written into (its other keys kept); default: the
+            first summary.
+        training: ``LABEL=RUN/progress.csv`` of training runs whose CPU and wall minutes
+            are recorded under ``"training"``.
+    """
+    if not summaries:
+        raise ValueError("summaries is empty: accepted values are one or more summary JSON files")
+    runs = dict(training_run(t) for t in training)
+    res = by_recipe(merge([json.loads(Path(f).read_text()) for f in summaries]))
+    _print(res, runs)
+    path = Path(into or summaries[0])
+    doc = json.loads(path.read_text()) if path.exists() else {}
+    source = summaries[0] if len(summaries) == 1 else list(summaries)
     doc["seeds"] = {"source": source, "targets": TARGETS, "recipes": res}
     if runs:
         doc["training"] = {"target_cpu_min": TRAIN_CPU_MIN, "runs": runs}
-        for label, r in runs.items():
-            print(f"training {label}: {r['cpu_min']:.1f} CPU-min ({r['wall_min']:.1f} wall)")
-    atomic_write_text(into, json.dumps(doc, indent=1) + "\n")
+    atomic_write_text(path, json.dumps(doc, indent=1) + "\n")
     print(json.dumps({k: v["targets"] for k, v in res.items()}))
-
-
-if __name__ == "__main__":
-    main()
+    return path
