@@ -23,8 +23,10 @@ $(STAMP): $(BIN)/python pyproject.toml constraints.txt
 demo: $(STAMP)
 	$(BIN)/lgtc demo
 
+# The suite on every core (pytest-xdist; tests sharing a module-scoped fixture stay on one
+# worker: tests/conftest.py).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadgroup
 
 # The tests that compare against figures recorded on another machine, once more with torch's
 # scalar CPU kernels (a second instruction set on any machine); CI runs it after `make test`.

@@ -1,6 +1,11 @@
 """Fixtures of every test: one torch thread (the ops are small, and on a small shared machine
 OpenMP's thread hand-offs cost milliseconds per op), a builder of tiny training configs, and
-the ``lgtc train`` flags of a tiny task."""
+the ``lgtc train`` flags of a tiny task.
+
+Under pytest-xdist (``make test``: ``-n auto --dist loadgroup``) the tests of a module that
+uses a module-scoped fixture (a trained run, a local Ray) run on one worker, so that the
+fixture is built once; every other test goes to whichever worker is free. Each worker has its
+own ``tmp_path`` root: no two tests write the same path."""
 
 from __future__ import annotations
 
@@ -14,6 +19,15 @@ import torch
 from lgtc.algos import PPOConfig, RunConfig, SACConfig, TrainConfig
 from lgtc.env import EnvConfig
 from lgtc.models import ModelConfig
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The tests of a module with a module-scoped fixture form one xdist group (the module)."""
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        defs = info.name2fixturedefs.values() if info is not None else ()
+        if any(d[-1].scope == "module" for d in defs if d):
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
 
 
 @pytest.fixture

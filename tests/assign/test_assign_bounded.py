@@ -95,11 +95,16 @@ def test_auto_is_exact_up_to_the_threshold_and_bounded_above() -> None:
     assert torch.equal(mixed.gap[:2], bd.gap[:2])
 
 
-def test_bounded_large_instance_reports_gap() -> None:
-    """N = 300, M = 75 (beyond the exact solver): feasible, with a finite relative gap."""
+def test_bounded_large_instance_reports_gap(monkeypatch) -> None:
+    """N = 300, M = 75 (beyond the exact solver): feasible, with a finite relative gap. The
+    bound stops at an iteration budget (200 Frank-Wolfe iterations), not at the clock, so the
+    gap is the same on any machine; the time limit is one no machine reaches."""
+    from lgtc.assign import bounded
+
+    monkeypatch.setattr(bounded, "MAX_ITER", 200)
     rng = np.random.default_rng(0)
     so, de, dist = random_instances(rng, 1, 300, 75)
-    res = solve_assignment(*_t(so, de, dist), method="auto", time_limit=0.3)
+    res = solve_assignment(*_t(so, de, dist), method="auto", time_limit=600.0)
     assert _feasible(res.assignment.numpy()[0], np.ones(300, dtype=bool), 75)
     rel = float(res.gap[0] / res.objective[0])
     assert 0.0 <= rel < 0.2 and not bool(res.optimal[0])

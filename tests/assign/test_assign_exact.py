@@ -231,12 +231,13 @@ def test_bad_types_name_the_argument(kwargs: dict, match: str) -> None:
 
 
 def test_time_limit_flags_are_consistent() -> None:
-    """A tiny time limit on hard instances: the result is feasible, and either proven optimal
-    (gap 0) or flagged with a positive gap that bounds the true optimum from below."""
+    """A time limit on hard instances: the result is feasible, and either proven optimal
+    (gap 0) or flagged with a positive gap that bounds the true optimum from below. The limit
+    (1 ns) has passed at the search's first check on any machine, however fast."""
     rng = np.random.default_rng(11)
     so, de, dist = random_instances(rng, 4, 40, 10, 6, 3, 3)
     t = [torch.from_numpy(x) for x in (so, de, dist)]
-    quick = solve_assignment(*t, time_limit=1e-4)
+    quick = solve_assignment(*t, time_limit=1e-9)
     _check_feasible(quick, np.ones((4, 40), dtype=bool), 10)
     assert ((quick.gap == 0) == quick.optimal).all()
     assert (~quick.optimal).any(), "expected at least one instance stopped by the time limit"

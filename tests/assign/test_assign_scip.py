@@ -82,11 +82,12 @@ def test_scip_formulations_agree() -> None:
 
 
 def test_scip_time_limit_flags_are_consistent() -> None:
-    """SCIP stopped by a tiny time limit: best solution so far, flag consistent with gap."""
+    """SCIP stopped by a time limit: best solution so far, flag consistent with gap. The limit
+    (1 ns) has passed before SCIP can prove anything, on any machine."""
     rng = np.random.default_rng(9)
     so, de, dist = random_instances(rng, 2, 30, 8, 4, 2, 2)
     t = [torch.from_numpy(x) for x in (so, de, dist)]
-    quick = solve_assignment(*t, method="scip", time_limit=0.05)
+    quick = solve_assignment(*t, method="scip", time_limit=1e-9)
     assert ((quick.gap == 0) == quick.optimal).all()
     assert (~quick.optimal).any()
     a = quick.assignment.numpy()

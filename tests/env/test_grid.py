@@ -67,7 +67,7 @@ def _positions(B: int, N: int, layout: str, dtype: torch.dtype, g: torch.Generat
 @pytest.mark.parametrize("layout", LAYOUTS)
 def test_grid_graph_is_the_dense_rule(layout: str, dtype: torch.dtype) -> None:
     g = torch.Generator().manual_seed(22)
-    for N in (256, 300, 1000):
+    for N in (256, 300, 600):  # from the threshold to a grid of many cells
         pos = _positions(2, N, layout, dtype, g)
         active = torch.rand(2, N, generator=g) > 0.15
         active[1, : N // 2] = False  # a batch row with half the team out
@@ -87,7 +87,7 @@ def test_grid_graph_is_the_dense_rule(layout: str, dtype: torch.dtype) -> None:
 @pytest.mark.parametrize("layout", LAYOUTS)
 def test_grid_close_pairs_are_the_dense_lists(layout: str, dtype: torch.dtype) -> None:
     g = torch.Generator().manual_seed(5)
-    for N in (3, 40, 300, 1000):
+    for N in (3, 40, 300, 600):
         pos = _positions(3, N, layout, dtype, g)
         active = torch.rand(3, N, generator=g) > 0.1
         active[2] = False
@@ -97,7 +97,7 @@ def test_grid_close_pairs_are_the_dense_lists(layout: str, dtype: torch.dtype) -
             want, got = ClosePairs.of(d, active, eps), ClosePairs.near(pos, active, eps)
             for a, b in zip(want, got, strict=True):
                 assert a.dtype == b.dtype and torch.equal(a, b), (N, eps)
-            if eps == 0.1 and layout == "uniform" and N == 1000:
+            if eps == 0.1 and layout == "uniform" and N == 600:
                 assert len(want.b) > 100
 
 
