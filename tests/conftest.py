@@ -4,7 +4,8 @@ the ``lgtc train`` flags of a tiny task.
 
 Under pytest-xdist (``make test``: ``-n auto --dist loadgroup``) the tests of a module that
 uses a module-scoped fixture (a trained run, a local Ray) run on one worker, so that the
-fixture is built once; every other test goes to whichever worker is free. Each worker has its
+fixture is built once, and the deploy tests all on one worker, one after the other; every
+other test goes to whichever worker is free. Each worker has its
 own ``tmp_path`` root: no two tests write the same path."""
 
 from __future__ import annotations
@@ -22,12 +23,17 @@ from lgtc.models import ModelConfig
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """The tests of a module with a module-scoped fixture form one xdist group (the module)."""
+    """xdist groups: the deploy tests form one (no two multi-process runtimes, each with its
+    loopback endpoints and agent processes, at once), and the tests of any other module with a
+    module-scoped fixture one per module."""
     for item in items:
+        path = item.nodeid.split("::")[0]
         info = getattr(item, "_fixtureinfo", None)
         defs = info.name2fixturedefs.values() if info is not None else ()
-        if any(d[-1].scope == "module" for d in defs if d):
-            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
+        if path.startswith("tests/deploy/"):
+            item.add_marker(pytest.mark.xdist_group("tests/deploy"))
+        elif any(d[-1].scope == "module" for d in defs if d):
+            item.add_marker(pytest.mark.xdist_group(path))
 
 
 @pytest.fixture

@@ -60,13 +60,15 @@ def test_exact_matches_scip_quick() -> None:
 
 
 @pytest.mark.slow
-def test_exact_matches_scip_many() -> None:
-    """>= 1000 instances in all with the quick test: N in 3..8 here, plus N = 10..12."""
+@pytest.mark.parametrize("part", range(4))
+def test_exact_matches_scip_many(part: int) -> None:
+    """>= 1000 instances in all with the quick test: N in 3..8 here, plus N = 10..12; the
+    same instances in four parts (every fourth one), which parallel workers share."""
     rng = np.random.default_rng(200)
     sizes = [(3, 3), (4, 2), (5, 3), (5, 4), (6, 2), (6, 4), (7, 3), (8, 2), (8, 4), (8, 5)]
-    assert _compare(_instances(rng, 860, sizes)) == 860
+    assert _compare(list(_instances(rng, 860, sizes))[part::4]) == 215
     big = [(10, 4), (11, 3), (12, 4), (12, 5)]
-    assert _compare(_instances(np.random.default_rng(300), 36, big)) == 36
+    assert _compare(list(_instances(np.random.default_rng(300), 36, big))[part::4]) == 9
 
 
 def test_scip_formulations_agree() -> None:
