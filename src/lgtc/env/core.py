@@ -562,10 +562,9 @@ class ResourceEnv:
             "terms": terms,
             "released": self._per_agent(at, q),  # [B, N, K] instantaneous released per agent
             "delivered_persistent": self._per_agent(at, deliv),  # [B, N, K]
-            "released_at": received(at, q, self.cfg.n_consumers),  # [B, M, K] received per consumer
-            "delivered_at": received(
-                at, deliv, self.cfg.n_consumers
-            ),  # [B, M, K] persistent received
+            # [B, M, K] instantaneous and persistent quantities received per consumer
+            "released_at": received(at, q, self.cfg.n_consumers),
+            "delivered_at": received(at, deliv, self.cfg.n_consumers),
             "assignment": assign_used,  # [B, N] used for rw_id on this step
             "assign_optimal": self.assign_optimal.clone(),
             "collisions": n_coll,
