@@ -57,7 +57,7 @@ from lgtc.eval.policy import load_networks
 from lgtc.eval.rollout import run_episodes
 from lgtc.threads import set_threads
 
-CKPT = "docs/results/checkpoints/ippo-guided-presence-s2"
+CKPT = "docs/results/checkpoints/default"
 
 
 class Measured:

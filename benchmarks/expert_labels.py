@@ -36,7 +36,7 @@ from lgtc.env import ResourceEnv
 from lgtc.eval.policy import load_networks
 from lgtc.threads import set_threads
 
-CHECKPOINT = "docs/results/checkpoints/ippo-guided-presence-s2"  # the same task, the IPPO network
+CHECKPOINT = "docs/results/checkpoints/default"  # the recommended policy (its team of 10 and 4)
 
 
 def record(checkpoint: str, steps: int, envs: int, seed: int):

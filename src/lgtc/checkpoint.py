@@ -23,6 +23,10 @@ from safetensors.torch import load_file, save_file
 TENSORS = "tensors.safetensors"
 META = "meta.json"
 FORMAT = "lgtc-checkpoint-v1"
+#: The recommended policy (preset ``default``; docs/results.md), relative to the repository
+#: root: what ``lgtc eval``, ``lgtc experiment adapt``, ``lgtc export`` and ``lgtc deploy sim``
+#: load when no checkpoint is given.
+RECOMMENDED = "docs/results/checkpoints/default"
 
 
 class CheckpointError(RuntimeError):
@@ -131,8 +135,11 @@ def resolve_checkpoint(path: str | Path) -> Path:
             return root / latest.read_text().strip()
     if (p / META).is_file():
         return p
+    hint = (
+        " (run from the repository root, or name a checkpoint)" if str(path) == RECOMMENDED else ""
+    )
     raise CheckpointError(
-        f"no checkpoint found at {p} (expected a run directory or a checkpoint directory)"
+        f"no checkpoint found at {p} (expected a run directory or a checkpoint directory){hint}"
     )
 
 

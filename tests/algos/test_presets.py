@@ -69,7 +69,7 @@ OLD = {
     "guided-sizes": _GUIDED_SIZES,
 }
 RECIPES = Path(__file__).parents[2] / "docs" / "experiments" / "recipes.md"
-STORED = Path(__file__).parents[2] / "docs" / "results" / "checkpoints" / "ippo-guided-presence-s2"
+STORED = Path(__file__).parents[2] / "docs" / "results" / "checkpoints" / "default"
 
 
 def test_default_preset_is_the_recommended_recipe_field_by_field():
@@ -88,10 +88,10 @@ def test_default_preset_is_the_recommended_recipe_field_by_field():
     assert d.model_config.variant == "ippo" and not d.model_config.has_state
     assert [(e.n_agents, e.n_consumers) for e in d.team_envs] == [(10, 4), (5, 3)]
     assert d.ppo.imitation_coef * (1.0 - d.run.total_steps / d.ppo.imitation_steps) > 0.99
-    # the stored config of the committed run of this recipe without the discharge team
+    # the stored config of the committed recommended checkpoint: this recipe, field by field
     stored = load_train_config(json.loads((STORED / "config.json").read_text()))
-    same = dict(seed=d.seed, run_dir=d.run_dir, threads=d.threads, progress=d.progress)
-    assert replace(stored, mixed_sizes=((5, 3),), **same) == d
+    same = dict(run_dir=d.run_dir, threads=d.threads, progress=d.progress)
+    assert stored.seed == 0 and replace(stored, **same) == d
 
 
 def test_lgtc_preset_is_the_recipe_with_the_papers_network_and_unknown_names_are_refused():

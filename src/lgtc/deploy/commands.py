@@ -9,12 +9,12 @@ from typing import Annotated
 import tyro
 from tyro.conf import Positional
 
-from lgtc.checkpoint import atomic_write_text
+from lgtc.checkpoint import RECOMMENDED, atomic_write_text
 from lgtc.deploy.config import DeployConfig
 
 
 def export_command(
-    checkpoint: Positional[str],
+    checkpoint: Positional[str] = RECOMMENDED,
     out: str = "export",
     check: bool = False,
     episodes: int = 10,
@@ -26,7 +26,8 @@ def export_command(
     sends; its step from the messages it received), the team tick, and ``manifest.json``.
 
     Args:
-        checkpoint: a run directory (its latest checkpoint) or a checkpoint directory.
+        checkpoint: a run directory (its latest checkpoint) or a checkpoint directory;
+            default: the recommended policy (docs/results/checkpoints/default).
         out: output directory.
         check: replay ``episodes`` recorded episodes of the torch team tick through the
             per-agent graphs (assembled over the team) and the team graph, report the largest

@@ -22,8 +22,11 @@ _require = requirer("DeployConfig")
 class DeployConfig:
     """A ``deploy sim`` run."""
 
-    checkpoint: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="CHECKPOINT")]
-    """Run or checkpoint directory of the policy (with --method auction: of the task)."""
+    checkpoint: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="CHECKPOINT")] = (
+        "docs/results/checkpoints/default"  # lgtc.checkpoint.RECOMMENDED (torch-free here)
+    )
+    """Run or checkpoint directory of the policy (with --method auction: of the task);
+    default: the recommended policy."""
     method: str = "network"
     """What each agent process runs: 'network', the checkpoint's policy exported as ONNX;
     'auction', the consensus auction (lgtc.control.auction, AuctionConfig's defaults) over the

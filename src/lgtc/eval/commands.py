@@ -11,7 +11,7 @@ from pathlib import Path
 import torch
 from tyro.conf import Positional
 
-from lgtc.checkpoint import atomic_write_text
+from lgtc.checkpoint import RECOMMENDED, atomic_write_text
 from lgtc.configio import to_dict
 from lgtc.env import EnvConfig, Policy
 from lgtc.eval.policy import NetPolicy, policy_from_checkpoint
@@ -106,7 +106,7 @@ def with_cbf(policies: dict[str, Policy], env_cfg: EnvConfig) -> dict[str, Polic
 
 
 def eval_command(
-    checkpoint: Positional[str],
+    checkpoint: Positional[str] = RECOMMENDED,
     episodes: int = 100,
     seed: int = 12345,
     batch_size: int = 25,
@@ -124,7 +124,8 @@ def eval_command(
     demand satisfied, colliding pair-steps per episode.
 
     Args:
-        checkpoint: a run directory (its latest checkpoint) or a checkpoint directory.
+        checkpoint: a run directory (its latest checkpoint) or a checkpoint directory;
+            default: the recommended policy (docs/results/checkpoints/default).
         episodes: number of evaluation episodes.
         seed: seed of the evaluation episodes (the same for every method).
         batch_size: environments stepped together.

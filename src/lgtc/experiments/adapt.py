@@ -49,7 +49,7 @@ import torch
 import tyro
 from tyro.conf import Positional
 
-from lgtc.checkpoint import atomic_write_text
+from lgtc.checkpoint import RECOMMENDED, atomic_write_text
 from lgtc.control.auction_policy import AuctionPolicy
 from lgtc.control.cbf import CBFConfig, CBFFilter, SafePolicy
 from lgtc.control.expert import Expert
@@ -345,7 +345,7 @@ def run_adapt(
 
 
 def adapt_command(
-    checkpoints: Positional[tuple[str, ...]],
+    checkpoints: Positional[tuple[str, ...]] = (RECOMMENDED,),
     args: Annotated[AdaptArgs, tyro.conf.arg(name="")] = AdaptArgs(),
     out: str = "docs/results/adapt",
     summary: str | None = None,
@@ -360,7 +360,8 @@ def adapt_command(
 
     Args:
         checkpoints: run directories (their latest checkpoint) or checkpoint directories, of
-            one training task.
+            one training task; default: the recommended policy
+            (docs/results/checkpoints/default).
         args: the suite.
         out: output folder.
         summary: the summary JSON (the benchmark keys); None: ``<out>.json`` beside the folder
