@@ -284,7 +284,10 @@ def agent_spec(cfg: DeployConfig, env_cfg, export_dir: Path, log_dir: Path, port
     if cfg.method == "auction":
         from lgtc.control.auction import AuctionConfig
 
-        auction = asdict(AuctionConfig())
+        # every agent of the team runs the same resolved rules (slots per kind from N, M, K)
+        auction = asdict(
+            AuctionConfig().resolved(env_cfg.n_agents, env_cfg.n_consumers, env_cfg.n_kinds)
+        )
         task = {"dim": env_cfg.dim, "n_kinds": env_cfg.n_kinds, "n_consumers": env_cfg.n_consumers,
                 "kind_modes": list(env_cfg.kind_modes), "v_max": env_cfg.v_max}  # fmt: skip
     return AgentSpec(
