@@ -149,3 +149,24 @@ def test_the_readme_torchrl_snippet_runs():
     ns: dict = {}
     exec(_snippet("lgtc.env.torchrl"), ns)
     assert ns["td"]["next", "agents", "reward"].shape == (8, 10, 10, 1)
+
+
+def test_the_auction_rows_figures_are_those_of_its_files():
+    """The consensus auction: the default task (over the expert on the same 50 episodes) and
+    its collisions from ``recommended/default_task_s100000_cbf.json``, the suite from
+    ``auction.json``'s ``adapt``, the sizes from ``recommended/sizes``."""
+    res = ROOT / "docs" / "results"
+    task = json.loads((res / "recommended" / "default_task_s100000_cbf.json").read_text())
+    adapt = json.loads((res / "auction.json").read_text())["adapt"]
+    scen = ("drain", "loss", "loss2", "join", "demand", "discharge")
+    sizes = [json.loads((res / "recommended" / "sizes" / f"{n}.json").read_text())
+             for n in ("n40", "n80", "m10")]  # fmt: skip
+    row = _row("consensus auction")
+    assert (
+        row[1] == f"{task['auction']['demand_satisfied'] / task['expert']['demand_satisfied']:.3f}"
+    )
+    assert row[2] == " / ".join(f"{adapt[k]['auction']['recover_rate']:.2f}" for k in scen)
+    assert row[3] == " / ".join(
+        f"{d['auction']['demand_satisfied'] / d['expert']['demand_satisfied']:.2f}" for d in sizes
+    )
+    assert row[4] == f"{task['auction']['collisions']:.0f}"
