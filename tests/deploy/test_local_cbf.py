@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from lgtc.control.cbf import CBFConfig, CBFFilter
-from lgtc.deploy.local_cbf import LocalCBF, filter_command
+from lgtc.deploy.local_cbf import filter_command
 
 TOL = 1e-9  # float64 both; the two enumerate the same candidates in the same order
 
@@ -33,8 +33,7 @@ def _instances(seed: int, n: int, count: int):
 @pytest.mark.parametrize("n", [2, 3])
 def test_numpy_filter_equals_the_torch_filter(n):
     cfg = CBFConfig()
-    torch_cbf, np_cbf = CBFFilter(cfg), LocalCBF.from_fields(cfg.__dict__)
-    assert np_cbf.pruning_radius == pytest.approx(cfg.pruning_radius, rel=1e-15)
+    torch_cbf = CBFFilter(cfg)  # the NumPy filter reads the same config
     changed = worst = 0.0
     for pos, u in _instances(n, n, 150):
         N = pos.shape[1]
@@ -43,7 +42,7 @@ def test_numpy_filter_equals_the_torch_filter(n):
         p, uu = pos[0].numpy(), u[0].numpy()
         for i in range(N):
             others = np.delete(p, i, axis=0)
-            got = filter_command(np_cbf, p[i], uu[i], others)
+            got = filter_command(cfg, p[i], uu[i], others)
             worst = max(worst, float(np.abs(got - ref[i]).max()))
             changed += float(np.abs(ref[i] - uu[i]).max() > 1e-6)
     assert worst <= TOL, worst

@@ -57,9 +57,9 @@ def _head_on(tau: float, margin: float, offset: float) -> float:
     its own command with the agent's local CBF (its stopping point and the other's when
     ``tau > 0``); the smallest distance between the bodies over 3 s at the physics rate."""
     from lgtc.control.cbf import CBFConfig, stopping_point
-    from lgtc.deploy.local_cbf import LocalCBF, filter_command
+    from lgtc.deploy.local_cbf import filter_command
 
-    cbf = LocalCBF(safe_distance=CBFConfig().safe_distance + margin)
+    cbf = CBFConfig(safe_distance=CBFConfig().safe_distance + margin)
     q = QuadrotorTeam(np.array([[-0.6, offset], [0.6, -offset]]))
     u_ref = np.array([[1.0, 0.0], [-1.0, 0.0]])
     dmin = np.inf

@@ -141,10 +141,10 @@ def test_cbf_fast_path_equals_the_filter():
     import torch
 
     from lgtc.control.cbf import CBFConfig, CBFFilter
-    from lgtc.deploy.local_cbf import LocalCBF, filter_command
+    from lgtc.deploy.local_cbf import filter_command
 
     f = CBFFilter(CBFConfig())
-    mine = LocalCBF.from_fields(CBFConfig().__dict__)
+    mine = CBFConfig()
     rng = np.random.default_rng(0)
     for _ in range(300):
         pos = rng.uniform(-1, 1, 2)

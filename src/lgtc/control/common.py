@@ -19,9 +19,10 @@ import math
 
 import torch
 
+from lgtc.control.cbf_config import pruning_radius
 from lgtc.validation import is_number, require
 
-__all__ = ["is_number", "require"]
+__all__ = ["is_number", "pruning_radius", "require"]
 
 
 def saturate(u: torch.Tensor, v_max: float) -> torch.Tensor:
@@ -40,18 +41,6 @@ def p_control(pos: torch.Tensor, target: torch.Tensor, gain: float, v_max: float
     never overshoots the target, so an agent aimed at a point inside an area stops inside it.
     """
     return saturate(gain * (target - pos), v_max)
-
-
-def pruning_radius(gamma: float, v_max: float, safe_distance: float) -> float:
-    """Distance beyond which a pair's CBF constraint holds for *every* admissible command.
-
-    ``2 (p_i - p_j)^T (u_i - u_j) >= -2 x (2 v_max)`` for ``|u| <= v_max``; it is at least
-    ``-gamma (x^2 - d_s^2)`` when ``gamma x^2 - 4 v_max x - gamma d_s^2 >= 0``, i.e. for
-    ``x >= (4 v_max + sqrt(16 v_max^2 + 4 gamma^2 d_s^2)) / (2 gamma)``. The same radius holds
-    for the decentralized half-constraint (half the relative speed, half of gamma). Dropping
-    pairs farther apart than this leaves the feasible set unchanged (exact pruning).
-    """
-    return (4 * v_max + math.sqrt(16 * v_max**2 + 4 * gamma**2 * safe_distance**2)) / (2 * gamma)
 
 
 def wall_bounds(

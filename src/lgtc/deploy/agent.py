@@ -249,9 +249,9 @@ def run_agent(spec: AgentSpec, me: int) -> int:
     mode = np.asarray(man["kind_modes"], np.int64)
     cbf = None
     if spec.cbf is not None:
-        from lgtc.deploy.local_cbf import LocalCBF
+        from lgtc.control.cbf_config import CBFConfig
 
-        cbf = LocalCBF.from_fields(spec.cbf)
+        cbf = CBFConfig(**spec.cbf)  # the supervisor's config (validated there and here)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     log_path = Path(spec.log_dir) / f"agent_{me}.jsonl"

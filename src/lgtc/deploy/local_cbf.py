@@ -16,43 +16,15 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
 
 import numpy as np
+
+from lgtc.control.cbf_config import CBFConfig  # torch-free: the batched filter's config
 
 _TINY = 1e-18
 
 
-@dataclass(frozen=True)
-class LocalCBF:
-    """The filter's parameters (``lgtc.control.cbf.CBFConfig``'s fields; it validates them)."""
-
-    safe_distance: float = 0.11
-    """d_s (m)."""
-    gamma: float = 10.0
-    """CBF class-K gain (1/s)."""
-    v_max: float = 1.0
-    """Speed limit of the output."""
-    dt: float = 0.05
-    """Control period (s)."""
-    arena: float | None = 1.0
-    """Half-width of the arena kept by the wall rows; None: no walls."""
-    tol: float = 1e-9
-    """Relative feasibility tolerance of the enumeration."""
-
-    @staticmethod
-    def from_fields(d: dict) -> LocalCBF:
-        """From a ``CBFConfig`` as a dict (the agent spec's ``cbf``); other keys are ignored."""
-        return LocalCBF(**{k: d[k] for k in LocalCBF.__dataclass_fields__ if k in d})
-
-    @property
-    def pruning_radius(self) -> float:
-        """``lgtc.control.common.pruning_radius``: beyond it a neighbour's row never binds."""
-        g, v, ds = self.gamma, self.v_max, self.safe_distance
-        return (4 * v + math.sqrt(16 * v**2 + 4 * g**2 * ds**2)) / (2 * g)
-
-
-def rows(cfg: LocalCBF, pos: np.ndarray, nbr_pos: np.ndarray,
+def rows(cfg: CBFConfig, pos: np.ndarray, nbr_pos: np.ndarray,
          margin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """The constraint rows ``(a [C, n], b [C])`` of an agent at ``pos [n]`` with neighbours at
     ``nbr_pos [J, n]``: the walls closer than ``v_max dt``, then the neighbours within the
@@ -78,7 +50,7 @@ def rows(cfg: LocalCBF, pos: np.ndarray, nbr_pos: np.ndarray,
     return np.asarray(ra, np.float64).reshape(len(ra), n), np.asarray(rb, np.float64)
 
 
-def filter_command(cfg: LocalCBF, pos, u_ref, nbr_pos, margin=None) -> np.ndarray:
+def filter_command(cfg: CBFConfig, pos, u_ref, nbr_pos, margin=None) -> np.ndarray:
     """The filtered command ``[n]`` of one agent: own position ``pos [n]`` and command
     ``u_ref [n]``, the neighbours' positions ``nbr_pos [J, n]`` (or their stopping points and
     its own, docs/deploy.md §4), ``margin [J]`` as in ``rows``. ``|u| <= v_max``."""
