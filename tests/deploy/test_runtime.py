@@ -254,8 +254,10 @@ def test_stalled_agent_is_landed_then_rejoins(checkpoint, tmp_path):
     then, its process running again, announces itself, is re-enabled and sends set-points;
     the other agents take it back into S."""
     out = tmp_path / "stall"
+    # an exchange deadline that no load reaches: a late message is never taken for a lost one
     cfg = DeployConfig(checkpoint, out=str(out), steps=80, fault=("stall:2@0.5s+0.8s",),
-                       setpoint_timeout_s=0.3, gif=False, seed=4, clock="tick")  # fmt: skip
+                       setpoint_timeout_s=0.3, gif=False, seed=4, clock="tick",
+                       tick_exchange_ms=2000.0)  # fmt: skip
     r = run_deploy(cfg)["runtime"]
     _clean_exit(r)
     (f,) = r["faults"]
