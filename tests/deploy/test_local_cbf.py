@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from lgtc.control.cbf import CBFConfig, CBFFilter
-from lgtc.deploy.local_cbf import filter_command
+from lgtc.deploy.local_cbf import filter_command, project, rows
 
 TOL = 1e-9  # float64 both; the two enumerate the same candidates in the same order
 
@@ -61,3 +61,29 @@ def test_the_agent_process_imports_no_torch():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_the_margins_give_way_where_they_leave_no_command():
+    """A stale neighbour behind (x = -0.2, widened by 0.15 to 0.26: the agent must move away
+    from it at u_x >= 0.345) and a fresh one ahead (x = +0.115: u_x <= 0.0245) leave no
+    feasible command; the filter then keeps the unwidened rows, the fresh neighbour's first,
+    instead of the least-violation candidate of the widened problem."""
+    cfg = CBFConfig(arena=None)
+    pos, u_ref = np.zeros(2), np.array([1.0, 0.0])
+    nbr = np.array([[-0.2, 0.0], [0.115, 0.0]])
+    margin = np.array([0.15, 0.0])
+    a, b = rows(cfg, pos, nbr, margin)
+    assert not project(u_ref, a, b, cfg.v_max, cfg.tol)[1]  # the widened problem is infeasible
+    got = filter_command(cfg, pos, u_ref, nbr, margin)
+    a0, b0 = rows(cfg, pos, nbr)
+    assert (a0 @ got >= b0 - 1e-9).all()  # every real row holds
+    np.testing.assert_allclose(got, filter_command(cfg, pos, u_ref, nbr), atol=1e-12)
+    fresh = 2 * (pos - nbr[1])
+    assert fresh @ got >= -(cfg.gamma / 2) * (0.115**2 - cfg.safe_distance**2) - 1e-12
+    # a feasible widened problem keeps its margins
+    far = np.array([[-0.4, 0.0], [0.115, 0.0]])
+    np.testing.assert_allclose(
+        filter_command(cfg, pos, u_ref, far, margin),
+        project(u_ref, *rows(cfg, pos, far, margin), cfg.v_max, cfg.tol)[0],
+        atol=1e-12,
+    )

@@ -94,6 +94,13 @@ class TrainConfig:
     late_events_at: int = 0
     """With ``late_event_kinds``: the environment steps (``run.total_steps`` counts the same
     steps) from which the late kinds are drawn, counted at the start of each iteration."""
+    safety_filter: bool = False
+    """PPO methods: every training step sends the sampled commands through the decentralized
+    CBF filter (``lgtc.control.cbf``, ``CBFConfig.from_env``) before the environment applies
+    them, as a robot runs the policy (docs/design.md, "Training"); the log-probabilities
+    and the imitation stay those of the network's own sample, so the filter is part of the
+    environment the policy learns in. False: the commands go to the environment unfiltered
+    (paper)."""
     seed: int = 0
     """Seed of parameters, environments and action sampling."""
     run_dir: str = "runs/lgtc-ippo"
@@ -185,6 +192,13 @@ class TrainConfig:
                 replace(self.env, n_agents=n, n_consumers=m)
             except ValueError as e:
                 raise ValueError(f"TrainConfig.mixed_sizes: ({n}, {m}) is invalid: {e}") from e
+        _require_train(
+            isinstance(self.safety_filter, bool)
+            and (not self.safety_filter or self.spec.trainer == "ppo"),
+            "safety_filter",
+            "True or False (True for the ppo methods only)",
+            self.safety_filter,
+        )
         _require_train(
             self.teacher is None or (self.teacher in TEACHERS and self.spec.trainer == "ppo"),
             "teacher",

@@ -115,12 +115,21 @@ class PPOTrainer:
         ]
         self.team = self.teams[0]  # the last rollout's (its episode figures: ``stats``)
         self.teacher = Teacher(cfg) if cfg.teacher is not None else None
+        self.cbf = self._filter(cfg) if cfg.safety_filter else None
         self.iteration = 0
         self.env_steps = 0
         self._size_logs: dict[str, float] = {}  # the extra sizes' figures since ``status``
         if self._joint():  # their columns in progress.csv (``SIZE_FIGURES``)
             extra = [f"team{k}_{f}" for k in range(1, len(self.teams)) for f in SIZE_FIGURES]
             self.log_fields = (*PPOTrainer.log_fields, *extra)
+
+    @staticmethod
+    def _filter(cfg: TrainConfig):
+        """The decentralized CBF filter of ``cfg.env`` (``TrainConfig.safety_filter``); every
+        team size has the same arena, speed limit and radius, so one filter serves them all."""
+        from lgtc.control.cbf import CBFConfig, CBFFilter
+
+        return CBFFilter(CBFConfig.from_env(cfg.env))
 
     def _joint(self) -> bool:
         """Whether every iteration collects every team size (``mixed_update = 'joint'``)."""
@@ -215,7 +224,10 @@ class PPOTrainer:
         pout, x_pi, _ = self.policy(obs, team.x_pi)
         v, x_v = self._value(obs, team.x_v)
         z = pout.sample(self._noise(pout.mean))
-        nxt, r, term, trunc, info = env.step(clip_velocity(z, self.cfg.env.v_max))
+        u = clip_velocity(z, self.cfg.env.v_max)
+        if self.cbf is not None:  # TrainConfig.safety_filter: the filter acts as on a robot
+            u = self.cbf.filter(obs.agent_pos, u, obs.S, obs.active)
+        nxt, r, term, trunc, info = env.step(u)
         team.stats.add(r, info)
         done = term | trunc
         fv = torch.zeros_like(v)

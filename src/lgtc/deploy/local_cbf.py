@@ -53,12 +53,22 @@ def rows(cfg: CBFConfig, pos: np.ndarray, nbr_pos: np.ndarray,
 def filter_command(cfg: CBFConfig, pos, u_ref, nbr_pos, margin=None) -> np.ndarray:
     """The filtered command ``[n]`` of one agent: own position ``pos [n]`` and command
     ``u_ref [n]``, the neighbours' positions ``nbr_pos [J, n]`` (or their stopping points and
-    its own, docs/deploy.md §4), ``margin [J]`` as in ``rows``. ``|u| <= v_max``."""
+    its own, docs/deploy.md §4), ``margin [J]`` as in ``rows``. ``|u| <= v_max``.
+
+    [choice] Where the widened distances leave no feasible command (a crowd around a
+    neighbour heard only from an old message), the margins give way: the projection is
+    solved again with the unwidened rows, the batched filter's, so that the least-violation
+    fallback never trades a real neighbour's row against a widened one (docs/deploy.md §2)."""
     pos = np.asarray(pos, np.float64)
     u = np.asarray(u_ref, np.float64)
-    a, b = rows(cfg, pos, np.asarray(nbr_pos, np.float64).reshape(-1, len(pos)), margin)
+    nbr = np.asarray(nbr_pos, np.float64).reshape(-1, len(pos))
+    a, b = rows(cfg, pos, nbr, margin)
     if len(b):
-        u = project(u, a, b, cfg.v_max, cfg.tol)[0]
+        got, ok = project(u, a, b, cfg.v_max, cfg.tol)
+        if not ok and margin is not None and np.any(np.asarray(margin) > 0):
+            a, b = rows(cfg, pos, nbr)
+            got = project(u, a, b, cfg.v_max, cfg.tol)[0] if len(b) else u
+        u = got
     speed = float(np.sqrt((u * u).sum()))
     return u * (cfg.v_max / max(speed, cfg.v_max))
 

@@ -11,6 +11,7 @@ Also the discharge scene of the paper's Figs. 6-7 (``discharge_task``, ``dischar
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -71,7 +72,7 @@ def sample_scene(cfg: EnvConfig, b: int, gen: torch.Generator) -> Scene:
     scale = torch.where(tot_s > tot_d, tot_d / tot_s.clamp_min(1e-12), torch.ones_like(tot_s))
     supply = supply * scale.unsqueeze(1)
 
-    agent_pos = _separated(gen, (b, N, n), -1.0, 1.0, cfg.collision_eps)
+    agent_pos = _separated(gen, (b, N, n), -1.0, 1.0, cfg.collision_eps, lattice=True)
     consumer_pos = _separated(gen, (b, M, n), -0.8, 0.8, cfg.min_consumer_separation)
     if cfg.consumer_radius_max is None:
         radius = torch.full((b, M), cfg.consumer_radius, dtype=torch.float64)
@@ -92,10 +93,16 @@ def _separated(
     hi: float,
     sep: float,
     rounds: int = 64,
+    lattice: bool = False,
 ) -> torch.Tensor:
     """Points uniform in ``[lo, hi]^n``, the later point of each pair closer than ``sep``
-    resampled for a fixed number of rounds (best effort; the result is a function of the
-    seed). Agents start at least ``collision_eps`` apart, consumers ``min_consumer_separation``.
+    resampled for a fixed number of rounds. With ``lattice`` (the agents: two agents closer
+    than ``collision_eps`` start in collision, which no safety filter undoes) an environment
+    whose rounds jam (a crowded arena) is placed on a jittered lattice instead
+    (``_jittered_lattice``), which separates them whenever ``lattice_spacing >= sep``; beyond
+    that (more points than the box holds at ``sep``) the rounds' result stays, best effort, as
+    it does for the consumers (``min_consumer_separation``), whose layout stays uniform. The
+    result is a function of the seed.
 
     Each round draws a whole ``shape`` of new points and keeps those of the points to resample,
     whichever way the close pairs are found (``_too_close``), so the random stream and the
@@ -107,9 +114,44 @@ def _separated(
     for _ in range(rounds):
         bad = _too_close(pos, sep)  # [b, P]
         if not bad.any():
-            break
+            return pos
         pos = torch.where(bad.unsqueeze(-1), _uniform(gen, shape, lo, hi), pos)
+    stuck = _too_close(pos, sep).any(-1)  # [b]: the rounds jammed (a crowded arena)
+    if lattice and stuck.any():
+        spacing = lattice_spacing(P, shape[2], lo, hi)
+        if spacing >= sep:  # otherwise no placement can separate P points: best effort
+            for e in stuck.nonzero().flatten().tolist():
+                pos[e] = _jittered_lattice(gen, P, shape[2], lo, hi, spacing, sep)
     return pos
+
+
+def lattice_spacing(P: int, n: int, lo: float, hi: float) -> float:
+    """The spacing of the sparsest cubic lattice of ``[lo, hi]^n`` with at least ``P`` sites
+    (``ceil(P^(1/n))`` sites a side): the largest separation ``_separated``'s fallback can
+    guarantee for ``P`` points (``inf`` for one point)."""
+    side = math.ceil(P ** (1.0 / n) - 1e-9)
+    while side**n < P:
+        side += 1
+    return math.inf if side <= 1 else (hi - lo) / (side - 1)
+
+
+def _jittered_lattice(
+    gen: torch.Generator, P: int, n: int, lo: float, hi: float, spacing: float, sep: float
+) -> torch.Tensor:
+    """``[P, n]``: ``P`` distinct random sites of the cubic lattice of ``spacing`` in
+    ``[lo, hi]^n``, each moved uniformly within ``+-j`` per axis, ``j`` such that two sites
+    stay at least ``sep`` apart (``2 j sqrt(n) <= spacing - sep``) and inside the box.
+
+    Random sequential placement jams near a covering fraction of 0.55 in 2-D (the arena's
+    ``N pi (eps / 2)^2`` reaches it at ``N`` about 300 with the default ``collision_eps``);
+    a lattice does not, up to its spacing (docs/semantics.md §1)."""
+    side = round((hi - lo) / spacing) + 1 if math.isfinite(spacing) else 1
+    axes = torch.arange(side, dtype=torch.float64) * (spacing if side > 1 else 0.0) + lo
+    grid = torch.stack(torch.meshgrid(*[axes] * n, indexing="ij"), -1).reshape(-1, n)
+    sites = grid[torch.randperm(grid.shape[0], generator=gen)[:P]]  # [P, n]
+    j = 0.0 if not math.isfinite(spacing) else (spacing - sep) / (2 * math.sqrt(n))
+    jitter = _uniform(gen, (P, n), -j, j)
+    return (sites + jitter).clamp(lo, hi)
 
 
 def _too_close(pos: torch.Tensor, sep: float) -> torch.Tensor:
