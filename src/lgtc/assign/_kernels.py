@@ -76,6 +76,20 @@ def local_search(a, so, sq, c, de, cover: bool, z: int, tol: float, max_rounds: 
     that many rounds of moves and swaps (feasibility is repaired first, so the result is
     feasible either way), -1 runs it to a local optimum.
     """
+    S, cnt = _repair(a, so, sq, c, de, cover, z)
+    improved = True
+    rounds = 0
+    while improved and rounds != max_rounds:
+        rounds += 1
+        improved = _move_round(a, so, sq, c, de, cover, z, tol, S, cnt)
+        improved = _swap_round(a, so, c, de, tol, S) or improved
+
+
+@nb.njit(cache=True)
+def _repair(a, so, sq, c, de, cover: bool, z: int):
+    """``local_search``'s start: the delivered supplies ``S`` [M, K] and counts ``cnt`` [M] of
+    ``a``, after the coverage repair (``cover``: the cheapest agent from a shared consumer
+    moved into each uncovered one, until at most ``z`` are left)."""
     n, k = so.shape
     m_ = de.shape[0]
     S = np.zeros((m_, k))
@@ -113,57 +127,85 @@ def local_search(a, so, sq, c, de, cover: bool, z: int, tol: float, max_rounds: 
                 S[f, kd] -= so[bi, kd]
                 S[m, kd] += so[bi, kd]
             unc -= 1
-    improved = True
-    rounds = 0
-    while improved and rounds != max_rounds:
-        rounds += 1
-        improved = False
-        unc = 0
+    return S, cnt
+
+
+@nb.njit(cache=True)
+def _move_round(a, so, sq, c, de, cover: bool, z: int, tol: float, S, cnt) -> bool:
+    """One round of single moves of ``local_search`` (agents in index order, each to its best
+    consumer if that lowers the value by more than ``tol``), in place; whether one moved."""
+    n, k = so.shape
+    m_ = de.shape[0]
+    improved = False
+    unc = 0
+    for m in range(m_):
+        unc += cnt[m] == 0
+    for i in range(n):  # single moves
+        f = a[i]
+        for kd in range(k):
+            S[f, kd] -= so[i, kd]
+        out = _marginal(i, f, so, sq, c, de, S)
+        best, bm = -tol, -1
         for m in range(m_):
-            unc += cnt[m] == 0
-        for i in range(n):  # single moves
-            f = a[i]
-            for kd in range(k):
-                S[f, kd] -= so[i, kd]
-            out = _marginal(i, f, so, sq, c, de, S)
-            best, bm = -tol, -1
-            for m in range(m_):
-                if m == f:
-                    continue
-                if cover and cnt[f] == 1 and cnt[m] > 0 and unc + 1 > z:
-                    continue
-                d = _marginal(i, m, so, sq, c, de, S) - out
-                if d < best:
-                    best, bm = d, m
-            if bm < 0:
-                bm = f
-            else:
+            if m == f:
+                continue
+            if cover and cnt[f] == 1 and cnt[m] > 0 and unc + 1 > z:
+                continue
+            d = _marginal(i, m, so, sq, c, de, S) - out
+            if d < best:
+                best, bm = d, m
+        if bm < 0:
+            bm = f
+        else:
+            improved = True
+            unc += (cnt[f] == 1) - (cnt[bm] == 0)
+            cnt[f] -= 1
+            cnt[bm] += 1
+            a[i] = bm
+        for kd in range(k):
+            S[bm, kd] += so[i, kd]
+    return improved
+
+
+@nb.njit(cache=True)
+def _swap_delta(i, j, f, g, so, c, de, S) -> float:
+    """The value's change when agents ``i`` (at ``f``) and ``j`` (at ``g``) swap consumers."""
+    d = c[j, f] + c[i, g] - c[i, f] - c[j, g]
+    for kd in range(so.shape[1]):
+        t = so[j, kd] - so[i, kd]
+        if t != 0.0:
+            rf = de[f, kd] - S[f, kd]
+            rg = de[g, kd] - S[g, kd]
+            d += (rf - t) ** 2 - rf**2 + (rg + t) ** 2 - rg**2
+    return d
+
+
+@nb.njit(cache=True)
+def _swap(i, j, f, g, a, so, S) -> None:
+    """Agents ``i`` (at ``f``) and ``j`` (at ``g``) swap consumers, in place."""
+    a[i], a[j] = g, f
+    for kd in range(so.shape[1]):
+        t = so[j, kd] - so[i, kd]
+        S[f, kd] += t
+        S[g, kd] -= t
+
+
+@nb.njit(cache=True)
+def _swap_round(a, so, c, de, tol: float, S) -> bool:
+    """One round of swaps of ``local_search`` (pairs ``i < j`` in order, each swapped if that
+    lowers the value by more than ``tol``; counts unchanged, so coverage is kept), in place;
+    whether one was made."""
+    n = so.shape[0]
+    improved = False
+    for i in range(n):
+        for j in range(i + 1, n):
+            f, g = a[i], a[j]
+            if f == g:
+                continue
+            if _swap_delta(i, j, f, g, so, c, de, S) < -tol:
                 improved = True
-                unc += (cnt[f] == 1) - (cnt[bm] == 0)
-                cnt[f] -= 1
-                cnt[bm] += 1
-                a[i] = bm
-            for kd in range(k):
-                S[bm, kd] += so[i, kd]
-        for i in range(n):  # swaps (counts unchanged, so coverage is kept)
-            for j in range(i + 1, n):
-                f, g = a[i], a[j]
-                if f == g:
-                    continue
-                d = c[j, f] + c[i, g] - c[i, f] - c[j, g]
-                for kd in range(k):
-                    t = so[j, kd] - so[i, kd]
-                    if t != 0.0:
-                        rf = de[f, kd] - S[f, kd]
-                        rg = de[g, kd] - S[g, kd]
-                        d += (rf - t) ** 2 - rf**2 + (rg + t) ** 2 - rg**2
-                if d < -tol:
-                    improved = True
-                    a[i], a[j] = g, f
-                    for kd in range(k):
-                        t = so[j, kd] - so[i, kd]
-                        S[f, kd] += t
-                        S[g, kd] -= t
+                _swap(i, j, f, g, a, so, S)
+    return improved
 
 
 @nb.njit(cache=True)

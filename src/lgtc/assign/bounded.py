@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._kernels import _now, greedy, local_search
+from ._pruned import local_search_pruned
 from ._relax import fw_bound
 from .problem import agent_costs, finish
 
@@ -24,6 +25,11 @@ MAX_ITER = 2000
 #: few demands: the previous assignment is nearly locally optimal; measured in
 #: ``benchmarks/scale.py``, the env step at N = 1000 was dominated by running it to the end).
 WARM_ROUNDS = 1
+#: The heuristic's local search: ``_pruned.local_search_pruned`` (True), or the unpruned
+#: ``_kernels.local_search`` (False), the reference that the pruned one equals bit for bit
+#: (tests/assign/test_assign_pruned.py compares them, in the env too); measured in
+#: docs/experiments/scale.md ("The pruned local search").
+PRUNED_SEARCH = True
 
 
 def heuristic_assignment(
@@ -54,7 +60,8 @@ def heuristic_assignment(
         new = a < 0
         a[new] = cs[new].argmin(axis=1)
     tol = 1e-10 * max(1.0, float((de**2).sum()))
-    local_search(a, s, q, cs, de, n >= de.shape[0], 0, tol, max_rounds)
+    search = local_search_pruned if PRUNED_SEARCH else local_search
+    search(a, s, q, cs, de, n >= de.shape[0], 0, tol, max_rounds)
     out = np.empty(n, dtype=np.int64)
     out[order] = a
     return out
