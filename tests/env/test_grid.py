@@ -168,10 +168,15 @@ def _same(a, b, where: str) -> None:
             _same(a[k], b[k], f"{where}.{k}")
     elif isinstance(a, torch.Tensor):
         assert a.dtype == b.dtype and torch.equal(a, b), where
+    elif isinstance(a, tuple) and a and isinstance(a[0], torch.Tensor):  # Neighbors
+        for x, y in zip(a, b, strict=True):
+            _same(x, y, where)
     elif not is_dataclass(a):
         assert a == b, where
     else:
         for f in fields(a):
+            if f.name == "neighbors" and (a.neighbors is None) != (b.neighbors is None):
+                continue  # S in the form of lists on one side only: compared as S
             _same(getattr(a, f.name), getattr(b, f.name), f"{where}.{f.name}")
 
 

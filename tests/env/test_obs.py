@@ -12,8 +12,10 @@ from lgtc.env.obs import BATCHED_FIELDS, OPTIONAL_FIELDS
 
 def test_map_applies_to_every_batched_field_and_keeps_the_kind_modes():
     obs = ResourceEnv(EnvConfig(), batch_size=3, seed=0).observe()
+    # (neighbors: S in another form, mapped with it; tests/models/test_obs_lists.py)
     assert set(BATCHED_FIELDS) | set(OPTIONAL_FIELDS) == {f.name for f in fields(Obs)} - {
-        "kind_mode"
+        "kind_mode",
+        "neighbors",
     }
     assert all(getattr(obs, name) is None for name in OPTIONAL_FIELDS)  # the default task
     doubled = obs.map(lambda v: torch.cat([v, v]))

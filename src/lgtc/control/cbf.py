@@ -64,6 +64,7 @@ import torch
 
 from lgtc.control.cbf_config import CBFConfig
 from lgtc.env.core import Policy, ResourceEnv
+from lgtc.env.graph import Neighbors
 from lgtc.env.obs import Obs
 
 _TINY = 1e-18
@@ -250,8 +251,10 @@ class CBFFilter:
 
     ``filter(pos, u_ref, graph, active)``: ``pos``, ``u_ref`` ``[B, N, n]``; ``graph``
     ``[B, N, N]`` (the support ``S`` or an adjacency: entry ``(i, j) != 0`` makes ``j`` a
-    neighbour of ``i``); ``active`` ``[B, N]`` bool or None (all active). Returns ``u [B, N, n]``
-    in ``u_ref``'s dtype, zero for inactive agents, ``|u|_2 <= v_max``.
+    neighbour of ``i``) or its neighbour lists (``graph.Neighbors`` ``[B, N, k]``: the listed
+    ``j`` with a non-zero weight; the same rows in the same order, so the same commands bit
+    for bit, in O(N k) instead of O(N^2)); ``active`` ``[B, N]`` bool or None (all active).
+    Returns ``u [B, N, n]`` in ``u_ref``'s dtype, zero for inactive agents, ``|u|_2 <= v_max``.
     """
 
     def __init__(self, cfg: CBFConfig | None = None) -> None:
@@ -263,21 +266,31 @@ class CBFFilter:
         self,
         pos: torch.Tensor,
         u_ref: torch.Tensor,
-        graph: torch.Tensor,
+        graph: torch.Tensor | Neighbors,
         active: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Filtered commands ``[B, N, n]``; see the class docstring."""
         return self.solve(pos, u_ref, graph, active).u
 
     def _check(
-        self, pos: torch.Tensor, u_ref: torch.Tensor, graph: torch.Tensor, active: torch.Tensor
+        self,
+        pos: torch.Tensor,
+        u_ref: torch.Tensor,
+        graph: torch.Tensor | Neighbors,
+        active: torch.Tensor,
     ) -> None:
         if pos.dim() != 3 or pos.shape[-1] not in (2, 3):
             raise ValueError(f"pos has shape {tuple(pos.shape)}: expected [B, N, n], n in (2, 3)")
         B, N, n = pos.shape
         if tuple(u_ref.shape) != (B, N, n):
             raise ValueError(f"u_ref has shape {tuple(u_ref.shape)}: expected {(B, N, n)}")
-        if tuple(graph.shape) != (B, N, N):
+        if isinstance(graph, Neighbors):
+            if graph.idx.dim() != 3 or tuple(graph.idx.shape[:2]) != (B, N):
+                raise ValueError(
+                    f"graph's neighbour lists have shape {tuple(graph.idx.shape)}: "
+                    f"expected {(B, N)} + (k,)"
+                )
+        elif tuple(graph.shape) != (B, N, N):
             raise ValueError(f"graph has shape {tuple(graph.shape)}: expected {(B, N, N)}")
         if tuple(active.shape) != (B, N):
             raise ValueError(f"active has shape {tuple(active.shape)}: expected {(B, N)}")
@@ -288,7 +301,7 @@ class CBFFilter:
         self,
         pos: torch.Tensor,
         u_ref: torch.Tensor,
-        graph: torch.Tensor,
+        graph: torch.Tensor | Neighbors,
         active: torch.Tensor | None = None,
     ) -> CBFResult:
         """Like ``filter``, also reporting feasibility and constraint counts."""
@@ -302,10 +315,8 @@ class CBFFilter:
         act = active.bool()
 
         # Neighbour rows: a = 2 (p_i - p_j), b = -(gamma / 2) h_ij.
-        delta = p.unsqueeze(2) - p.unsqueeze(1)  # [B, N, N, n]
+        delta, nbr = _neighbour_pairs(p, graph, act)  # [B, N, N or k, n], [B, N, N or k]
         d2 = _dot(delta, delta)
-        eye = torch.eye(N, dtype=torch.bool, device=pos.device)
-        nbr = (graph != 0) & act.unsqueeze(1) & ~eye
         nbr = nbr & (d2 < c.pruning_radius**2)
         a_rows = [2.0 * delta]
         b_rows = [-(c.gamma / 2.0) * (d2 - c.safe_distance**2)]
@@ -353,9 +364,27 @@ class CBFFilter:
         )
 
 
+def _neighbour_pairs(
+    p: torch.Tensor, graph: torch.Tensor | Neighbors, act: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(p_i - p_j [B, N, R, n], whether j is an active neighbour of i [B, N, R])`` over
+    every ``j`` (``R = N``, dense ``graph``) or over the listed ones (``R = k``, in increasing
+    ``j``: the dense rows' order)."""
+    B, N, n = p.shape
+    if isinstance(graph, Neighbors):
+        off = (torch.arange(B, device=p.device) * N).view(B, 1, 1)
+        flat = (graph.idx + off).reshape(-1)
+        pj = p.reshape(B * N, n).index_select(0, flat).view(B, N, -1, n)
+        on = act.reshape(-1).index_select(0, flat).view_as(graph.mask)
+        return p.unsqueeze(2) - pj, graph.mask & (graph.w != 0) & on
+    eye = torch.eye(N, dtype=torch.bool, device=p.device)
+    return p.unsqueeze(2) - p.unsqueeze(1), (graph != 0) & act.unsqueeze(1) & ~eye
+
+
 class SafePolicy:
     """Wrap any policy ``(env, obs) -> actions[B, N, n]`` with the decentralized CBF filter:
-    each agent's command is filtered with its neighbours' positions from ``obs.S``."""
+    each agent's command is filtered with its neighbours' positions from ``obs.S`` (its
+    neighbour lists where the observation has them: the same commands)."""
 
     def __init__(self, policy: Policy, cbf: CBFFilter) -> None:
         if not callable(policy):
@@ -364,7 +393,8 @@ class SafePolicy:
 
     def __call__(self, env: ResourceEnv, obs: Obs) -> torch.Tensor:
         u_ref = self.policy(env, obs)
-        return self.cbf.filter(obs.agent_pos, u_ref, obs.S, obs.active)
+        graph = obs.neighbors if obs.neighbors is not None else obs.S
+        return self.cbf.filter(obs.agent_pos, u_ref, graph, obs.active)
 
 
 def stopping_point(pos, vel, tau: float):

@@ -243,12 +243,10 @@ def grid_nearest_k(pos, radius: float, active, k: int, normalize: bool, out) -> 
     uniform grid of cells (``_grid``): ``out[b, i, j] = 1`` (``normalize``: ``1 / deg_i``, the
     division in ``pos``'s dtype as ``graph.left_normalize`` does it) for the ``k`` smallest
     ``(distance, j)`` of each active ``i`` over the active ``j != i`` with distance
-    ``<= radius`` (ties to the lower ``j``). ``pos`` ``[B, N, 2]``, ``active`` ``[B, N]`` bool,
-    ``radius`` finite of ``pos``'s dtype, ``k >= 1``, ``out`` ``[B, N, N]`` zeros on entry. An
-    agent with a non-finite coordinate has no neighbour and is none (the dense rule: its
-    distances are NaN or above a finite radius). The rings of cells around ``i``'s cell are
-    searched until the distance to every cell left is above the ``k``-th distance found (or
-    the radius), by a margin (``_MARGIN``) over the distances' rounding."""
+    ``<= radius`` (ties to the lower ``j``; ``_k_nearest``). ``pos`` ``[B, N, 2]``, ``active``
+    ``[B, N]`` bool, ``radius`` finite of ``pos``'s dtype, ``k >= 1``, ``out`` ``[B, N, N]``
+    zeros on entry. An agent with a non-finite coordinate has no neighbour and is none (the
+    dense rule: its distances are NaN or above a finite radius)."""
     B, N = active.shape
     one = pos.dtype.type(1.0)
     bd = np.empty(k, pos.dtype)  # the buffer: distances, ascending by (distance, column)...
@@ -259,36 +257,77 @@ def grid_nearest_k(pos, radius: float, active, k: int, normalize: bool, out) -> 
         for i in range(N):
             if cell[i] < 0:
                 continue
-            cx, cy = cell[i] // gy, cell[i] % gy
-            px, py = np.float64(pos[b, i, 0]), np.float64(pos[b, i, 1])
-            n, r = 0, 0
-            while True:
-                for ix in range(max(cx - r, 0), min(cx + r, gx - 1) + 1):
-                    edge = ix == cx - r or ix == cx + r
-                    for iy in range(max(cy - r, 0), min(cy + r, gy - 1) + 1):
-                        if not (edge or iy == cy - r or iy == cy + r):
-                            continue  # inside the block: an earlier ring
-                        c = ix * gy + iy
-                        for s in range(start[c], start[c + 1]):
-                            j = order[s]
-                            if j == i:
-                                continue
-                            x = _dist2(pos, b, i, j)
-                            if n < k:
-                                if not x <= radius:
-                                    continue
-                            elif not (x < bd[k - 1] or (x == bd[k - 1] and j < bj[k - 1])):
-                                continue
-                            _insert(bd, bj, n if n < k else k - 1, x, j)  # (the last when full)
-                            if n < k:
-                                n += 1
-                lim = np.float64(bd[k - 1]) if n == k else np.float64(radius)
-                if _ring_gap(px, py, g, cx, cy, r) > lim * (1.0 + _MARGIN):
-                    break  # (an infinite gap: no cell left)
-                r += 1
+            n = _k_nearest(pos, b, i, radius, k, g, start, order, cell, bd, bj)
             v = one / pos.dtype.type(max(n, 1)) if normalize else one  # (clamp_min(1))
             for t in range(n):
                 out[b, i, bj[t]] = v
+
+
+@nb.njit(cache=True)
+def grid_nearest_lists(pos, radius: float, active, k: int, idx, w, mask) -> None:
+    """``grid_nearest_k``'s normalized support as neighbour lists ``idx``, ``w``, ``mask``
+    ``[B, N, k]`` (``graph.Neighbors``): row ``i`` holds its neighbours in increasing ``j``
+    with the weight ``1 / deg_i`` (the same division), then padding ``j = i``, weight 0, mask
+    False; every entry is written."""
+    B, N = active.shape
+    one = pos.dtype.type(1.0)
+    zero = pos.dtype.type(0.0)
+    bd = np.empty(k, pos.dtype)
+    bj = np.empty(k, np.int64)
+    for b in range(B):
+        x0, y0, h, gx, gy, start, order, cell = _grid(pos, b, active, 2.0, 0.0)
+        g = (x0, y0, h, gx, gy)
+        for i in range(N):
+            n = 0
+            if cell[i] >= 0:
+                n = _k_nearest(pos, b, i, radius, k, g, start, order, cell, bd, bj)
+            srt = np.sort(bj[:n])
+            v = one / pos.dtype.type(max(n, 1))
+            for t in range(k):
+                real = t < n
+                idx[b, i, t] = srt[t] if real else i
+                w[b, i, t] = v if real else zero
+                mask[b, i, t] = real
+
+
+@nb.njit(cache=True)
+def _k_nearest(pos, b: int, i: int, radius: float, k: int, g, start, order, cell, bd, bj) -> int:
+    """The ``k`` smallest ``(distance, j)`` of agent ``i`` of env ``b`` (in the grid ``g``,
+    ``start``, ``order``, ``cell`` of ``_grid``) over the agents of the grid ``j != i`` with
+    distance ``<= radius``, into ``bd``, ``bj`` ascending; returns how many (at most ``k``).
+    The rings of cells around ``i``'s cell are searched until the distance to every cell left
+    is above the ``k``-th distance found (or the radius), by a margin (``_MARGIN``) over the
+    distances' rounding."""
+    gy = g[4]
+    gx = g[3]
+    cx, cy = cell[i] // gy, cell[i] % gy
+    px, py = np.float64(pos[b, i, 0]), np.float64(pos[b, i, 1])
+    n, r = 0, 0
+    while True:
+        for ix in range(max(cx - r, 0), min(cx + r, gx - 1) + 1):
+            edge = ix == cx - r or ix == cx + r
+            for iy in range(max(cy - r, 0), min(cy + r, gy - 1) + 1):
+                if not (edge or iy == cy - r or iy == cy + r):
+                    continue  # inside the block: an earlier ring
+                c = ix * gy + iy
+                for s in range(start[c], start[c + 1]):
+                    j = order[s]
+                    if j == i:
+                        continue
+                    x = _dist2(pos, b, i, j)
+                    if n < k:
+                        if not x <= radius:
+                            continue
+                    elif not (x < bd[k - 1] or (x == bd[k - 1] and j < bj[k - 1])):
+                        continue
+                    _insert(bd, bj, n if n < k else k - 1, x, j)  # (the last when full)
+                    if n < k:
+                        n += 1
+        lim = np.float64(bd[k - 1]) if n == k else np.float64(radius)
+        if _ring_gap(px, py, g, cx, cy, r) > lim * (1.0 + _MARGIN):
+            break  # (an infinite gap: no cell left)
+        r += 1
+    return n
 
 
 @nb.njit(cache=True)

@@ -30,7 +30,7 @@ from lgtc.env.events import (
     draw_events,
     hidden_consumers,
 )
-from lgtc.env.graph import grid_applies, pairwise_dist, support_matrix
+from lgtc.env.graph import grid_applies, pairwise_dist, support_lists, support_matrix
 from lgtc.env.obs import Obs
 from lgtc.env.rewards import (
     SATISFIED_TOL,
@@ -402,7 +402,20 @@ class ResourceEnv:
 
     def observe(self, pair_dist: torch.Tensor | None = None) -> Obs:
         """The team observation (docs/semantics.md §1): local data per agent plus the graph
-        support ``S``. ``pair_dist`` may pass the current agent-to-agent distances ``[B, N, N]``."""
+        support ``S``. ``pair_dist`` may pass the current agent-to-agent distances ``[B, N, N]``.
+        Where the capped graph is found on the grid (``graph.grid_applies``, no ``pair_dist``)
+        ``S`` comes as neighbour lists (``Obs.neighbors``; the dense ``S`` built on its first
+        read, the same values)."""
+        c = self.cfg
+        S, nbr = None, None
+        if pair_dist is None and grid_applies(
+            self.pos, c.comm_radius, self.active, c.comm_max_neighbors
+        ):
+            nbr = support_lists(self.pos, c.comm_radius, self.active, c.comm_max_neighbors)
+        else:
+            S = support_matrix(
+                self.pos, c.comm_radius, self.active, pair_dist, c.comm_max_neighbors
+            )
         return Obs(
             agent_pos=self.pos.clone(),
             agent_supply=self.supply.clone(),
@@ -410,11 +423,10 @@ class ResourceEnv:
             consumer_demand=self.outstanding.clone(),
             consumer_radius=self.radius.clone(),
             kind_mode=self.kind_mode,
-            S=support_matrix(
-                self.pos, self.cfg.comm_radius, self.active, pair_dist, self.cfg.comm_max_neighbors
-            ),
+            S=S,
             active=self.active.clone(),
             **self._consumer_obs(),
+            neighbors=nbr,
         )
 
     def _consumer_obs(self) -> dict[str, torch.Tensor]:

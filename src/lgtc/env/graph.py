@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+from typing import NamedTuple
 
 import torch
 
@@ -12,6 +13,19 @@ import torch
 #: ``grid_close_pairs``, the dense rules' values bit for bit) instead of from the ``[B, N, N]``
 #: distances. Measured in ``docs/design.md`` (docs/design.md, "Swarm scale": the grid).
 GRID_MIN_AGENTS = 256
+
+
+class Neighbors(NamedTuple):
+    """Neighbour lists of a support ``S`` (row ``i``: the ``j`` with ``S_ij != 0``, in
+    increasing ``j``, padded with ``j = i`` and weight 0); ``lgtc.models.graph`` runs the
+    network's products on them, and ``Obs.neighbors`` carries them from the env."""
+
+    idx: torch.Tensor
+    """[B, N, k] long, neighbour indices."""
+    w: torch.Tensor
+    """[B, N, k] the weights ``S_ij`` (0 on padding)."""
+    mask: torch.Tensor
+    """[B, N, k] bool, True on real neighbours."""
 
 
 def pairwise_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -187,3 +201,30 @@ def support_matrix(
     if dist is None and grid_applies(pos, radius, active, max_neighbors):
         return _grid_nearest(pos, radius, active, max_neighbors, normalize=True)
     return left_normalize(adjacency(pos, radius, active, dist, max_neighbors))
+
+
+def support_lists(
+    pos: torch.Tensor, radius: float, active: torch.Tensor, max_neighbors: int
+) -> Neighbors:
+    """``support_matrix``'s ``S`` as ``Neighbors`` of width ``max_neighbors`` (where
+    ``grid_applies``): the same neighbours and weights, without the ``[B, N, N]`` zero-fill
+    (``_kernels.grid_nearest_lists``; ``dense_support`` gives ``S`` back, bit for bit)."""
+    from lgtc.env._kernels import grid_nearest_lists  # numba: loaded on first use
+
+    B, N, _ = pos.shape
+    k = int(max_neighbors)
+    idx = torch.empty((B, N, k), dtype=torch.long)
+    w = torch.empty((B, N, k), dtype=pos.dtype)
+    mask = torch.empty((B, N, k), dtype=torch.bool)
+    p = pos.detach().numpy()
+    act = active.detach().to(torch.bool).contiguous().numpy()
+    grid_nearest_lists(p, p.dtype.type(radius), act, k, idx.numpy(), w.numpy(), mask.numpy())
+    return Neighbors(idx, w, mask)
+
+
+def dense_support(nbr: Neighbors) -> torch.Tensor:
+    """The support ``S [..., N, N]`` of neighbour lists ``[..., N, k]`` (zeros, then each
+    listed weight at its ``j``; the padding writes 0 on the diagonal, which is 0)."""
+    shape = (*nbr.idx.shape[:-1], nbr.idx.shape[-2])
+    S = torch.zeros(shape, dtype=nbr.w.dtype, device=nbr.w.device)
+    return S.scatter_(-1, nbr.idx, nbr.w)

@@ -4,6 +4,12 @@ Agent ``i`` observes only its own position and supply, every consumer's position
 outstanding demand, and the kinds' depletion modes; what it learns of other agents comes only
 through ``S`` (its neighbours' messages). ``Obs`` keeps the team's observations together,
 batch first, so that a decentralized model can be evaluated for all agents at once.
+
+Where the graph is sparse (a capped degree, ``EnvConfig.comm_max_neighbors``, found on the
+grid of cells: ``graph.grid_applies``) the env gives ``S`` as neighbour lists
+(``Obs.neighbors``) and ``S`` itself is built from them on its first read, the same tensor bit
+for bit: the readers that take the lists (the network, the CBF filter) never form the
+``[B, N, N]`` matrix (docs/design.md, "Swarm scale").
 """
 
 from __future__ import annotations
@@ -12,6 +18,32 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields, replace
 
 import torch
+
+from lgtc.env.graph import Neighbors, dense_support
+
+
+class _Support:
+    """The descriptor of ``Obs.S``: the stored matrix, or, where it was given as None with
+    neighbour lists, the matrix of the lists (``graph.dense_support``), built on the first
+    read and kept. No default: ``S`` must be passed (None only with ``neighbors``)."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.key = name  # (the instance's own entry: a data descriptor is read first)
+
+    def __get__(self, obj: Obs | None, owner: type | None = None) -> torch.Tensor:
+        if obj is None:
+            raise AttributeError("S has no default")  # (a dataclass field without one)
+        S = obj.__dict__[self.key]
+        if S is None:
+            nbr = obj.__dict__.get("neighbors")
+            if nbr is None:
+                raise ValueError("Obs: S is None and there are no neighbour lists")
+            S = dense_support(nbr)
+            obj.__dict__[self.key] = S
+        return S
+
+    def __set__(self, obj: Obs, value: torch.Tensor | None) -> None:
+        obj.__dict__[self.key] = value
 
 
 @dataclass(frozen=True)
@@ -30,8 +62,9 @@ class Obs:
     """[B, M] interaction radii R_m."""
     kind_mode: torch.Tensor
     """[K] long, depletion mode per kind: 0 instantaneous, 1 persistent."""
-    S: torch.Tensor
-    """[B, N, N] left-normalized adjacency D^-1 A of the communication graph (zero rows if isolated)."""
+    S: torch.Tensor = _Support()  # type: ignore[assignment]
+    """[B, N, N] left-normalized adjacency D^-1 A of the communication graph (zero rows if
+    isolated); passed as None with ``neighbors``, then built from them when first read."""
     active: torch.Tensor
     """[B, N] bool, False for disabled agents (they are not in the graph)."""
     consumer_demand0: torch.Tensor | None = None
@@ -42,6 +75,15 @@ class Obs:
     consumer_present: torch.Tensor | None = None
     """[B, M] number of active agents *at* consumer m (``at_consumer``), as a float
     (``EnvConfig.observe_presence``; else None)."""
+    neighbors: Neighbors | None = None
+    """``S`` as neighbour lists ``[B, N, k]`` (``graph.Neighbors``: the ``j`` with
+    ``S_ij != 0`` in increasing ``j``, then padding ``j = i``, weight 0), where the env's graph
+    is sparse; else None."""
+
+    @property
+    def stored_S(self) -> torch.Tensor | None:
+        """``S`` if it was given or already built, else None (lists only; no build)."""
+        return self.__dict__["S"]
 
     @property
     def batch_size(self) -> int:
@@ -58,19 +100,31 @@ class Obs:
     def map(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> Obs:
         """``fn`` applied to every batched field (all but ``kind_mode``, which is kept):
         indexing, reshaping, chunking or moving the whole observation at once."""
-        kw = {name: fn(getattr(self, name)) for name in BATCHED_FIELDS}
+        kw = {name: fn(getattr(self, name)) for name in BATCHED_FIELDS if name != "S"}
         for name in OPTIONAL_FIELDS:
             v = getattr(self, name)
             kw[name] = None if v is None else fn(v)
+        S, nbr = self.stored_S, self.neighbors
+        kw["S"] = None if S is None else fn(S)  # (lists only: S stays to be built)
+        kw["neighbors"] = None if nbr is None else Neighbors(*(fn(v) for v in nbr))
         return replace(self, **kw)
 
     @staticmethod
     def stack(seq: Sequence[Obs]) -> Obs:
         """Observations of consecutive steps, ``[B, ...]`` each, as one ``[T, B, ...]``."""
-        kw = {name: torch.stack([getattr(o, name) for o in seq]) for name in BATCHED_FIELDS}
+        lists = all(o.neighbors is not None and o.stored_S is None for o in seq)
+        lists = lists and len({o.neighbors.idx.shape for o in seq}) == 1
+        kw = {
+            name: torch.stack([getattr(o, name) for o in seq])
+            for name in BATCHED_FIELDS
+            if not (lists and name == "S")
+        }
         for name in OPTIONAL_FIELDS:
             if getattr(seq[0], name) is not None:
                 kw[name] = torch.stack([getattr(o, name) for o in seq])
+        if lists:  # (the env's lists have the width of the cap: the same at every step)
+            kw["S"] = None
+            kw["neighbors"] = Neighbors(*(torch.stack(v) for v in zip(*(o.neighbors for o in seq))))
         return Obs(**kw, kind_mode=seq[0].kind_mode)
 
     def index(self, idx: torch.Tensor | slice | int) -> Obs:
@@ -87,9 +141,11 @@ class Obs:
 #: batched when present.
 OPTIONAL_FIELDS = ("consumer_demand0", "consumer_supply", "consumer_present")
 #: Every field of ``Obs`` that is always present with the batch dimension (all but
-#: ``kind_mode`` and the optional ones).
+#: ``kind_mode``, the optional ones and ``neighbors``, another form of ``S``).
 BATCHED_FIELDS = tuple(
-    f.name for f in fields(Obs) if f.name != "kind_mode" and f.name not in OPTIONAL_FIELDS
+    f.name
+    for f in fields(Obs)
+    if f.name not in ("kind_mode", "neighbors") and f.name not in OPTIONAL_FIELDS
 )
 
 

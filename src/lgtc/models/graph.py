@@ -15,26 +15,14 @@ default radius C = 1 in Q = [-1, 1]^2, where k is a third of N or more).
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import torch
 from torch import nn
+
+from lgtc.env.graph import Neighbors
 
 GRAPH_MODES = ("auto", "dense", "sparse")
 SPARSE_MIN_AGENTS = 256
 SPARSE_MAX_FILL = 8
-
-
-class Neighbors(NamedTuple):
-    """Neighbour lists of a support ``S`` (row ``i``: the ``j`` with ``S_ij != 0``, in
-    increasing ``j``, padded with ``j = i`` and weight 0)."""
-
-    idx: torch.Tensor
-    """[B, N, k] long, neighbour indices."""
-    w: torch.Tensor
-    """[B, N, k] the weights ``S_ij`` (0 on padding)."""
-    mask: torch.Tensor
-    """[B, N, k] bool, True on real neighbours."""
 
 
 def neighbors_of(S: torch.Tensor, nz: torch.Tensor | None = None) -> Neighbors:
@@ -103,6 +91,32 @@ def support_view(
     mask = torch.empty((B, N, k), dtype=torch.bool)
     neighbor_lists(masked.numpy(), cnt.numpy(), idx.numpy(), w.numpy(), mask.numpy())
     return masked, Neighbors(idx, w, mask)
+
+
+def obs_support_view(
+    obs, mode: str = "auto"
+) -> tuple[torch.Tensor | None, torch.Tensor | Neighbors]:
+    """``support_view(obs.S, obs.active, mode)`` of an observation, from its neighbour lists
+    (``Obs.neighbors``) where they give the same answer without forming ``S``: the lists are
+    taken ('sparse', or 'auto' at ``N >= SPARSE_MIN_AGENTS`` with the largest degree at most
+    ``N / SPARSE_MAX_FILL``) and every listed agent is active (the mask is then the identity:
+    ``S a_i a_j = S``). Returns ``(None, Neighbors)`` there, the lists cut to the largest
+    degree (at least 1), the same tensors as ``support_view``'s; elsewhere ``support_view``'s
+    answer (which reads ``obs.S``, built from the lists if need be)."""
+    if mode not in GRAPH_MODES:
+        raise ValueError(f"graph mode {mode!r} is invalid: accepted values are {GRAPH_MODES}")
+    nbr, active = obs.neighbors, obs.active
+    N = obs.agent_pos.shape[1]
+    if nbr is not None and (mode == "sparse" or (mode == "auto" and N >= SPARSE_MIN_AGENTS)):
+        B, _, k = nbr.idx.shape
+        cnt = nbr.mask.sum(-1)  # [B, N]
+        most = int(cnt.max()) if cnt.numel() else 0
+        j_on = torch.gather(active, 1, nbr.idx.reshape(B, -1)).view_as(nbr.mask)
+        inert = bool((nbr.mask & ~(j_on & active.unsqueeze(-1))).any())
+        if not inert and not (mode == "auto" and most * SPARSE_MAX_FILL > N):
+            k = max(1, most)
+            return None, Neighbors(*(v[..., :k] for v in nbr))
+    return support_view(obs.S, active, mode)
 
 
 def _view_kernel_applies(S: torch.Tensor, active: torch.Tensor, mode: str) -> bool:

@@ -36,6 +36,7 @@ import torch
 import torch.nn.functional as F_
 from torch import nn
 
+from lgtc.env.graph import dense_support
 from lgtc.env.obs import Obs
 from lgtc.models.config import ModelConfig
 from lgtc.models.encoders import AgentEncoder, ConsumerEncoder
@@ -43,6 +44,7 @@ from lgtc.models.graph import (
     GraphFilter,
     Neighbors,
     mask_support,
+    obs_support_view,
     out_degree_weight,
     support_view,
 )
@@ -140,21 +142,25 @@ class Aux(NamedTuple):
     """[B, N] long, argmax_m Xi_i (the consumer driving agent i's gate; a global index)."""
     f: torch.Tensor | None
     """[B, N, F] gate of the last unfold ('lgtc'), None for 'ippo'."""
-    S: torch.Tensor
-    """[B, N, N] the support in use (disabled agents masked out)."""
+    S: torch.Tensor | Neighbors
+    """[B, N, N] the support in use (disabled agents masked out), or its neighbour lists where
+    the network took the observation's (``Obs.neighbors``) without forming the matrix."""
     active: torch.Tensor
     """[B, N] bool."""
 
     @property
     def degree(self) -> torch.Tensor:
-        """[B, N] d_i = sum_j |S_ij| (enters the contraction rate)."""
+        """[B, N] d_i = sum_j |S_ij| (enters the contraction rate; of the lists' matrix where
+        ``S`` holds lists: the same sum)."""
+        if isinstance(self.S, Neighbors):
+            return out_degree_weight(dense_support(self.S))
         return out_degree_weight(self.S)
 
 
 class Encoded(NamedTuple):
     phi: torch.Tensor  # [B, M, G]
     delta: torch.Tensor  # [B, N, G]
-    S: torch.Tensor  # [B, N, N] masked
+    S: torch.Tensor | None  # [B, N, N] masked (None: from the observation's lists, graph)
     act: torch.Tensor  # [B, N, 1] float
     active: torch.Tensor  # [B, N] bool
     pos: torch.Tensor  # [B, N, n]
@@ -165,6 +171,12 @@ class Encoded(NamedTuple):
     view: torch.Tensor | None = None  # [B, N, k] consumer view (consumer_topk): pair, rel,
     # bias then hold k in place of M
     graph: torch.Tensor | Neighbors | None = None  # S or its neighbour lists (graph_view)
+
+    @property
+    def support(self) -> torch.Tensor | Neighbors:
+        """``S``, or the neighbour lists where it was not formed (``Aux.S``)."""
+        assert self.S is not None or isinstance(self.graph, Neighbors)
+        return self.S if self.S is not None else self.graph
 
     def time_slice(self, T: int, B: int, t: int) -> Encoded:
         """Step ``t`` of a flattened ``[T*B, ...]`` encoding (the cell's per-step inputs)."""
@@ -342,10 +354,14 @@ class LGTCNet(nn.Module):
                 f"the model was built for n_kinds={self.cfg.n_kinds}"
             )
         active = obs.active
-        a = active.to(obs.S.dtype)
+        a = active.to((obs.neighbors.w if obs.stored_S is None else obs.S).dtype)
         # the masked S (kept in full: Aux.S, Aux.degree, carrier_rank) and its dense or
-        # neighbour-list form (models.graph; on the CPU by kernels, the same tensors)
-        S, graph = support_view(obs.S, active, self.graph_mode)
+        # neighbour-list form (models.graph; on the CPU by kernels, the same tensors); from
+        # the observation's lists without S where they apply (S None: Aux.degree reads them)
+        if self.cfg.rank_features:  # (carrier_rank reads the dense S)
+            S, graph = support_view(obs.S, active, self.graph_mode)
+        else:
+            S, graph = obs_support_view(obs, self.graph_mode)
         mode = obs.kind_mode.to(a.dtype)  # once for both encoders
         phi = self.consumer_enc.encode(
             obs.consumer_pos, obs.consumer_radius, obs.consumer_demand, mode
@@ -486,11 +502,15 @@ class LGTCNet(nn.Module):
         if self.cell is None:
             xi, sel, y_att = self._ippo_attention(enc)
             out = self.readout(enc, y_att)
-            return out, x, Aux(xi, sel, None, enc.S, enc.active)
+            return out, x, Aux(xi, sel, None, enc.support, enc.active)
         c = self.cell(x, enc.graph, enc.delta, enc.phi, None, enc.pair, enc.bias, enc.view)
         x_next = c.x * enc.act
         out = self.readout(enc, [x_next, *self._state_attended(enc, c.xi)])
-        return out, x_next, Aux(self.consumer_space(enc, c.xi), c.selected, c.f, enc.S, enc.active)
+        return (
+            out,
+            x_next,
+            Aux(self.consumer_space(enc, c.xi), c.selected, c.f, enc.support, enc.active),
+        )
 
     def _state_attended(self, enc: Encoded, xi: torch.Tensor) -> list[torch.Tensor]:
         """What the 'lgtc' readout takes through the attention: ``Xi Phi`` (paper) or
@@ -519,7 +539,7 @@ class LGTCNet(nn.Module):
         if self.cell is None:
             xi, sel, y_att = self._ippo_attention(enc)
             out = self.readout(enc, y_att)
-            aux = Aux(xi, sel, None, enc.S, enc.active)
+            aux = Aux(xi, sel, None, enc.support, enc.active)
             return _unflat(out, T, B), x, _unflat(aux, T, B)
         params = self.cell.derived()  # once for the whole sequence
         xs, xis, fs, sels = [], [], [], []
@@ -536,7 +556,7 @@ class LGTCNet(nn.Module):
         x_all, xi_all = torch.cat(xs), torch.cat(xis)
         out = self.readout(enc, [x_all, *self._state_attended(enc, xi_all)])
         xi_all = self.consumer_space(enc, xi_all)
-        aux = Aux(xi_all, torch.cat(sels), torch.cat(fs), enc.S, enc.active)
+        aux = Aux(xi_all, torch.cat(sels), torch.cat(fs), enc.support, enc.active)
         return _unflat(out, T, B), x, _unflat(aux, T, B)
 
     # ----- Theorem 1 -------------------------------------------------------------------------
