@@ -18,9 +18,13 @@ agents ``i`` (at ``f``) and ``j`` (at ``g = a_j``) swap is, expanded,
          >= T[g, f] + phi_i(g) - phi_i(f),    T[g, f] = min_{x: a_x = g} phi_x(f) - phi_x(g),
 
 so every pair of agent ``i`` with an agent at ``g`` is rejected when that bound is at least
-``-tol`` plus the margin. After an accepted swap the potentials of the two consumers and the
-table ``T`` are updated, so the bound holds for the pairs after it. A round costs ``O(n M K)``
-for the potentials and ``O(n M)`` for the table instead of ``O(n^2 K)``.
+``-tol`` plus the margin. After an accepted swap the entries of ``T`` of the two consumers
+are updated (``O(n K)``: every agent's potential there, and their members' rows), so the
+bound holds for the pairs after it. The potentials are computed where they are read, not
+stored: a stored ``[n, M]`` matrix has its two columns rewritten at every accepted swap, a
+cache miss per agent, which at N = 3000 (hundreds of swaps in a warm round) cost more than the
+swaps saved. A round costs ``O(n M K)`` for the table and the candidates instead of
+``O(n^2 K)``, plus ``O(n K)`` per accepted swap.
 
 At N = 1000, M = 250 the env's warm reassignment (one round of moves and swaps) was dominated
 by these two rounds (docs/design.md, "Swarm scale").
@@ -102,93 +106,94 @@ def _move_round_pruned(a, so, sq, c, de, cover: bool, z: int, tol: float, S, cnt
 
 
 @nb.njit(cache=True)
-def _potentials(phi, so, c, de, S, ms) -> float:
-    """``phi[x, m] = phi_x(m) = c_xm - 2 so_x . (de_m - S_m)`` in place for the consumers
-    ``ms`` and every agent; returns the largest ``|phi|`` written."""
-    n, k = so.shape
-    r = np.empty((ms.shape[0], k))
-    for t in range(ms.shape[0]):
-        for kd in range(k):
-            r[t, kd] = 2.0 * (de[ms[t], kd] - S[ms[t], kd])
-    pmax = 0.0
-    for x in range(n):
-        for t in range(ms.shape[0]):
-            acc = c[x, ms[t]]
-            for kd in range(k):
-                acc -= so[x, kd] * r[t, kd]
-            phi[x, ms[t]] = acc
-            pmax = max(pmax, abs(acc))
-    return pmax
-
-
-@nb.njit(cache=True)
-def _magnitude(so, de, S, pmax: float, cmax: float) -> float:
-    """A bound of the magnitudes of the terms of either expression of ``d_ij``: ``|phi|``
-    (``pmax``), ``|c|`` (``cmax``) and ``(|r| + |so|)^2`` per kind."""
+def _potential_row(x: int, c, so, r2, row) -> None:
+    """``row[m] = phi_x(m) = c_xm - so_x . r2_m`` for every consumer (``r2 = 2 (de - S)``)."""
     k = so.shape[1]
-    rmax = 0.0
-    for m in range(de.shape[0]):
+    for m in range(c.shape[1]):
+        acc = c[x, m]
         for kd in range(k):
-            rmax = max(rmax, abs(de[m, kd] - S[m, kd]))
-    return 1.0 + 2.0 * pmax + 4.0 * cmax + 4.0 * k * (rmax + so.max()) ** 2
+            acc -= so[x, kd] * r2[m, kd]
+        row[m] = acc
 
 
 @nb.njit(cache=True)
-def _table(phi, a, m_: int):
-    """``T [M, M]``: ``T[h, m] = min_{x: a_x = h} phi_x(m) - phi_x(h)`` (inf: no agent at h)."""
+def _table(a, c, so, r2, pa, row):
+    """``U [M, M]``: ``U[m, h] = min_{x: a_x = h} phi_x(m) - phi_x(h)`` (inf: no agent at
+    ``h``; the table ``T[h, m]`` of the module doc, transposed so that an agent's candidates
+    read one row); ``pa[x] = phi_x(a_x)`` filled in place."""
+    m_ = c.shape[1]
     T = np.full((m_, m_), INF)
     for x in range(a.shape[0]):
+        _potential_row(x, c, so, r2, row)
         h = a[x]
+        pa[x] = row[h]
         for m in range(m_):
-            v = phi[x, m] - phi[x, h]
+            v = row[m] - pa[x]
             if v < T[h, m]:
                 T[h, m] = v
-    return T
+    return np.ascontiguousarray(T.T)
 
 
 @nb.njit(cache=True)
-def _retable(T, phi, a, f: int, g: int) -> None:
-    """``_table``'s entries in place after agents at ``f`` and ``g`` swapped (the members and
-    potentials of ``f`` and ``g`` changed): rows ``f``, ``g`` and columns ``f``, ``g``."""
-    m_ = T.shape[0]
+def _retable(U, a, c, cT, so, r2, pa, row, f: int, g: int) -> None:
+    """``_table``'s entries and ``pa`` in place after agents at ``f`` and ``g`` swapped (the
+    members and potentials of ``f`` and ``g`` changed; ``r2`` already updated): ``pa`` of
+    their members, the entries ``U[f, :]``, ``U[g, :]`` (every agent's potential at ``f``,
+    ``g``: ``cT = c^T`` read along rows) and ``U[:, f]``, ``U[:, g]`` (their members' rows)."""
+    m_ = U.shape[0]
+    k = so.shape[1]
     for m in range(m_):
-        T[f, m] = T[g, m] = T[m, f] = T[m, g] = INF
+        U[f, m] = U[g, m] = U[m, f] = U[m, g] = INF
     for x in range(a.shape[0]):
         h = a[x]
-        base = phi[x, h]
         if h in (f, g):
+            _potential_row(x, c, so, r2, row)
+            pa[x] = row[h]
             for m in range(m_):
-                v = phi[x, m] - base
-                if v < T[h, m]:
-                    T[h, m] = v
+                U[m, h] = min(U[m, h], row[m] - pa[x])
         else:
-            T[h, f] = min(T[h, f], phi[x, f] - base)
-            T[h, g] = min(T[h, g], phi[x, g] - base)
+            vf, vg = cT[f, x], cT[g, x]
+            for kd in range(k):
+                vf -= so[x, kd] * r2[f, kd]
+                vg -= so[x, kd] * r2[g, kd]
+            U[f, h] = min(U[f, h], vf - pa[x])
+            U[g, h] = min(U[g, h], vg - pa[x])
 
 
 @nb.njit(cache=True)
-def _candidates(i: int, f: int, phi, T, bar: float, ok) -> None:
+def _candidates(i: int, f: int, U, c, so, r2, row, bar: float, ok) -> None:
     """``ok[g]``: whether the bound lets a pair of agent ``i`` (at ``f``) with an agent at
     ``g`` improve by more than ``tol`` (``bar = -tol + margin``)."""
-    for g in range(T.shape[0]):
-        ok[g] = T[g, f] + (phi[i, g] - phi[i, f]) < bar
+    _potential_row(i, c, so, r2, row)
+    for g in range(U.shape[0]):
+        ok[g] = U[f, g] + (row[g] - row[f]) < bar
 
 
 @nb.njit(cache=True)
 def _swap_round_pruned(a, so, c, de, tol: float, S) -> bool:
     """``_kernels._swap_round`` with the skip test of the module doc; whether a swap was
     made."""
-    n = so.shape[0]
+    n, k = so.shape
     m_ = de.shape[0]
-    phi = np.empty((n, m_))
-    pmax = _potentials(phi, so, c, de, S, np.arange(m_))
-    T = _table(phi, a, m_)
-    cmax = np.abs(c).max()
-    bar = -tol + MARGIN * _magnitude(so, de, S, pmax, cmax)
+    r2 = np.empty((m_, k))  # 2 (de - S), kept current
+    for m in range(m_):
+        for kd in range(k):
+            r2[m, kd] = 2.0 * (de[m, kd] - S[m, kd])
+    row = np.empty(m_)
+    pa = np.empty(n)
+    U = _table(a, c, so, r2, pa, row)
+    cT = np.ascontiguousarray(c.T)
+    # a bound of every term's magnitude over the round: |r_ml| <= de_ml + sum_x so_xl
+    rtot = 0.0
+    for kd in range(k):
+        rtot = max(rtot, de[:, kd].max() + so[:, kd].sum())
+    cmax, somax = np.abs(c).max(), so.max()
+    pmax = cmax + 2.0 * k * somax * rtot
+    bar = -tol + MARGIN * (1.0 + 2.0 * pmax + 4.0 * cmax + 4.0 * k * (rtot + somax) ** 2)
     ok = np.empty(m_, np.bool_)
     improved = False
     for i in range(n):
-        _candidates(i, a[i], phi, T, bar, ok)
+        _candidates(i, a[i], U, c, so, r2, row, bar, ok)
         for j in range(i + 1, n):
             f, g = a[i], a[j]
             if f == g or not ok[g]:
@@ -196,9 +201,9 @@ def _swap_round_pruned(a, so, c, de, tol: float, S) -> bool:
             if _swap_delta(i, j, f, g, so, c, de, S) < -tol:
                 improved = True
                 _swap(i, j, f, g, a, so, S)
-                two = np.array([f, g])  # the consumers whose S changed
-                pmax = max(pmax, _potentials(phi, so, c, de, S, two))
-                _retable(T, phi, a, f, g)
-                bar = -tol + MARGIN * _magnitude(so, de, S, pmax, cmax)
-                _candidates(i, a[i], phi, T, bar, ok)
+                for kd in range(k):
+                    r2[f, kd] = 2.0 * (de[f, kd] - S[f, kd])
+                    r2[g, kd] = 2.0 * (de[g, kd] - S[g, kd])
+                _retable(U, a, c, cT, so, r2, pa, row, f, g)
+                _candidates(i, a[i], U, c, so, r2, row, bar, ok)
     return improved
