@@ -226,7 +226,8 @@ class PPOTrainer:
         z = pout.sample(self._noise(pout.mean))
         u = clip_velocity(z, self.cfg.env.v_max)
         if self.cbf is not None:  # TrainConfig.safety_filter: the filter acts as on a robot
-            u = self.cbf.filter(obs.agent_pos, u, obs.S, obs.active)
+            graph = obs.neighbors if obs.neighbors is not None else obs.S
+            u = self.cbf.filter(obs.agent_pos, u, graph, obs.active)
         nxt, r, term, trunc, info = env.step(u)
         team.stats.add(r, info)
         done = term | trunc
