@@ -27,6 +27,7 @@ from lgtc.algos.returns import gae
 from lgtc.algos.teacher import Labels, Teacher
 from lgtc.algos.trainer import EpisodeStats
 from lgtc.checkpoint import optimizer_from_flat, optimizer_to_flat, prefixed, unprefixed
+from lgtc.control.cbf import CBFConfig, CBFFilter
 from lgtc.env import EnvConfig, Obs, ResourceEnv
 from lgtc.models import LGTCNet, clip_velocity
 
@@ -115,21 +116,14 @@ class PPOTrainer:
         ]
         self.team = self.teams[0]  # the last rollout's (its episode figures: ``stats``)
         self.teacher = Teacher(cfg) if cfg.teacher is not None else None
-        self.cbf = self._filter(cfg) if cfg.safety_filter else None
+        # TrainConfig.safety_filter: one filter for every team size (same arena, speed, radius)
+        self.cbf = CBFFilter(CBFConfig.from_env(cfg.env)) if cfg.safety_filter else None
         self.iteration = 0
         self.env_steps = 0
         self._size_logs: dict[str, float] = {}  # the extra sizes' figures since ``status``
         if self._joint():  # their columns in progress.csv (``SIZE_FIGURES``)
             extra = [f"team{k}_{f}" for k in range(1, len(self.teams)) for f in SIZE_FIGURES]
             self.log_fields = (*PPOTrainer.log_fields, *extra)
-
-    @staticmethod
-    def _filter(cfg: TrainConfig):
-        """The decentralized CBF filter of ``cfg.env`` (``TrainConfig.safety_filter``); every
-        team size has the same arena, speed limit and radius, so one filter serves them all."""
-        from lgtc.control.cbf import CBFConfig, CBFFilter
-
-        return CBFFilter(CBFConfig.from_env(cfg.env))
 
     def _joint(self) -> bool:
         """Whether every iteration collects every team size (``mixed_update = 'joint'``)."""
@@ -226,8 +220,7 @@ class PPOTrainer:
         z = pout.sample(self._noise(pout.mean))
         u = clip_velocity(z, self.cfg.env.v_max)
         if self.cbf is not None:  # TrainConfig.safety_filter: the filter acts as on a robot
-            graph = obs.neighbors if obs.neighbors is not None else obs.S
-            u = self.cbf.filter(obs.agent_pos, u, graph, obs.active)
+            u = self.cbf.filter_obs(obs, u)
         nxt, r, term, trunc, info = env.step(u)
         team.stats.add(r, info)
         done = term | trunc

@@ -272,6 +272,12 @@ class CBFFilter:
         """Filtered commands ``[B, N, n]``; see the class docstring."""
         return self.solve(pos, u_ref, graph, active).u
 
+    def filter_obs(self, obs: Obs, u_ref: torch.Tensor) -> torch.Tensor:
+        """``filter`` with the positions, graph and activity of ``obs``: its neighbour lists
+        where it has them, else its support ``S`` (the same commands)."""
+        graph = obs.neighbors if obs.neighbors is not None else obs.S
+        return self.filter(obs.agent_pos, u_ref, graph, obs.active)
+
     def _check(
         self,
         pos: torch.Tensor,
@@ -392,9 +398,7 @@ class SafePolicy:
         self.policy, self.cbf = policy, cbf
 
     def __call__(self, env: ResourceEnv, obs: Obs) -> torch.Tensor:
-        u_ref = self.policy(env, obs)
-        graph = obs.neighbors if obs.neighbors is not None else obs.S
-        return self.cbf.filter(obs.agent_pos, u_ref, graph, obs.active)
+        return self.cbf.filter_obs(obs, self.policy(env, obs))
 
 
 def stopping_point(pos, vel, tau: float):
