@@ -20,6 +20,10 @@ reward):
   (the inbox), ``message_bytes`` (``Message.to_bytes``, dense tables);
 - ``tick_cpu_ms``: CPU (``time.process_time``) of one auction tick for the team, the mean over
   the episode's ticks (the policy call only, not the env step or the filter).
+- above ``--cbf-max`` agents (default: none) the ``auction+cbf`` row is not run but says why,
+  measured at the first reset: the share of agents whose filter QP is infeasible and of agents
+  nearer a neighbour than the filter's distance (the arena [-1, 1]^2 holds about 380 agents
+  0.11 apart; docs/results.md, "Large teams").
 
 At ``N = --tick-size`` (1,000) with ``M = N / 4``: ``learned_tick_cpu_ms`` and
 ``auction_tick_cpu_ms``, both on the same observations, ``--reps`` ticks each, and their
@@ -32,7 +36,7 @@ every invocation's arguments) and prints its keys on the last line.
 
     python benchmarks/auction.py [--sizes 10 40 80 300 1000] [--episodes 10] [--batch 10]
         [--big-episodes 10] [--big-from 300] [--steps 200] [--adapt-episodes 100]
-        [--tick-size 1000] [--update]
+        [--tick-size 1000] [--cbf-max N] [--update]
 """
 
 from __future__ import annotations
@@ -109,6 +113,25 @@ def _run(env_cfg, pol, a, episodes, batch) -> dict:
     return {k: r[k] for k in ("demand_satisfied", "demand_satisfied_std", "collisions", "wall_s")}
 
 
+def crowding(env_cfg: EnvConfig, cbf: CBFFilter, seed: int) -> dict:
+    """Why a size's filtered rows are not run: at the first reset of its episodes, the share
+    of agents whose filter QP is infeasible (the auction's commands) and of agents with a
+    neighbour closer than the filter's distance."""
+    env = ResourceEnv(env_cfg, batch_size=1, seed=seed)
+    obs = env.observe()
+    graph = obs.neighbors if obs.neighbors is not None else obs.S
+    r = cbf.solve(obs.agent_pos, AuctionPolicy(env_cfg)(env, obs), graph, obs.active)
+    d = torch.cdist(obs.agent_pos[0], obs.agent_pos[0]).fill_diagonal_(float("inf"))
+    return {
+        "skipped": f"N > --cbf-max: {env_cfg.n_agents} agents {cbf.cfg.safe_distance} apart do "
+        "not fit the arena",
+        "infeasible_share_at_reset": float((~r.feasible).float().mean()),
+        "agents_closer_than_safe_distance_share": float(
+            (d.min(1).values < cbf.cfg.safe_distance).float().mean()
+        ),
+    }
+
+
 def size_row(base: EnvConfig, nets, n: int, m: int, a) -> dict:
     """Every figure at one size (module docstring)."""
     env_cfg = replace(base, n_agents=n, n_consumers=m)
@@ -118,7 +141,10 @@ def size_row(base: EnvConfig, nets, n: int, m: int, a) -> dict:
     cbf = CBFFilter(CBFConfig.from_env(env_cfg))
     meas = Measured(env_cfg)
     row["auction"] = {**_run(env_cfg, meas, a, episodes, batch), **meas.stats(env_cfg)}
-    row["auction+cbf"] = _run(env_cfg, SafePolicy(AuctionPolicy(env_cfg), cbf), a, episodes, batch)
+    if a.cbf_max is not None and n > a.cbf_max:
+        row["auction+cbf"] = crowding(env_cfg, cbf, a.seed)
+    else:
+        row["auction+cbf"] = _run(env_cfg, SafePolicy(AuctionPolicy(env_cfg), cbf), a, episodes, batch)  # fmt: skip
     if n <= a.others_max:
         for name, pol in (
             ("heuristic", NearestDemandHeuristic(env_cfg)),
@@ -192,6 +218,8 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=None, help="default: the whole episode")
     p.add_argument("--seed", type=int, default=10**6)
     p.add_argument("--others-max", type=int, default=80)
+    p.add_argument("--cbf-max", type=int, default=None,
+                   help="largest N with the filtered auction run (above: why not, measured)")  # fmt: skip
     p.add_argument("--expert-max", type=int, default=10)
     p.add_argument("--tick-size", type=int, default=1000, help="0: no tick comparison")
     p.add_argument("--reps", type=int, default=5)

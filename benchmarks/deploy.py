@@ -60,6 +60,12 @@ in ``timings``.
   batched simulator (no filter, ``--presence-episodes`` (10) episodes, seeds ``--seed`` + k)
   with each agent's own count over the same with the beacon's exact one (the env's ``Obs``);
   ``presence_count_error``: the fraction of (agent, consumer, tick) whose own count differs.
+- ``deploy_scale`` (the ``scale`` part): one process per agent at N = ``--scale-agents``
+  (M = N / 4), one 200-tick episode each on the wall clock (whatever ``--clock`` says), no
+  faults: per N, the ticks with a deadline miss, stale messages, set-point p99, agent CPU per
+  tick, demand, colliding pair-steps; ``deploy_scale_max_agents_no_miss``: the largest N with
+  no tick missed on this machine (goal: 50); ``deploy_scale_misses_n50``. ``--merge`` adds a
+  part's figures to an existing ``--summary`` file (``merged_runs`` records each such run).
 - ``collisions_under_faults``: colliding pair-steps (pairs of active agents, i.e. robots still
   flying, closer than ``collision_eps``) of every ``deploy sim`` run above, by run, with its
   minimum pairwise distance; ``collisions_under_faults_total`` their sum. Goal 0.
@@ -82,7 +88,7 @@ import torch
 
 from lgtc.threads import set_threads
 
-PARTS = ("export", "presence", "runtime", "kill", "faults", "quadrotor")
+PARTS = ("export", "presence", "runtime", "kill", "faults", "quadrotor", "scale")
 
 
 def export_figures(checkpoint: str, out: Path, episodes: int, reps: int, rounds: int) -> dict:
@@ -468,6 +474,39 @@ def fault_figures(checkpoint: str, out: Path, episodes: int, seed: int, kill_s: 
     }
 
 
+def scale_figures(checkpoint: str, out: Path, sizes: list[int], per_agent: float, seed: int,
+                  steps: int) -> dict:  # fmt: skip
+    """One process per agent on this machine at each N of ``sizes`` (M = ``per_agent`` N,
+    at least 1): one ``steps``-tick episode, no faults, on the wall clock whatever
+    ``--clock`` says (the point is the machine's limit): deadline-miss ticks, stale
+    messages, set-point p99, agent CPU per tick, demand and colliding pair-steps."""
+    export_dir = _ensure_export(checkpoint, out)
+    rows = []
+    for n in sizes:
+        m = max(1, int(n * per_agent + 1e-9))
+        r = _deploy(checkpoint, out / f"scale-n{n}", export_dir, n_agents=n, n_consumers=m,
+                    steps=steps, seed=seed, gif=False, clock="wall")  # fmt: skip
+        COLLISIONS.pop(f"scale-n{n}")  # not a fault run: its collisions are in its row
+        rt, sim = r["runtime"], r["deploy-sim"]
+        rows.append({
+            "n_agents": n, "n_consumers": m, "ticks": rt["ticks"],
+            "miss_ticks": rt["miss_ticks"], "deadline_misses": rt["deadline_misses"],
+            "stale_fraction": rt["stale_fraction"], "setpoint_ms_p99": rt["setpoint_ms_p99"],
+            "agent_cpu_ms_per_tick_p50": rt["agent_cpu_ms_per_tick_p50"],
+            "demand_satisfied": round(sim["demand_satisfied"], 4),
+            "colliding_pair_steps": float(sum(sim["per_episode"]["collisions"])),
+            "processes_left": rt["processes_left"],
+        })  # fmt: skip
+    clean = [row["n_agents"] for row in rows if row["miss_ticks"] == 0]
+    return {
+        "deploy_scale": rows,
+        "deploy_scale_max_agents_no_miss": max(clean) if clean else None,
+        "deploy_scale_misses_n50": next(
+            (row["miss_ticks"] for row in rows if row["n_agents"] == 50), None
+        ),
+    }
+
+
 def _ensure_export(checkpoint: str, out: Path) -> Path:
     from lgtc.configio import to_dict
     from lgtc.deploy.export import MANIFEST, export_policy
@@ -505,6 +544,13 @@ def main() -> None:
     ap.add_argument("--stall-s", type=float, default=1.0, help="stall duration (s)")
     ap.add_argument("--quadrotor-episodes", type=int, default=10)
     ap.add_argument("--presence-episodes", type=int, default=10)
+    ap.add_argument("--scale-agents", type=int, nargs="+", default=[10, 15, 20, 30, 50],
+                    help="the scale part's team sizes N (one process per agent)")  # fmt: skip
+    ap.add_argument("--scale-consumers-per-agent", type=float, default=0.25,
+                    help="the scale part's M / N")  # fmt: skip
+    ap.add_argument("--scale-steps", type=int, default=200, help="the scale part's ticks")
+    ap.add_argument("--merge", action="store_true",
+                    help="update the --summary file's figures instead of replacing the file")  # fmt: skip
     ap.add_argument(
         "--on-miss",
         default="stop",
@@ -545,6 +591,9 @@ def main() -> None:
             ck, out, a.runtime_episodes, a.seed, a.kill_s, a.kill_duration_s, a.stall_s
         ),
         "quadrotor": lambda: quadrotor_figures(ck, out, a.quadrotor_episodes, a.seed, a.on_miss),
+        "scale": lambda: scale_figures(
+            ck, out, a.scale_agents, a.scale_consumers_per_agent, a.seed, a.scale_steps
+        ),
     }
     timings = {}
     for part in PARTS:
@@ -569,7 +618,26 @@ def main() -> None:
     if args.summary:
         from lgtc.checkpoint import atomic_write_text
 
-        atomic_write_text(args.summary, json.dumps(result, indent=1) + "\n")
+        written = result
+        if args.merge and Path(args.summary).is_file():
+            written = json.loads(Path(args.summary).read_text())
+            merged = {**written.get("timings", {}), **timings}
+            run_keys = ("checkpoint", "out", "on_miss", "clock", "timings", "cpu_count",
+                        "load_avg_1min_start", "load_avg_1min", "torch", "python")  # fmt: skip
+            written.setdefault("merged_runs", []).append(
+                {"parts": args.parts, **{k: result[k] for k in run_keys if k != "timings"}}
+            )
+            written.update({k: v for k, v in result.items()
+                            if k not in run_keys and k != "collisions_under_faults"})  # fmt: skip
+            written["collisions_under_faults"] = {
+                **written.get("collisions_under_faults", {}),
+                **COLLISIONS,
+            }
+            written["collisions_under_faults_total"] = sum(
+                v["colliding_pair_steps"] for v in written["collisions_under_faults"].values()
+            )
+            written["timings"] = merged
+        atomic_write_text(args.summary, json.dumps(written, indent=1) + "\n")
     print(json.dumps(result))
 
 

@@ -89,10 +89,10 @@ def test_scaling_end_to_end_and_replot(ckpt, tmp_path):
             assert all(len(r["per_episode"]["return_per_agent"]) == 2 for r in rows)
             assert all(0 <= r["demand_satisfied"] <= 1 for r in rows)
     assert d["assign_optimal_fraction_min"] == 1.0  # the expert stayed exact at every size
-    for f in ("scaling_return.png", "scaling_demand.png"):
+    for f in ("scaling_return.png", "scaling_demand.png", "scaling_collisions.png"):
         (tmp_path / f).unlink()
     files = plot_scaling(path)  # from the JSON alone
-    assert len(files) == 2 and all(_nonempty(f) for f in files)
+    assert len(files) == 3 and all(_nonempty(f) for f in files)
     args = ScalingArgs(agents=(3,), consumers=(2,), trials=2)
     again = read_json(scaling_command(str(ckpt), args, out=str(tmp_path / "b")))
     first = d["sweeps"]["agents"]["methods"]["expert"][0]["per_episode"]
@@ -145,9 +145,26 @@ def test_scaling_large_team_options(ckpt, tmp_path):
     for bad, field in (({"consumers_per_agent": 1.5}, "consumers_per_agent"),
                        ({"assign_solver": "milp"}, "assign_solver"),
                        ({"expert_max_agents": 0}, "expert_max_agents"), ({"steps": 0}, "steps"),
+                       ({"cbf_max_agents": -1}, "cbf_max_agents"),
                        ({"device": "gpu"}, "device")):  # fmt: skip
         with pytest.raises(ValueError, match=f"ScalingArgs.{field}="):
             ScalingArgs(**bad)
+
+
+def test_scaling_filtered_rows_up_to_a_size(ckpt, tmp_path):
+    """``cbf_max_agents``: the filtered rows run up to that N and are listed as skipped above
+    it; the unfiltered rows run at every size; the collisions figure is drawn."""
+    args = ScalingArgs(agents=(5, 12), consumers=(2,), trials=1, batch_size=1, steps=3,
+                       consumers_per_agent=0.25, expert=False, auction=False, cbf=True,
+                       cbf_max_agents=5, fixed_agents=8)  # fmt: skip
+    path = scaling_command(str(ckpt), args, out=str(tmp_path))
+    d = read_json(path, "scaling")
+    s = d["sweeps"]["agents"]
+    sizes = {name: [r["n_agents"] for r in rows] for name, rows in s["methods"].items()}
+    assert sizes == {"lgtc-ippo": [5, 12], "lgtc-ippo+cbf": [5]}
+    assert s["skipped"] == {"lgtc-ippo+cbf": [12]} and d["cbf_max_agents"] == 5
+    assert d["sweeps"]["consumers"]["skipped"] == {"lgtc-ippo+cbf": [2]}  # its N = 8 > 5
+    assert _nonempty(tmp_path / "scaling_collisions.png")
 
 
 def test_scaling_rejects_bad_sizes(ckpt, tmp_path):

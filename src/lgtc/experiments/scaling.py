@@ -13,7 +13,8 @@ N sweep's M grow with N (0.25: M = N / 4), ``assign_solver='auto'`` keeps the ex
 to ``EnvConfig.assign_exact_max_agents`` agents and the bounded one above it, and every row
 then says how far from proven optimal its assignments were (``assign_optimal_fraction``,
 ``assign_gap_mean``, ``assign_gap_max``: the solver's proven relative gap, 0 where exact);
-``expert_max_agents`` leaves the expert out above a size (its joint CBF-QP costs about 0.2 s
+``expert_max_agents`` (``cbf_max_agents``) leaves the expert (the filtered rows) out above a
+size (its joint CBF-QP costs about 0.2 s
 a tick at N = 100 and 30 s at N = 300, one core), ``heuristic`` adds the greedy baseline
 (``lgtc.control.heuristic``) at every size, the consensus auction (docs/auction.md) runs at
 every size unless ``auction`` is off, ``cbf`` adds each method through the decentralized CBF
@@ -100,6 +101,12 @@ class ScalingArgs:
     cbf: bool = False
     """Also run every method through the decentralized CBF filter, as a robot runs it
     (``lgtc.control.cbf.SafePolicy``): a ``<method>+cbf`` row beside each."""
+    cbf_max_agents: int | None = None
+    """Run the filtered rows (``cbf``) only at N up to this; the sizes they skip are listed in
+    the sweep's ``skipped``. Past about 380 agents at the filter's distance 0.11 (a hexagonal
+    packing of the arena [-1, 1]^2) no filter can keep a team apart: nearly every agent's QP
+    is infeasible and the exact enumeration's fallback costs seconds a step
+    (docs/results.md, "Large teams"). None: at every size."""
     steps: int | None = None
     """Steps of each episode (its first ``steps``; at most the task's ``max_steps``); None: the
     whole episode."""
@@ -132,7 +139,7 @@ class ScalingArgs:
             f"None or one of {ASSIGN_SOLVERS}",
             self.assign_solver,
         )
-        for name in ("expert_max_agents", "steps"):
+        for name in ("expert_max_agents", "cbf_max_agents", "steps"):
             v = getattr(self, name)
             _require(v is None or (is_int(v) and v >= 1), name, "None or an integer >= 1", v)
         _require(is_device_name(self.device), "device", DEVICE_VALUES, self.device)
@@ -212,7 +219,10 @@ def _methods(nets: Networks, env_cfg: EnvConfig, args: ScalingArgs, dev) -> dict
         methods["heuristic"] = NearestDemandHeuristic(env_cfg)
     if args.auction:
         methods["auction"] = AuctionPolicy(env_cfg)
-    return with_cbf(methods, env_cfg) if args.cbf else methods
+    cap = args.cbf_max_agents
+    if args.cbf and (cap is None or env_cfg.n_agents <= cap):
+        return with_cbf(methods, env_cfg)
+    return methods
 
 
 def _say(sweep: str, n: int, m: int, name: str, r: dict) -> None:
@@ -256,8 +266,12 @@ def run_scaling(checkpoint: str, args: ScalingArgs = ScalingArgs(), verbose: boo
             except ValueError as e:
                 raise ValueError(f"{sweep} sweep at n_agents={n}, n_consumers={m}: {e}") from e
             methods = _methods(nets, env_cfg, args, dev)
+            size = n if sweep == "agents" else m
             if args.expert and "expert" not in methods:
-                skipped.setdefault("expert", []).append(n if sweep == "agents" else m)
+                skipped.setdefault("expert", []).append(size)
+            if args.cbf and not any(k.endswith("+cbf") for k in methods):
+                for k in methods:
+                    skipped.setdefault(f"{k}+cbf", []).append(size)
             for name, pol in methods.items():
                 r = evaluate(env_cfg, pol, args.trials, args.seed, args.batch_size,
                              steps=args.steps, device=dev)  # fmt: skip
@@ -294,6 +308,7 @@ def _summary(
         "heuristic": args.heuristic,
         "auction": args.auction,
         "cbf": args.cbf,
+        "cbf_max_agents": args.cbf_max_agents,
         "episode_steps": base.max_steps if args.steps is None else args.steps,
         "device": args.device,
         "sweeps": results,
@@ -314,11 +329,13 @@ def scaling_command(
 
     Large teams (up to N = 1,000): ``--consumers-per-agent 0.25`` (M = N / 4),
     ``--assign-solver auto`` (bounded Eq. QP above the exact solver's limit, its gap recorded),
-    ``--expert-max-agents 100``, ``--heuristic``, ``--steps``, ``--device auto``.
+    ``--expert-max-agents 100``, ``--heuristic``, ``--cbf --cbf-max-agents 300``, ``--steps``,
+    ``--device auto``.
 
     Writes ``out/results.json`` (mean and std of return per agent, demand satisfied and
     collisions per size and method; the fraction of proven-optimal assignments and the
-    solver's gaps) and the figures ``out/scaling_return.png``, ``out/scaling_demand.png``.
+    solver's gaps) and the figures ``out/scaling_return.png``, ``out/scaling_demand.png``,
+    ``out/scaling_collisions.png``.
     Returns the JSON path.
 
     Args:
@@ -335,8 +352,9 @@ def scaling_command(
 
 def plot_scaling(results: str | Path, out: str | Path | None = None) -> list[Path]:
     """Redraw the scaling figures from ``results.json`` alone (into ``out``, default: the
-    JSON's folder): return per agent vs N and vs M (``scaling_return.png``), and demand
-    satisfied likewise (``scaling_demand.png``); mean lines with a ±1 std band."""
+    JSON's folder): return per agent vs N and vs M (``scaling_return.png``), demand
+    satisfied (``scaling_demand.png``) and colliding pair-steps (``scaling_collisions.png``,
+    log-log on a swarm's sweep) likewise; mean lines with a ±1 std band."""
     from lgtc.eval.plots import plt, save_figure
 
     data = read_json(results, EXPERIMENT)
@@ -345,6 +363,7 @@ def plot_scaling(results: str | Path, out: str | Path | None = None) -> list[Pat
     for metric, fname, ylabel in (
         ("return_per_agent", "scaling_return.png", "episode return per agent"),
         ("demand_satisfied", "scaling_demand.png", "demand satisfied"),
+        ("collisions", "scaling_collisions.png", "colliding pair-steps per episode"),
     ):
         fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
         for ax, sweep in zip(axes, ("agents", "consumers")):
@@ -358,12 +377,16 @@ def plot_scaling(results: str | Path, out: str | Path | None = None) -> list[Pat
                 e = np.array([np.nan if r[f"{metric}_std"] is None else r[f"{metric}_std"] for r in rows])  # fmt: skip
                 col = "black" if name == "expert" else plt.cm.tab10.colors[k % 10]
                 ax.plot(x, y, "o-", color=col, label=name, lw=2)
-                ax.fill_between(x, y - e, y + e, color=col, alpha=0.2)
+                lo = np.maximum(y - e, 0.0) if metric == "collisions" else y - e  # counts
+                ax.fill_between(x, lo, y + e, color=col, alpha=0.2)
             fixed = fixed_label(s["fixed"])
             xl = "number of agents N" if sweep == "agents" else "number of consumers M"
             ax.set(xlabel=xl, ylabel=ylabel, title=f"{ylabel} vs {xl.split()[-1]} ({fixed})")
             if max(s["values"]) > 20 * min(s["values"]):  # a swarm's sweep: 10 .. 1000
                 ax.set_xscale("log")
+                if metric == "collisions":  # log-log, with 0 (every filtered row) on the axis
+                    ax.set_yscale("symlog", linthresh=1.0)
+                    ax.set_ylim(bottom=0.0)
             ax.grid(alpha=0.3)
             ax.legend(fontsize=8)
         others = sorted(
