@@ -196,3 +196,48 @@ def test_head_on_with_velocity_lag_keeps_the_distance_only_on_stopping_points(la
         assert dmin < c.safe_distance + 0.02  # and they did come close
     else:
         assert dmin < 0.8 * c.safe_distance
+
+
+@pytest.mark.parametrize("n_agents", [40, 300])  # the dense path and the grid's close pairs
+def test_filter_obs_hears_every_agent_in_range_whatever_the_cap(n_agents: int) -> None:
+    """``filter_obs`` (and ``SafePolicy``) filter against every active agent within the
+    pruning radius, as a robot hears them: with a neighbour cap the commands are those of the
+    uncapped radius graph (bit for bit), not those of the policy's capped graph; without a
+    cap, those of the observation's own ``S``."""
+    from lgtc.control.cbf import radius_lists
+    from lgtc.env.graph import pairwise_dist
+
+    for cap in (None, 2):
+        cfg = EnvConfig(n_agents=n_agents, n_consumers=4, assign_solver="auto",
+                        comm_max_neighbors=cap, event_kinds=())  # fmt: skip
+        env = ResourceEnv(cfg, batch_size=2, seed=3)
+        obs = env.observe()
+        obs.active[1, :5] = False  # inactive agents are nobody's neighbours
+        heur = NearestDemandHeuristic(cfg)
+        cbf = CBFFilter(CBFConfig.from_env(cfg))
+        for _ in range(15):  # the team converges on the consumers: crowds
+            u_ref = heur(env, obs)
+            u = cbf.filter_obs(obs, u_ref)
+            d = pairwise_dist(obs.agent_pos, obs.agent_pos)
+            full = cbf.filter(obs.agent_pos, u_ref, (d < cfg.comm_radius).to(d.dtype), obs.active)
+            assert torch.equal(u, full)
+            if cap is None:
+                assert torch.equal(u, cbf.filter(obs.agent_pos, u_ref, obs.S, obs.active))
+            assert torch.equal(SafePolicy(heur, cbf)(env, obs), u)
+            obs = env.step(u)[0]
+        if cap is not None:  # the policy's capped graph drops agents that constrain the filter
+            capped = cbf.filter(obs.agent_pos, u_ref, obs.S, obs.active)
+            assert not torch.equal(capped, cbf.filter_obs(obs, u_ref))
+    # the lists themselves: the dense rule, in increasing j, padded with j = i
+    pos = torch.rand(2, 300, 2, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    act = torch.rand(2, 300, generator=torch.Generator().manual_seed(1)) > 0.2
+    lists = radius_lists(pos, act, 0.2)
+    adj = torch.zeros(2, 300, 300, dtype=torch.bool)
+    adj.scatter_(2, lists.idx, lists.mask)
+    d = pairwise_dist(pos, pos)
+    want = (d < 0.2) & act.unsqueeze(1) & act.unsqueeze(2) & ~torch.eye(300, dtype=torch.bool)
+    assert torch.equal(adj, want)
+    own = torch.arange(300).view(1, 300, 1).expand_as(lists.idx)
+    assert torch.equal(lists.idx[~lists.mask], own[~lists.mask])  # padding: j = i
+    real = lists.idx.masked_fill(~lists.mask, 10**6)  # the neighbours first, j ascending
+    assert bool(((real[..., 1:] > real[..., :-1]) | ~lists.mask[..., 1:]).all())

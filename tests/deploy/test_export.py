@@ -237,3 +237,12 @@ def test_a_consumer_view_is_exported_with_enough_consumers(tmp_path):
     net = random_net(ModelConfig(consumer_topk=4))
     with pytest.raises(ValueError, match=r"consumer_topk=4: export it with n_consumers >= 4"):
         export_policy(net, ENV, tmp_path)
+
+
+def test_a_neighbour_cap_is_refused(tmp_path):
+    """The runtime gives an agent every neighbour it hears, not its k nearest: a checkpoint
+    trained with a cap would run another graph on the robots, so export refuses it."""
+    net = random_net(ModelConfig())
+    with pytest.raises(ValueError, match=r"env_cfg.comm_max_neighbors=8: the deploy protocol"):
+        export_policy(net, replace(ENV, comm_max_neighbors=8), tmp_path)
+    assert not any(tmp_path.iterdir())  # nothing written

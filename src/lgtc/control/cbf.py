@@ -64,8 +64,9 @@ import torch
 
 from lgtc.control.cbf_config import CBFConfig
 from lgtc.env.core import Policy, ResourceEnv
-from lgtc.env.graph import Neighbors
+from lgtc.env.graph import GRID_MIN_AGENTS, Neighbors, pairwise_dist
 from lgtc.env.obs import Obs
+from lgtc.env.rewards import ClosePairs
 
 _TINY = 1e-18
 
@@ -273,9 +274,13 @@ class CBFFilter:
         return self.solve(pos, u_ref, graph, active).u
 
     def filter_obs(self, obs: Obs, u_ref: torch.Tensor) -> torch.Tensor:
-        """``filter`` with the positions, graph and activity of ``obs``: its neighbour lists
-        where it has them, else its support ``S`` (the same commands)."""
-        graph = obs.neighbors if obs.neighbors is not None else obs.S
+        """``filter`` with the positions and activity of ``obs`` and every active agent within
+        the pruning radius as a neighbour (``radius_lists``), as a robot's filter hears every
+        robot in range: not the policy's graph, which a neighbour cap
+        (``EnvConfig.comm_max_neighbors``) may cut below the agents that constrain it. Where
+        the graph is uncapped (its radius covers the pruning radius) the commands are the
+        same bit for bit as with its ``S``: the rows the filter keeps are the same."""
+        graph = radius_lists(obs.agent_pos, obs.active, self.cfg.pruning_radius * (1 + 1e-6))
         return self.filter(obs.agent_pos, u_ref, graph, obs.active)
 
     def _check(
@@ -370,6 +375,27 @@ class CBFFilter:
         )
 
 
+def radius_lists(pos: torch.Tensor, active: torch.Tensor, radius: float) -> Neighbors:
+    """Every active ``j != i`` closer than ``radius`` to an active ``i``, in increasing ``j``,
+    as ``Neighbors [B, N, k]`` (``k`` the largest degree, at least 1; padding ``j = i``,
+    weight 0, unmasked): from the close pairs on a grid of cells for CPU float 2-D teams from
+    ``GRID_MIN_AGENTS`` agents (O(N) memory), else from the dense distances."""
+    B, N, n = pos.shape
+    grid = pos.device.type == "cpu" and n == 2 and N >= GRID_MIN_AGENTS and not pos.requires_grad
+    if grid and pos.dtype in (torch.float32, torch.float64):
+        pairs = ClosePairs.near(pos.contiguous(), active, radius)
+    else:
+        pairs = ClosePairs.of(pairwise_dist(pos, pos), active.bool(), radius)
+    row = pairs.b * N + pairs.i  # row-major: rows ascending, j ascending within a row
+    deg = torch.bincount(row, minlength=B * N)
+    k = max(1, int(deg.max())) if deg.numel() else 1
+    slot = torch.arange(row.numel(), device=pos.device) - (deg.cumsum(0) - deg)[row]
+    idx = torch.arange(N, device=pos.device).repeat(B).unsqueeze(1).repeat(1, k)  # [B N, k]
+    mask = torch.zeros(B * N, k, dtype=torch.bool, device=pos.device)
+    idx[row, slot], mask[row, slot] = pairs.j, True
+    return Neighbors(idx.view(B, N, k), mask.to(pos.dtype).view(B, N, k), mask.view(B, N, k))
+
+
 def _neighbour_pairs(
     p: torch.Tensor, graph: torch.Tensor | Neighbors, act: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -389,8 +415,9 @@ def _neighbour_pairs(
 
 class SafePolicy:
     """Wrap any policy ``(env, obs) -> actions[B, N, n]`` with the decentralized CBF filter:
-    each agent's command is filtered with its neighbours' positions from ``obs.S`` (its
-    neighbour lists where the observation has them: the same commands)."""
+    each agent's command is filtered with the positions of every agent within the filter's
+    pruning radius (``CBFFilter.filter_obs``: the agents a robot's radio hears, whatever
+    neighbour cap the policy's graph has)."""
 
     def __init__(self, policy: Policy, cbf: CBFFilter) -> None:
         if not callable(policy):

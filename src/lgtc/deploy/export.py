@@ -297,6 +297,12 @@ def _check_exportable(net: LGTCNet, env_cfg: EnvConfig) -> None:
             "of the neighbours' positions (and states); export a network with these switches "
             "False"
         )
+    if env_cfg.comm_max_neighbors is not None:
+        raise ValueError(
+            f"env_cfg.comm_max_neighbors={env_cfg.comm_max_neighbors}: the deploy protocol "
+            "gives an agent every neighbour it hears within comm_radius (docs/deploy.md §2), "
+            "not its k nearest; export a checkpoint trained with comm_max_neighbors=None"
+        )
     k = net.cfg.consumer_topk
     if k is not None and env_cfg.n_consumers < k:
         raise ValueError(
