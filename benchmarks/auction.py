@@ -57,6 +57,7 @@ from lgtc.control.cbf import CBFConfig, CBFFilter, SafePolicy
 from lgtc.control.expert import Expert
 from lgtc.control.heuristic import NearestDemandHeuristic
 from lgtc.env import EnvConfig, ResourceEnv
+from lgtc.env.graph import pairwise_dist
 from lgtc.eval.policy import load_networks
 from lgtc.eval.rollout import run_episodes
 from lgtc.threads import set_threads
@@ -121,7 +122,7 @@ def crowding(env_cfg: EnvConfig, cbf: CBFFilter, seed: int) -> dict:
     obs = env.observe()
     graph = obs.neighbors if obs.neighbors is not None else obs.S
     r = cbf.solve(obs.agent_pos, AuctionPolicy(env_cfg)(env, obs), graph, obs.active)
-    d = torch.cdist(obs.agent_pos[0], obs.agent_pos[0]).fill_diagonal_(float("inf"))
+    d = pairwise_dist(obs.agent_pos, obs.agent_pos)[0].fill_diagonal_(float("inf"))
     return {
         "skipped": f"N > --cbf-max: {env_cfg.n_agents} agents {cbf.cfg.safe_distance} apart do "
         "not fit the arena",

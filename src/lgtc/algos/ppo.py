@@ -220,7 +220,7 @@ class PPOTrainer:
         z = pout.sample(self._noise(pout.mean))
         u = clip_velocity(z, self.cfg.env.v_max)
         if self.cbf is not None:  # TrainConfig.safety_filter: the filter acts as on a robot
-            u = self.cbf.filter_obs(obs, u)
+            u = self.cbf.filter_obs(obs, u, env.cfg.comm_max_neighbors)
         nxt, r, term, trunc, info = env.step(u)
         team.stats.add(r, info)
         done = term | trunc

@@ -273,14 +273,19 @@ class CBFFilter:
         """Filtered commands ``[B, N, n]``; see the class docstring."""
         return self.solve(pos, u_ref, graph, active).u
 
-    def filter_obs(self, obs: Obs, u_ref: torch.Tensor) -> torch.Tensor:
-        """``filter`` with the positions and activity of ``obs`` and every active agent within
-        the pruning radius as a neighbour (``radius_lists``), as a robot's filter hears every
-        robot in range: not the policy's graph, which a neighbour cap
-        (``EnvConfig.comm_max_neighbors``) may cut below the agents that constrain it. Where
-        the graph is uncapped (its radius covers the pruning radius) the commands are the
-        same bit for bit as with its ``S``: the rows the filter keeps are the same."""
-        graph = radius_lists(obs.agent_pos, obs.active, self.cfg.pruning_radius * (1 + 1e-6))
+    def filter_obs(self, obs: Obs, u_ref: torch.Tensor, neighbor_cap: int | None) -> torch.Tensor:
+        """``filter`` with the positions and activity of ``obs`` and, as a robot's filter
+        hears them, every active agent in range as a neighbour. ``neighbor_cap``: the env's
+        ``comm_max_neighbors``. None: the observation's graph is every agent within
+        ``comm_radius`` (which covers the pruning radius), used as it is (its lists, else its
+        ``S``). Else the graph may leave out agents that constrain the filter, so the filter
+        builds its own lists of every active agent within the pruning radius
+        (``radius_lists``); with a graph that covers them the commands are the same bit for
+        bit (the rows the filter keeps are the same)."""
+        if neighbor_cap is None:
+            graph = obs.neighbors if obs.neighbors is not None else obs.S
+        else:
+            graph = radius_lists(obs.agent_pos, obs.active, self.cfg.pruning_radius * (1 + 1e-6))
         return self.filter(obs.agent_pos, u_ref, graph, obs.active)
 
     def _check(
@@ -425,7 +430,7 @@ class SafePolicy:
         self.policy, self.cbf = policy, cbf
 
     def __call__(self, env: ResourceEnv, obs: Obs) -> torch.Tensor:
-        return self.cbf.filter_obs(obs, self.policy(env, obs))
+        return self.cbf.filter_obs(obs, self.policy(env, obs), env.cfg.comm_max_neighbors)
 
 
 def stopping_point(pos, vel, tau: float):

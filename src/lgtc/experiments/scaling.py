@@ -13,9 +13,9 @@ N sweep's M grow with N (0.25: M = N / 4), ``assign_solver='auto'`` keeps the ex
 to ``EnvConfig.assign_exact_max_agents`` agents and the bounded one above it, and every row
 then says how far from proven optimal its assignments were (``assign_optimal_fraction``,
 ``assign_gap_mean``, ``assign_gap_max``: the solver's proven relative gap, 0 where exact);
-``expert_max_agents`` (``cbf_max_agents``) leaves the expert (the filtered rows) out above a
-size (its joint CBF-QP costs about 0.2 s
-a tick at N = 100 and 30 s at N = 300, one core), ``heuristic`` adds the greedy baseline
+``expert_max_agents`` leaves the expert out above a size (its joint CBF-QP costs about 0.2 s
+a tick at N = 100 and 30 s at N = 300, one core), ``cbf_max_agents`` the filtered rows (an
+arena too crowded for any filter), ``heuristic`` adds the greedy baseline
 (``lgtc.control.heuristic``) at every size, the consensus auction (docs/auction.md) runs at
 every size unless ``auction`` is off, ``cbf`` adds each method through the decentralized CBF
 filter, ``steps`` shortens the episodes and ``device``
@@ -219,10 +219,12 @@ def _methods(nets: Networks, env_cfg: EnvConfig, args: ScalingArgs, dev) -> dict
         methods["heuristic"] = NearestDemandHeuristic(env_cfg)
     if args.auction:
         methods["auction"] = AuctionPolicy(env_cfg)
-    cap = args.cbf_max_agents
-    if args.cbf and (cap is None or env_cfg.n_agents <= cap):
-        return with_cbf(methods, env_cfg)
-    return methods
+    return with_cbf(methods, env_cfg) if args.cbf and _filtered(args, env_cfg) else methods
+
+
+def _filtered(args: ScalingArgs, env_cfg: EnvConfig) -> bool:
+    """Whether the filtered rows run at this size (``cbf_max_agents``)."""
+    return args.cbf_max_agents is None or env_cfg.n_agents <= args.cbf_max_agents
 
 
 def _say(sweep: str, n: int, m: int, name: str, r: dict) -> None:
@@ -269,7 +271,7 @@ def run_scaling(checkpoint: str, args: ScalingArgs = ScalingArgs(), verbose: boo
             size = n if sweep == "agents" else m
             if args.expert and "expert" not in methods:
                 skipped.setdefault("expert", []).append(size)
-            if args.cbf and not any(k.endswith("+cbf") for k in methods):
+            if args.cbf and not _filtered(args, env_cfg):
                 for k in methods:
                     skipped.setdefault(f"{k}+cbf", []).append(size)
             for name, pol in methods.items():
