@@ -22,10 +22,26 @@ from lgtc.env import EnvConfig
 from lgtc.models import ModelConfig
 
 
+def _grid_kernel() -> bool:
+    """Whether this CPU's torch norm is the distance kernel's bit for bit (float32 and
+    float64): where it is not (no FMA, e.g. ``ATEN_CPU_CAPABILITY=default``) the env keeps its
+    dense distances, graph and ``S`` and never takes the grid or the neighbour lists
+    (docs/design.md, "Swarm scale")."""
+    from lgtc.env.graph import _kernel_is_norm
+
+    return _kernel_is_norm(torch.float32) and _kernel_is_norm(torch.float64)
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """xdist groups: the deploy tests form one (no two multi-process runtimes, each with its
     loopback endpoints and agent processes, at once), and the tests of any other module with a
-    module-scoped fixture one per module."""
+    module-scoped fixture one per module. Tests marked ``grid_kernel`` (they compare the grid's
+    or the lists' path with the dense one) are skipped on a CPU where that path is off."""
+    if any(item.get_closest_marker("grid_kernel") for item in items) and not _grid_kernel():
+        skip = pytest.mark.skip(reason="this CPU's torch norm is not the kernel's: no grid path")
+        for item in items:
+            if item.get_closest_marker("grid_kernel"):
+                item.add_marker(skip)
     for item in items:
         path = item.nodeid.split("::")[0]
         info = getattr(item, "_fixtureinfo", None)

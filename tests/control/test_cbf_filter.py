@@ -203,7 +203,7 @@ def test_filter_obs_hears_every_agent_in_range_whatever_the_cap(n_agents: int) -
     """``filter_obs`` (and ``SafePolicy``) filter against every active agent within the
     pruning radius, as a robot hears them: with a neighbour cap the commands are those of the
     uncapped radius graph (bit for bit), not those of the policy's capped graph; without a
-    cap, those of the observation's own ``S``."""
+    cap the observation's own graph, which gives those same commands."""
     from lgtc.control.cbf import radius_lists
     from lgtc.env.graph import pairwise_dist
 
@@ -217,7 +217,7 @@ def test_filter_obs_hears_every_agent_in_range_whatever_the_cap(n_agents: int) -
         cbf = CBFFilter(CBFConfig.from_env(cfg))
         for _ in range(15):  # the team converges on the consumers: crowds
             u_ref = heur(env, obs)
-            u = cbf.filter_obs(obs, u_ref)
+            u = cbf.filter_obs(obs, u_ref, cap)
             d = pairwise_dist(obs.agent_pos, obs.agent_pos)
             full = cbf.filter(obs.agent_pos, u_ref, (d < cfg.comm_radius).to(d.dtype), obs.active)
             assert torch.equal(u, full)
@@ -227,7 +227,7 @@ def test_filter_obs_hears_every_agent_in_range_whatever_the_cap(n_agents: int) -
             obs = env.step(u)[0]
         if cap is not None:  # the policy's capped graph drops agents that constrain the filter
             capped = cbf.filter(obs.agent_pos, u_ref, obs.S, obs.active)
-            assert not torch.equal(capped, cbf.filter_obs(obs, u_ref))
+            assert not torch.equal(capped, cbf.filter_obs(obs, u_ref, cap))
     # the lists themselves: the dense rule, in increasing j, padded with j = i
     pos = torch.rand(2, 300, 2, generator=torch.Generator().manual_seed(0)) * 2 - 1
     act = torch.rand(2, 300, generator=torch.Generator().manual_seed(1)) > 0.2

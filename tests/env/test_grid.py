@@ -25,6 +25,8 @@ from lgtc.env.graph import (
 )
 from lgtc.env.rewards import ClosePairs
 
+pytestmark = pytest.mark.grid_kernel  # every test here takes the grid's path
+
 LAYOUTS = ("uniform", "lattice", "stacked", "edges", "clusters", "nan")
 
 

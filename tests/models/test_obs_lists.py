@@ -35,6 +35,7 @@ def _dense(obs: Obs) -> Obs:
     return replace(obs, S=obs.S.clone(), neighbors=None)
 
 
+@pytest.mark.grid_kernel
 def test_env_gives_lists_whose_matrix_is_the_dense_rule():
     env = _env()
     obs = env.observe()
@@ -55,6 +56,7 @@ def test_env_gives_lists_whose_matrix_is_the_dense_rule():
     assert (obs.S[~obs.active] == 0).all() and (obs.S[:, :, 17] == 0).all()
 
 
+@pytest.mark.grid_kernel
 def test_map_index_and_stack_keep_the_lists():
     env = _env(1)
     obs = env.observe()
@@ -69,6 +71,7 @@ def test_map_index_and_stack_keep_the_lists():
 
 
 @pytest.mark.parametrize("topk", [None, 8])
+@pytest.mark.grid_kernel
 def test_network_actions_and_aux_are_the_same(topk):
     env = _env(2)
     torch.manual_seed(0)
@@ -85,6 +88,7 @@ def test_network_actions_and_aux_are_the_same(topk):
     assert torch.equal(pol(env, env.observe()), pol(env, _dense(env.observe())))
 
 
+@pytest.mark.grid_kernel
 def test_a_listed_agent_made_inactive_falls_back_to_the_masked_matrix():
     env = _env(3)
     obs = env.observe()
@@ -99,6 +103,7 @@ def test_a_listed_agent_made_inactive_falls_back_to_the_masked_matrix():
         assert torch.equal(a, b)
 
 
+@pytest.mark.grid_kernel
 def test_cbf_heuristic_and_auction_act_the_same():
     env = _env(4)
     obs = env.observe()
@@ -124,3 +129,19 @@ def test_small_teams_keep_the_dense_support():
     env = ResourceEnv(EnvConfig(comm_max_neighbors=3), batch_size=2, seed=0)
     assert env.observe().neighbors is None
     assert env.step(torch.zeros(2, 10, 2))[0].neighbors is None
+
+
+def test_without_the_kernel_the_env_keeps_the_capped_dense_support(monkeypatch):
+    """On a CPU where the distance kernel is not torch's norm bit for bit the env takes no
+    grid and gives no lists: the capped graph as a dense ``S`` (rows of at most the cap's
+    neighbours, each weight ``1 / deg``), before and after a step."""
+    import lgtc.env.graph as graph
+
+    monkeypatch.setattr(graph, "_kernel_is_norm", lambda dtype: False)
+    env = _env()
+    for obs in (env.observe(), env.step(torch.zeros(2, N, 2))[0]):
+        assert obs.neighbors is None
+        deg = (obs.S > 0).sum(-1)
+        assert int(deg.max()) == K_NBR  # a crowded team: full rows, never more
+        rows = obs.S.sum(-1)[deg > 0]
+        assert torch.allclose(rows, torch.ones_like(rows))
